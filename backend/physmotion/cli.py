@@ -1,0 +1,48 @@
+"""The `physmotion` command line. Each subcommand's options live with the stage that runs it."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, help). Each module defines add_args(parser) and main(args) -> int.
+COMMANDS = {
+    "detect": ("physmotion.detect", "detect 2d/3d landmarks in a video -> detections.json"),
+    "import": ("physmotion.importers", "convert keypoints from other detectors -> detections.json"),
+    "reconstruct": ("physmotion.reconstruct", "video or detections -> physically simulated motion (result.json)"),
+    "bench": ("physmotion.bench", "synthetic benchmark against motion capture"),
+    "export": ("physmotion.export", "result.json -> BVH, GLB or CSV"),
+    "serve": ("physmotion.server", "the studio and its HTTP API"),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Only the chosen command's module is imported (detection pulls in mediapipe, which is slow)."""
+    parser = argparse.ArgumentParser(prog="physmotion", description="Physically plausible 3d human motion from monocular video.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if command is not None and name != command:
+            continue
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as e:  # an optional install group is missing
+            p.set_defaults(_missing=f"`physmotion {name}` needs a part that is not installed: {e}. Run scripts/setup.")
+            continue
+        mod.add_args(p)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    if getattr(args, "_missing", None):
+        print(f"error: {args._missing}", file=sys.stderr)
+        return 2
+    return int(args._main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
