@@ -1,0 +1,111 @@
+"""Objective terms of the physics stage (paper §3.3), pure functions of a simulated window.
+
+Each function takes arrays and returns a scalar per term, so a term can be changed or
+ablated without touching the simulator or the optimizer. All terms are means over the frames of
+the window (so weights do not depend on window length). Quaternions: x, y, z, w.
+
+    (1) com      mean_t ||c_t - c^k_t||^2            (m^2)
+        com_vel  mean_t ||ċ_t - ċ^k_t||^2            ((m/s)^2)
+    (2) pose     mean_t sum_j arccos |<q_tj, q^k_tj>|  over all joints and the root (rad)
+    (3) 2d       mean_t sum_n s_tn ||C l_tn - l^d_tn|| / sum_n s_tn  (px, score-weighted mean)
+    (4) prior    mean_t ||z(q_t)||_2 with z the whitened joint rotation vector (substitute for
+                 the paper's normalizing-flow prior, see `PosePrior`)
+    (5) tv       1/J mean_t sum_j ||ẍ_tj - ẍ_t-1,j||_1   (m/s^2)
+        limit    mean_t sum exp-penalty outside the anthropometric joint limits
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .rotation import quat_angle, quat_to_rotvec
+
+
+@dataclass
+class LossWeights:
+    """Weights of the terms; every one can be set in the settings (0 switches a term off)."""
+
+    com: float = 40.0
+    """(1) COM position, per m^2."""
+    com_vel: float = 0.5
+    """(1) COM velocity, per (m/s)^2."""
+    pose: float = 0.4
+    """(2) joint and root orientation, per rad (summed over joints)."""
+    reproj: float = 0.03
+    """(3) 2d reprojection, per pixel."""
+    prior: float = 0.01
+    """(4) pose prior, per unit of whitened distance."""
+    tv: float = 0.005
+    """(5) total variation of joint acceleration, per m/s^2."""
+    limit: float = 1.0
+    """joint-limit penalty."""
+
+
+@dataclass
+class PosePrior:
+    """Substitute for the paper's flow prior (4): a diagonal Gaussian on each joint's rotation
+    vector, centred in its anthropometric range with a standard deviation of a quarter of the
+    range. z(q) = (rotvec - mean) / std; the loss is ||z||_2 (like the paper's ||z(q)||)."""
+
+    mean: np.ndarray  # (J, 3)
+    std: np.ndarray  # (J, 3)
+
+    @classmethod
+    def from_limits(cls, limits: np.ndarray) -> "PosePrior":
+        lo, hi = limits[..., 0], limits[..., 1]
+        return cls(mean=(lo + hi) / 2, std=np.maximum((hi - lo) / 4, 0.05))
+
+    def z(self, rotvec: np.ndarray) -> np.ndarray:
+        return (rotvec - self.mean) / self.std
+
+
+def com_terms(com: np.ndarray, com_ref: np.ndarray, com_prev: np.ndarray, com_vel_ref: np.ndarray, fps: float):
+    """com (F, 3), com_ref (F, 3), com_prev (3,) at the frame before, com_vel_ref (F, 3) m/s."""
+    vel = np.diff(np.concatenate([com_prev[None], com], 0), axis=0) * fps
+    return float(np.mean(np.sum((com - com_ref) ** 2, -1))), float(np.mean(np.sum((vel - com_vel_ref) ** 2, -1)))
+
+
+def pose_term(root_quat, root_quat_ref, joint_quat, joint_quat_ref) -> float:
+    """(F, 4), (F, 4), (F, J, 4), (F, J, 4) -> mean over frames of the summed angles, eq. (2)."""
+    a = quat_angle(root_quat, root_quat_ref) + quat_angle(joint_quat, joint_quat_ref).sum(-1)
+    return float(np.mean(a))
+
+
+def project(points_world: np.ndarray, T_cam_world: np.ndarray, camera: dict) -> np.ndarray:
+    """(..., 3) world points -> (..., 2) pixels (OpenCV pinhole)."""
+    pc = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    z = np.maximum(pc[..., 2], 1e-3)
+    return np.stack([camera["fx"] * pc[..., 0] / z + camera["cx"], camera["fy"] * pc[..., 1] / z + camera["cy"]], -1)
+
+
+def reproj_term(points_world, det_xy, det_score, T_cam_world, camera) -> float:
+    """points_world (F, N, 3) the body points the detector saw, det_xy (F, N, 2), det_score (F, N)."""
+    err = np.linalg.norm(project(points_world, T_cam_world, camera) - det_xy, axis=-1)
+    w = det_score.sum(-1)
+    per_frame = (det_score * err).sum(-1) / np.maximum(w, 1e-9)
+    return float(np.mean(np.where(w > 0, per_frame, 0.0)))
+
+
+def prior_term(joint_quat, prior: PosePrior) -> float:
+    return float(np.mean(np.linalg.norm(prior.z(quat_to_rotvec(joint_quat)).reshape(joint_quat.shape[0], -1), axis=-1)))
+
+
+def tv_term(joints: np.ndarray, fps: float) -> float:
+    """joints (F, J, 3), F >= 4 -> 1/J mean_t sum_j ||ẍ_t - ẍ_t-1||_1 with ẍ in m/s^2, eq. (5)."""
+    if joints.shape[0] < 4:
+        return 0.0
+    acc = np.diff(joints, n=2, axis=0) * fps**2
+    return float(np.mean(np.abs(np.diff(acc, axis=0)).sum(-1).sum(-1)) / joints.shape[1])
+
+
+def limit_term(joint_quat, limits: np.ndarray, sharpness: float = 10.0) -> float:
+    """Exponential penalty on rotation-vector components outside [lo, hi] (J, 3, 2)."""
+    rv = quat_to_rotvec(joint_quat)
+    over = np.maximum(0, rv - limits[..., 1]) + np.maximum(0, limits[..., 0] - rv)
+    return float(np.mean(np.sum(np.expm1(sharpness * over), axis=(-1, -2))))
+
+
+def total(terms: dict, w: LossWeights) -> float:
+    return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
+            + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"])

@@ -1,0 +1,283 @@
+"""Trajectory optimization (paper §3.2): CMA-ES over B-spline control offsets, window by window.
+
+Each window starts from the simulated state where the previous window's kept part ended (the
+first from the kinematic track with finite-difference velocities). Control targets are the
+kinematic joint rotations plus a cubic B-spline offset whose control points CMA-ES searches
+(the `cma` package, ask/tell). The ask -> evaluate -> tell loop is ours: evaluation is batched
+over the executor's warm workers, progress is reported every generation, cancellation is
+checked between generations, and each finished window is handed over at once.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+import cma
+import numpy as np
+from scipy.interpolate import BSpline
+
+from . import losses
+from .body import Body
+from .rollout import WindowContext, WindowRecord
+from .rotation import matrix_to_quat, matrix_to_rotvec, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
+from .sim import SimState, SimulationDiverged
+
+
+class Cancelled(Exception):
+    """The user cancelled; the windows finished so far were handed over already."""
+
+
+@dataclass
+class OptimizeConfig:
+    """Settings of the physics stage. Presets by name: `BUDGETS`."""
+
+    window_frames: int = 16
+    """Length of one optimization window, in video frames."""
+    overlap_frames: int = 6
+    """Frames each window shares with the next; only the first window_frames - overlap are kept."""
+    knot_every_frames: float = 4.0
+    """Spacing of the B-spline control points of the target offsets, in frames."""
+    popsize: int = 12
+    """CMA-ES samples per generation."""
+    iterations: int = 30
+    """CMA-ES generations per window."""
+    sigma0: float = 0.08
+    """Initial CMA-ES step size, radians of target offset."""
+    sim_hz: float = 100.0
+    """Approximate physics rate; the step is 1 / (fps * round(sim_hz / fps)) so frames fall on steps."""
+    solver_iterations: int = 10
+    """Bullet constraint-solver iterations per step."""
+    motor_gain: float = 0.5
+    """POSITION_CONTROL position gain of every joint motor."""
+    opt_joints: tuple = ("spine", "chest", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip", "l_knee", "r_knee",
+                         "l_ankle", "r_ankle", "l_toe", "r_toe")
+    """Joints whose targets CMA-ES offsets; the others follow the kinematic track."""
+    weights: losses.LossWeights = field(default_factory=losses.LossWeights)
+    """Loss weights (paper eq. 1-5 and the joint-limit term)."""
+    seed: int = 0
+    """Seed of CMA-ES (each window adds its index)."""
+
+
+BUDGETS = {
+    "fast": dict(popsize=12, iterations=30),
+    "default": dict(popsize=20, iterations=80),
+    "paper": dict(popsize=100, iterations=2000),
+}
+
+
+def config_for_budget(budget: str, **overrides) -> OptimizeConfig:
+    if budget not in BUDGETS:
+        raise ValueError(f"unknown budget {budget!r}; expected one of {', '.join(BUDGETS)}")
+    return replace(OptimizeConfig(**BUDGETS[budget]), **overrides)
+
+
+def substeps_for(fps: float, sim_hz: float) -> int:
+    return max(1, int(round(sim_hz / fps)))
+
+
+@dataclass
+class PhysicsProblem:
+    """The references of the physics stage, in world coordinates (ground y = 0, +y up)."""
+
+    body: Body
+    fps: float
+    camera: dict
+    T_cam_world: np.ndarray  # (4, 4)
+    root_pos: np.ndarray  # (T, 3) kinematic pelvis
+    root_R: np.ndarray  # (T, 3, 3)
+    joint_rotvec: np.ndarray  # (T, J, 3)
+    det_xy: np.ndarray  # (T, N, 2)
+    det_score: np.ndarray  # (T, N)
+    det_points: np.ndarray  # (N,)
+
+    def __post_init__(self):
+        sk, b = self.body.skeleton, self.body
+        self.T = self.root_pos.shape[0]
+        self.root_quat = matrix_to_quat(self.root_R)
+        self.joint_quat = rotvec_to_quat(self.joint_rotvec)
+        R, p = sk.fk(b.shape, self.root_pos, self.root_R, rotvec_to_matrix(self.joint_rotvec))
+        self.com = b.com(R, p)
+        self.com_vel = np.gradient(self.com, axis=0) * self.fps if self.T > 1 else np.zeros_like(self.com)
+        self.joints = sk.points(b.shape, R, p)[:, sk.result_idx]
+
+    def lowest_point(self, f: int) -> float:
+        """World height of the lowest capsule surface point in kinematic frame f."""
+        sk, b = self.body.skeleton, self.body
+        R, p = sk.fk(b.shape, self.root_pos[f], self.root_R[f], rotvec_to_matrix(self.joint_rotvec[f]))
+        return min(min((p[l] + R[l] @ a)[1], (p[l] + R[l] @ e)[1]) - r for l, a, e, r in b.capsules)
+
+
+def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
+    """Kinematic pose at frame f, velocities by central differences over two frames, lifted or
+    lowered onto the ground when it nearly touches it (the kinematic track is only accurate to cm)."""
+    T, fps = prob.T, prob.fps
+    a, b = max(0, f - 2), min(T - 1, f + 2)
+    dt = (b - a) / fps if b > a else 1.0
+    lin = (prob.root_pos[b] - prob.root_pos[a]) / dt
+    ang = matrix_to_rotvec(prob.root_R[b] @ prob.root_R[a].T) / dt  # world frame
+    Ja, Jb = rotvec_to_matrix(prob.joint_rotvec[a]), rotvec_to_matrix(prob.joint_rotvec[b])
+    jvel = matrix_to_rotvec(np.swapaxes(Ja, -1, -2) @ Jb) / dt  # child frame
+    pos = prob.root_pos[f].copy()
+    low = prob.lowest_point(f)
+    if -0.15 < low < 0.10:
+        pos[1] += 0.002 - low
+    return SimState(pos, prob.root_quat[f].copy(), lin, ang, prob.joint_quat[f].copy(), jvel)
+
+
+def plan_windows(T: int, cfg: OptimizeConfig) -> list[tuple[int, int, int]]:
+    """[(start, end, keep_end)]: simulate frames start..end-1, keep start+1..keep_end."""
+    if cfg.window_frames < 4 or not 0 <= cfg.overlap_frames < cfg.window_frames - 1:
+        raise ValueError(f"window of {cfg.window_frames} frames with overlap {cfg.overlap_frames}: "
+                         "need window >= 4 and 0 <= overlap < window - 1")
+    stride = cfg.window_frames - cfg.overlap_frames
+    out, s = [], 0
+    while s < T - 1:
+        e = min(T, s + cfg.window_frames)
+        keep = e - 1 if e == T else min(s + stride, e - 1)
+        out.append((s, e, keep))
+        s = keep
+    return out
+
+
+def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
+    """(n_steps, C) clamped uniform cubic B-spline basis over the steps of a window."""
+    n_int = max(1, int(math.ceil((n_frames - 1) / knot_every)))
+    inner = np.linspace(0, n_steps, n_int + 1)
+    knots = np.concatenate([[0] * 3, inner, [n_steps] * 3]).astype(float)
+    t = np.arange(1, n_steps + 1, dtype=float)
+    t[-1] = min(t[-1], n_steps - 1e-9)
+    return BSpline.design_matrix(t, knots, 3).toarray()
+
+
+def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: int, end: int,
+                   state: SimState, joints_prev: np.ndarray) -> WindowContext:
+    sk = prob.body.skeleton
+    sub = substeps_for(prob.fps, cfg.sim_hz)
+    n = (end - 1 - start) * sub
+    t = start + np.arange(1, n + 1) / sub  # fractional frame of each step
+    i0 = np.clip(np.floor(t).astype(int), 0, prob.T - 1)
+    i1 = np.clip(i0 + 1, 0, prob.T - 1)
+    a = (t - i0)[:, None, None]
+    target = (1 - a) * prob.joint_rotvec[i0] + a * prob.joint_rotvec[i1]
+    fr = slice(start + 1, end)
+    prior = losses.PosePrior.from_limits(sk.joint_limits)
+    sk_state_com = _state_com(prob, state)
+    return WindowContext(
+        window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
+        target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
+        opt_joints=np.array([sk.joint_names.index(j) for j in cfg.opt_joints]),
+        com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
+        root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
+        det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
+        T_cam_world=prob.T_cam_world, camera=prob.camera, weights=cfg.weights,
+        prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev)
+
+
+def _state_com(prob: PhysicsProblem, s: SimState) -> np.ndarray:
+    sk, b = prob.body.skeleton, prob.body
+    R, p = sk.fk(b.shape, s.base_pos, quat_to_matrix(s.base_quat), quat_to_matrix(s.joint_quat))
+    return b.com(R, p)
+
+
+def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
+    sk, b = prob.body.skeleton, prob.body
+    R, p = sk.fk(b.shape, s.base_pos, quat_to_matrix(s.base_quat), quat_to_matrix(s.joint_quat))
+    return sk.points(b.shape, R, p)[sk.result_idx]
+
+
+def _warm_start(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.ndarray | None) -> np.ndarray:
+    """Least-squares fit of the new spline to the previous window's offsets over the overlap."""
+    if prev_ctx is None or prev_x is None:
+        return np.zeros(ctx.n_params)
+    C_prev = prev_x.reshape(prev_ctx.basis.shape[1], -1)
+    off_prev = prev_ctx.basis @ C_prev  # (N_prev, Jo*3) per step of the previous window
+    shift = (ctx.start - prev_ctx.start) * ctx.substeps
+    overlap = off_prev[shift:]
+    n_ov = min(len(overlap), ctx.basis.shape[0])
+    B = ctx.basis
+    target = np.zeros((B.shape[0], C_prev.shape[1]))
+    target[:n_ov] = overlap[:n_ov]
+    lam = 1e-3
+    C = np.linalg.solve(B.T @ B + lam * np.eye(B.shape[1]), B.T @ target)
+    return C.ravel()
+
+
+def cma_options(cfg: OptimizeConfig, wid: int) -> dict:
+    return {"popsize": cfg.popsize, "maxiter": cfg.iterations, "seed": cfg.seed * 1000 + wid + 1,
+            "verbose": -10, "verb_log": 0, "verb_disp": 0, "tolfun": 1e-9,
+            "tolx": 1e-9, "CMA_diagonal": cfg.popsize * cfg.iterations < 20000}
+
+
+@dataclass
+class WindowResult:
+    index: int
+    start: int
+    end: int
+    keep_end: int
+    record: WindowRecord
+    loss_history: list
+    evaluations: int
+    wall_s: float
+    x: np.ndarray
+
+
+def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_progress=None, on_window=None,
+                     cancel: threading.Event | None = None, frames: tuple[int, int] | None = None,
+                     start_state: SimState | None = None, warm: dict | None = None) -> list[WindowResult]:
+    """Optimize all windows in order (or those covering `frames` = (first, last)); returns them.
+    `warm` maps a window start frame to stored parameters to warm-start from."""
+    windows = plan_windows(prob.T, cfg)
+    if frames is not None:
+        windows = [w for w in windows if w[2] > frames[0] and w[0] < frames[1]]
+    state = start_state or initial_state(prob, windows[0][0] if windows else 0)
+    joints_prev = np.stack([_state_joints(prob, state)] * 2)
+    results, prev_ctx, prev_x = [], None, None
+    t_start = time.time()
+    evals_total = 0
+    for k, (s, e, keep) in enumerate(windows):
+        t0 = time.time()
+        ctx = window_context(prob, cfg, k, s, e, state, joints_prev)
+        executor.set_context(ctx)
+        x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev_ctx, prev_x)
+        es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, k))
+        best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
+        history, evals = [best_f], 1
+        for it in range(cfg.iterations):
+            if cancel is not None and cancel.is_set():
+                raise Cancelled(f"cancelled in window {k + 1} of {len(windows)}")
+            X = np.asarray(es.ask())
+            L = executor.evaluate(X)
+            es.tell(list(X), L.tolist())
+            evals += len(X)
+            i = int(np.argmin(L))
+            if L[i] < best_f:
+                best_f, best_x = float(L[i]), X[i].copy()
+            history.append(best_f)
+            if on_progress:
+                elapsed = time.time() - t_start
+                done = k + (it + 1) / cfg.iterations
+                on_progress({"window": k, "n_windows": len(windows), "iteration": it + 1, "iterations": cfg.iterations,
+                             "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
+                             "eta_s": elapsed / done * (len(windows) - done)})
+        rec = executor.detail(best_x)
+        if rec.loss >= 1e6:
+            raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
+                                     "check the ground plane and the body size, or raise the budget")
+        evals_total += evals
+        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x)
+        results.append(res)
+        if on_window:
+            on_window(res)
+        state = rec.states[keep - s - 1]
+        kept_joints = _record_joints(prob, rec)[: keep - s]
+        joints_prev = np.concatenate([joints_prev, kept_joints], 0)[-2:]
+        prev_ctx, prev_x = ctx, best_x
+    return results
+
+
+def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
+    sk, b = prob.body.skeleton, prob.body
+    R, p = sk.fk(b.shape, rec.base_pos, quat_to_matrix(rec.base_quat), quat_to_matrix(rec.joint_quat))
+    return sk.points(b.shape, R, p)[:, sk.result_idx]

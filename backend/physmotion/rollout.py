@@ -1,0 +1,153 @@
+"""One rollout implementation, used by every executor (local processes, Ray actors, inline).
+
+A `WindowContext` is everything a worker needs to score control parameters for one window:
+the start state, the kinematic control targets per simulation step, the B-spline basis that turns
+parameters into target offsets, and the references of the loss terms. An `Evaluator` owns one
+warm `Sim`; per window it sets the start state once and saves it, per rollout it restores it
+(microseconds), runs the window and returns the loss.
+Quaternions: x, y, z, w.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import losses
+from .body import Body
+from .rotation import quat_to_matrix, rotvec_to_quat
+from .sim import Sim, SimState
+
+DIVERGED_LOSS = 1e6
+
+
+@dataclass
+class WindowContext:
+    """Frames [start, end) of one window; the rollout records frames start+1 .. end-1."""
+
+    window_id: int
+    start: int
+    end: int
+    substeps: int
+    fps: float
+    gain: float
+    state: SimState  # at frame `start`
+    target_rotvec: np.ndarray  # (N, J, 3) kinematic targets at each step, N = (end-1-start) * substeps
+    basis: np.ndarray  # (N, C) B-spline basis
+    opt_joints: np.ndarray  # (Jo,) joints whose targets the parameters offset
+    # references, frames start+1 .. end-1 (F frames)
+    com_ref: np.ndarray  # (F, 3)
+    com_vel_ref: np.ndarray  # (F, 3)
+    com_prev: np.ndarray  # (3,) COM at frame `start` of the start state
+    root_quat_ref: np.ndarray  # (F, 4)
+    joint_quat_ref: np.ndarray  # (F, J, 4)
+    det_xy: np.ndarray  # (F, N2d, 2)
+    det_score: np.ndarray  # (F, N2d)
+    det_points: np.ndarray  # (N2d,) body point index per detector keypoint
+    T_cam_world: np.ndarray  # (4, 4)
+    camera: dict
+    weights: losses.LossWeights
+    prior_mean: np.ndarray
+    prior_std: np.ndarray
+    joints_prev: np.ndarray  # (2, R, 3) result joints of the two frames before the first recorded one
+
+    @property
+    def n_params(self) -> int:
+        return self.basis.shape[1] * len(self.opt_joints) * 3
+
+    def targets(self, params: np.ndarray) -> np.ndarray:
+        """(N, J, 4) joint target quaternions for a parameter vector."""
+        rv = self.target_rotvec.copy()
+        C = params.reshape(self.basis.shape[1], len(self.opt_joints), 3)
+        rv[:, self.opt_joints] += np.einsum("nc,cjk->njk", self.basis, C)
+        return rotvec_to_quat(rv)
+
+
+@dataclass
+class WindowRecord:
+    """A detailed rollout: per recorded frame, the pose, the full state, contacts and loss terms."""
+
+    base_pos: np.ndarray  # (F, 3)
+    base_quat: np.ndarray  # (F, 4)
+    joint_quat: np.ndarray  # (F, J, 4)
+    states: list  # F SimStates
+    contacts: list  # F lists of contact dicts
+    terms: dict
+    loss: float
+
+
+class Evaluator:
+    """A warm physics world that scores parameter vectors for the current window."""
+
+    def __init__(self, body: Body, scene: dict | None, dt_s: float, solver_iterations: int = 10):
+        self.body = body
+        self.sim = Sim(body, scene, dt_s=dt_s, solver_iterations=solver_iterations)
+        self.sk = body.skeleton
+        self.ctx: WindowContext | None = None
+        self.state_id: int | None = None
+        self.prior = None
+
+    def set_context(self, ctx: WindowContext) -> None:
+        if self.state_id is not None:
+            self.sim.forget(self.state_id)
+        self.ctx = ctx
+        self.prior = losses.PosePrior(ctx.prior_mean, ctx.prior_std)
+        # A fresh state from a clean restore: the same in every worker whatever ran before.
+        self.sim.set_state(ctx.state)
+        self.state_id = self.sim.save()
+
+    def _simulate(self, params: np.ndarray):
+        ctx = self.ctx
+        self.sim.restore(self.state_id)
+        return self.sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain)
+
+    def _terms(self, base_pos, base_quat, joint_quat) -> dict:
+        ctx, sk, body = self.ctx, self.sk, self.body
+        from .rotation import quat_to_matrix as q2m
+        R, p = sk.fk(body.shape, base_pos, q2m(base_quat), q2m(joint_quat))
+        pts = sk.points(body.shape, R, p)
+        com = body.com(R, p)
+        t = {}
+        t["com"], t["com_vel"] = losses.com_terms(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, ctx.fps)
+        t["pose"] = losses.pose_term(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref)
+        t["reproj"] = losses.reproj_term(pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera)
+        t["prior"] = losses.prior_term(joint_quat, self.prior)
+        joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)
+        t["tv"] = losses.tv_term(joints, ctx.fps)
+        t["limit"] = losses.limit_term(joint_quat, sk.joint_limits)
+        return t
+
+    def _loss(self, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
+        if not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):
+            return DIVERGED_LOSS, {"diverged": 1.0}
+        if np.max(np.abs(base_pos - self.ctx.com_ref)) > 5.0:  # flung away: no need to score it
+            return DIVERGED_LOSS, {"diverged": 1.0}
+        t = self._terms(base_pos, base_quat, joint_quat)
+        return losses.total(t, self.ctx.weights), t
+
+    def evaluate(self, params_batch: np.ndarray) -> np.ndarray:
+        """(B, n_params) -> (B,) losses."""
+        out = np.empty(len(params_batch))
+        for i, x in enumerate(params_batch):
+            out[i] = self._loss(*self._simulate(np.asarray(x)))[0]
+        return out
+
+    def detail(self, params: np.ndarray) -> WindowRecord:
+        """The chosen rollout again, with full states and contacts at every recorded frame."""
+        ctx, sim = self.ctx, self.sim
+        sim.restore(self.state_id)
+        targets = ctx.targets(np.asarray(params))
+        F = targets.shape[0] // ctx.substeps
+        bp, bq, jq, states, contacts = [], [], [], [], []
+        for f in range(F):
+            seg = targets[f * ctx.substeps:(f + 1) * ctx.substeps]
+            p_, q_, j_ = sim.rollout(seg, ctx.substeps, ctx.gain)
+            bp.append(p_[0]); bq.append(q_[0]); jq.append(j_[0])
+            states.append(sim.get_state())
+            contacts.append(sim.contacts())
+        bp, bq, jq = np.array(bp), np.array(bq), np.array(jq)
+        loss, terms = self._loss(bp, bq, jq)
+        return WindowRecord(bp, bq, jq, states, contacts, terms, loss)
+
+    def close(self):
+        self.sim.close()
