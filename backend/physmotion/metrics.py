@@ -14,8 +14,8 @@ as its lowest joint (over the joints both share), lowered by what separates the 
 lowest such joint from the ground truth's lowest collision-geometry point in the same frame:
 ``low_res = min_j y_res[j] - (min_j y_gt[j] - y_gt_surface)``. So "lowest point more than 5 cm
 above the ground truth's" means exactly "lowest joint more than 5 cm above the ground truth's
-lowest joint". A track that carries its own surface point ``lowest_point_world`` (T, 3) is used
-as it is instead.
+lowest joint". A track that carries its own lowest surface point, ``lowest_point_world`` (T, 3)
+or its height ``lowest_height_world`` (T,), in its world, is used as it is instead.
 """
 from __future__ import annotations
 
@@ -177,7 +177,7 @@ def score_track(track: dict, gt: dict, camera: dict, fps: float, joint_names) ->
     """Every metric for one track against ground truth, on the joints both have.
 
     track: {"joints_cam": (T', J, 3), "joints_world": (T', J, 3), optional "frames": (T',) frame
-    numbers covered, optional "lowest_point_world": (T', 3)}, lists or arrays;
+    numbers covered, optional "lowest_point_world" (T', 3) or "lowest_height_world" (T',)}, lists or arrays;
     gt: synth.make_clip()'s ground truth (joint_names, joints_cam, joints_world, feet,
     lowest_point_world); camera: intrinsics; joint_names: the track's J joint names.
     Returns mm for the MPJPEs, px, m/s, % and cm as named, plus frames and joints used.
@@ -213,6 +213,8 @@ def score_track(track: dict, gt: dict, camera: dict, fps: float, joint_names) ->
     gt_low = np.asarray(gt["lowest_point_world"], float)[frames, 1]
     if track.get("lowest_point_world") is not None:
         res_low = np.asarray(track["lowest_point_world"], float)[:, 1]
+    elif track.get("lowest_height_world") is not None:
+        res_low = np.asarray(track["lowest_height_world"], float)
     else:
         res_low = pw[..., 1].min(1) - (gw[..., 1].min(1) - gt_low)
     out.update(ground_contact(res_low, gt_low))

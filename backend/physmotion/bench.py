@@ -1,0 +1,358 @@
+"""`physmotion bench`: the synthetic benchmark (DESIGN.md, "How we measure").
+
+For each clip: synth.make_clip -> reconstruct -> metrics.score_track for the kinematic and the
+physics track -> DIR/bench.json and DIR/bench.md. A failing clip is recorded with its error and
+the others go on. ``--ablation`` adds the kinematic stage's ablation (paper table 2).
+
+No quaternions in this module.
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import METRIC_KEYS, score_track
+from .synth import TRAIN_CLIPS, clip_names, make_clip
+
+BUDGETS = ("fast", "default", "paper")
+TRACKS = ("kinematic", "physics")
+ABLATION_VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT")
+"""Kinematic variants of the paper's table 2 (+S, +SO, ...), passed as KinematicConfig(variant=...)."""
+
+# What issue 2 asks the benchmark to show (checked in the summary).
+TARGETS = {
+    "foot_skate_reduction_pct": 75.0,  # physics vs kinematic, at least
+    "vel_err_reduction_pct": 30.0,  # at least
+    "physics_float_pct": 5.0,  # at most
+    "physics_penetration_cm": 2.0,  # at most
+    "mpjpe_g_increase_pct": 5.0,  # at most
+    "kinematic_mpjpe_pa_mm": 60.0,  # at most
+    "wall_s_per_video_s": {"fast": 60.0, "default": 300.0},  # at most
+    "rollout_overhead": 1.3,  # at most
+}
+
+METRIC_LABELS = {
+    "mpjpe_g_mm": "MPJPE-G mm", "mpjpe_mm": "MPJPE mm", "mpjpe_pa_mm": "MPJPE-PA mm", "err_2d_px": "2d px",
+    "vel_err_m_s": "vel m/s", "foot_skate_pct": "skate %", "float_pct": "float %", "penetration_pct": "pen. %",
+    "penetration_cm": "pen. cm", "jitter_ratio": "jitter ×GT",
+}
+
+
+def add_args(parser) -> None:
+    parser.add_argument("--clips", default=",".join(TRAIN_CLIPS),
+                        help="comma-separated clip names, or train / heldout / all (default: the training clips)")
+    parser.add_argument("--budget", choices=BUDGETS, default="fast", help="optimization budget preset (default: fast)")
+    parser.add_argument("--out", default="bench-out", help="folder for bench.json and bench.md (default: bench-out)")
+    parser.add_argument("--workers", type=int, default=None, help="rollout workers (default: number of cores)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise and of the optimizer")
+    parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
+    parser.add_argument("--noise", default="default", help="noise preset: default or none")
+    parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
+    parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
+    parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT)")
+
+
+def main(args) -> int:
+    try:
+        clips = clip_names(args.clips)
+    except ValueError as e:
+        print(f"error: {e}")
+        return 2
+    report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed,
+                       layout=args.layout, noise=args.noise, max_frames=args.max_frames,
+                       known_ground=args.known_ground, on_log=print)
+    if args.ablation:
+        report["ablation"] = run_ablation(clips, seed=args.seed, layout=args.layout, noise=args.noise,
+                                          max_frames=args.max_frames, on_log=print)
+        write_report(report, args.out)
+    print((Path(args.out) / "bench.md").read_text())
+    return 0 if all(c.get("error") is None for c in report["clips"]) else 1
+
+
+# --- running --------------------------------------------------------------------------------------
+
+def _default_reconstruct():
+    from .reconstruct import reconstruct
+
+    return reconstruct
+
+
+def _finite(x):
+    """JSON-safe: nan / inf -> None."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer)):
+        return _finite(x.item())
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: int = 0, layout: str = "halpe26",
+             noise="default", max_frames: int | None = None, known_ground: bool = False, reconstruct=None) -> dict:
+    """One clip end to end. Returns {"clip", "frames", "video_s", "wall_s", "tracks": {track: metrics},
+    "rollouts", "rollout_overhead", "error"}; exceptions become "error" (what and where)."""
+    rec = {"clip": name, "error": None, "tracks": {}}
+    t0 = time.perf_counter()
+    try:
+        det, gt = make_clip(name, seed=seed, layout=layout, noise=noise, max_frames=max_frames)
+        T = len(det["frames"])
+        rec.update(frames=T, video_s=T / det["fps"])
+        fn = reconstruct or _default_reconstruct()
+        t1 = time.perf_counter()
+        result = fn(det, budget=budget, workers=workers, ground=gt["ground"] if known_ground else None, seed=seed)
+        rec["wall_s"] = time.perf_counter() - t1
+        camera = result.get("camera") or det["camera"]
+        fps = float(result.get("fps") or det["fps"])
+        for track in TRACKS:
+            if track in result.get("tracks", {}):
+                rec["tracks"][track] = score_track(result["tracks"][track], gt, camera, fps, result["joint_names"])
+        m = result.get("metrics") or {}
+        rec["result_metrics"] = {k: v for k, v in m.items() if isinstance(v, (int, float, str, bool)) or v is None}
+        rec["rollouts"] = m.get("rollouts")
+        rec["rollout_overhead"] = m.get("rollout_overhead")
+        rec["sim_steps"] = m.get("sim_steps")
+        rec["gt_penetration_cm"] = float(100 * np.mean(np.maximum(0.0, -gt["lowest_point_world"][:, 1])))
+    except Exception as e:  # one failing clip must not stop the benchmark
+        rec["error"] = f"{type(e).__name__}: {e}"
+        rec["traceback"] = traceback.format_exc(limit=6)
+        rec.setdefault("wall_s", time.perf_counter() - t0)
+    wall, video = rec.get("wall_s"), rec.get("video_s")
+    if wall is not None and video:
+        rec["wall_s_per_video_s"] = wall / video
+    if rec.get("rollouts") is not None and wall:
+        rec["rollouts_per_wall_s"] = rec["rollouts"] / wall
+        if video:
+            rec["rollouts_per_video_s"] = rec["rollouts"] / video
+    return rec
+
+
+def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
+              layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
+              reconstruct=None, on_log=None) -> dict:
+    """Every clip in turn; writes out_dir/bench.json and bench.md after each clip; returns the report."""
+    if budget not in BUDGETS:
+        raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
+    report = {"schema": "physmotion.bench/1",
+              "config": {"clips": list(clips), "budget": budget, "workers": workers, "seed": seed, "layout": layout,
+                         "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
+                         "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}"},
+              "clips": []}
+    for name in clips:
+        if on_log:
+            on_log(f"[bench] {name}: reconstructing ({budget})")
+        rec = run_clip(name, budget, workers, seed, layout, noise, max_frames, known_ground, reconstruct)
+        report["clips"].append(rec)
+        if on_log:
+            on_log(f"[bench] {name}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
+        report["summary"] = summarize(report["clips"], budget)
+        write_report(report, out_dir)
+    report["summary"] = summarize(report["clips"], budget)
+    write_report(report, out_dir)
+    return report
+
+
+def _cores() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+# --- summary ---------------------------------------------------------------------------------------
+
+def _mean(vals) -> float:
+    v = [x for x in vals if x is not None and math.isfinite(x)]
+    return float(np.mean(v)) if v else float("nan")
+
+
+def summarize(clips: list[dict], budget: str) -> dict:
+    """Means over the clips that succeeded, physics / kinematic ratios, speed, and the issue's targets."""
+    ok = [c for c in clips if c.get("error") is None]
+    means = {t: {k: _mean([c["tracks"][t].get(k) for c in ok if t in c["tracks"]]) for k in METRIC_KEYS} for t in TRACKS}
+    ratio = {}
+    for k in METRIC_KEYS:
+        a, b = means["kinematic"][k], means["physics"][k]
+        ratio[k] = b / a if math.isfinite(a) and math.isfinite(b) and a != 0 else float("nan")
+    video = sum(c.get("video_s", 0) for c in ok)
+    wall = sum(c.get("wall_s", 0) for c in ok)
+    rollouts = [c["rollouts"] for c in ok if c.get("rollouts") is not None]
+    speed = {"video_s": video, "wall_s": wall,
+             "wall_s_per_video_s": wall / video if video else float("nan"),
+             "rollouts": int(sum(rollouts)) if rollouts else None,
+             "rollouts_per_video_s": sum(rollouts) / video if rollouts and video else float("nan"),
+             "rollouts_per_wall_s": sum(rollouts) / wall if rollouts and wall else float("nan"),
+             "rollout_overhead": _mean([c.get("rollout_overhead") for c in ok])}
+    pct = lambda r: 100 * (1 - r) if math.isfinite(r) else float("nan")
+    checks = {
+        "foot_skate_reduction_pct": (pct(ratio["foot_skate_pct"]), ">=", TARGETS["foot_skate_reduction_pct"]),
+        "vel_err_reduction_pct": (pct(ratio["vel_err_m_s"]), ">=", TARGETS["vel_err_reduction_pct"]),
+        "physics_float_pct": (means["physics"]["float_pct"], "<=", TARGETS["physics_float_pct"]),
+        "physics_penetration_cm": (means["physics"]["penetration_cm"], "<=", TARGETS["physics_penetration_cm"]),
+        "mpjpe_g_increase_pct": (-pct(ratio["mpjpe_g_mm"]), "<=", TARGETS["mpjpe_g_increase_pct"]),
+        "kinematic_mpjpe_pa_mm": (means["kinematic"]["mpjpe_pa_mm"], "<=", TARGETS["kinematic_mpjpe_pa_mm"]),
+        "rollout_overhead": (speed["rollout_overhead"], "<=", TARGETS["rollout_overhead"]),
+    }
+    if budget in TARGETS["wall_s_per_video_s"]:
+        checks["wall_s_per_video_s"] = (speed["wall_s_per_video_s"], "<=", TARGETS["wall_s_per_video_s"][budget])
+    targets = {}
+    for k, (value, op, limit) in checks.items():
+        passed = None if not math.isfinite(value) else (value >= limit if op == ">=" else value <= limit)
+        targets[k] = {"value": value, "target": f"{op} {limit}", "pass": passed}
+    return {"clips_ok": len(ok), "clips_failed": len(clips) - len(ok), "mean": means,
+            "physics_over_kinematic": ratio, "speed": speed, "targets": targets}
+
+
+# --- writing ---------------------------------------------------------------------------------------
+
+def _fmt(v, nd=1) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, int):
+        return str(v)
+    return f"{v:.{nd}f}" if abs(v) < 1e4 else f"{v:.3g}"
+
+
+_DIGITS = {"vel_err_m_s": 2, "jitter_ratio": 2}
+
+
+def render_markdown(report: dict) -> str:
+    """The benchmark as markdown: accuracy and plausibility per clip and track, means, ratios, speed, targets."""
+    cfg = report["config"]
+    lines = [f"# physmotion bench — budget `{cfg['budget']}`", "",
+             f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, seed {cfg['seed']}, "
+             f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}"
+             + (f", first {cfg['max_frames']} frames" if cfg.get("max_frames") else "") + f". Machine: {cfg['machine']}.", ""]
+    head = "| clip | track | " + " | ".join(METRIC_LABELS[k] for k in METRIC_KEYS) + " |"
+    lines += [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
+    for c in report["clips"]:
+        if c.get("error"):
+            lines.append(f"| {c['clip']} | FAILED | " + c["error"].replace("|", "\\|").replace("\n", " ")[:200] + " |" + " |" * (len(METRIC_KEYS) - 1))
+            continue
+        for t in TRACKS:
+            if t in c["tracks"]:
+                m = c["tracks"][t]
+                lines.append(f"| {c['clip']} | {t} | " + " | ".join(_fmt(m.get(k), _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
+    s = report.get("summary")
+    if s:
+        for t in TRACKS:
+            lines.append(f"| **mean** | {t} | " + " | ".join(_fmt(s["mean"][t][k], _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
+        lines.append("| **physics / kinematic** | | " + " | ".join(_fmt(s["physics_over_kinematic"][k], 2) for k in METRIC_KEYS) + " |")
+    lines += ["", "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in report["clips"]:
+        lines.append(f"| {c['clip']} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
+                     f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
+                     f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} |")
+    if s:
+        sp = s["speed"]
+        lines.append(f"| **all** | | {_fmt(sp['video_s'], 2)} | {_fmt(sp['wall_s'])} | {_fmt(sp['wall_s_per_video_s'])} | "
+                     f"{_fmt(sp['rollouts'])} | {_fmt(sp['rollouts_per_wall_s'])} | {_fmt(sp['rollouts_per_video_s'])} | "
+                     f"{_fmt(sp['rollout_overhead'], 2)} | |")
+        lines += ["", "| target | value | wanted | |", "|---|---|---|---|"]
+        for k, v in s["targets"].items():
+            mark = {True: "pass", False: "**FAIL**", None: "–"}[v["pass"]]
+            lines.append(f"| {k} | {_fmt(v['value'], 2)} | {v['target']} | {mark} |")
+    ab = report.get("ablation")
+    if ab:
+        lines += ["", "## Kinematic ablation (paper table 2)", ""]
+        if ab.get("error"):
+            lines.append(f"Not run: {ab['error']}")
+        else:
+            keys = ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct")
+            lines += ["| variant | " + " | ".join(METRIC_LABELS[k] for k in keys) + " | failed clips |", "|" + "---|" * (len(keys) + 2)]
+            for v, row in ab["variants"].items():
+                lines.append(f"| +{v} | " + " | ".join(_fmt(row["mean"].get(k), _DIGITS.get(k, 1)) for k in keys) + f" | {len(row['failed'])} |")
+    lines += ["", "Metrics: MPJPE-G camera coordinates, no alignment; MPJPE pelvis-aligned; MPJPE-PA per-frame Procrustes "
+              "with scale; 2d px against the true projections; velocity error in camera coordinates; skate = % of planted "
+              "ground-truth foot frames where the result slides > 2 cm; float / pen. = % of frames whose lowest point is "
+              "> 5 cm above / below the ground truth's; pen. cm = mean depth below the track's own ground; jitter = mean "
+              "joint acceleration ÷ the ground truth's. See physmotion/metrics.py.", ""]
+    return "\n".join(lines)
+
+
+def write_report(report: dict, out_dir: str | Path) -> None:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(_finite(report), indent=1))
+    (out / "bench.md").write_text(render_markdown(report))
+
+
+# --- kinematic ablation ----------------------------------------------------------------------------
+
+def _as_track(out) -> dict:
+    """fit_kinematic's output -> {"joints_cam", "joints_world", "joint_names"}.
+
+    Accepts a dict, or an object (a KinematicTrack) whose joints_cam / joints_world are arrays or
+    methods returning (T, J, 3); joint names default to the skeleton's result_joints.
+    """
+    from .skeleton import load_skeleton
+
+    def get(obj, k):
+        v = obj.get(k) if isinstance(obj, dict) else getattr(obj, k, None)
+        return v() if callable(v) else v
+
+    track = get(out, "track") if get(out, "track") is not None else out
+    cam = get(track, "joints_cam")
+    if cam is None:
+        raise TypeError(f"fit_kinematic returned {type(out).__name__} without joints_cam; "
+                        "expected a dict or object carrying (T, J, 3) joints_cam (or a .track that does)")
+    names = get(track, "joint_names")
+    if names is None:
+        names = get(out, "joint_names")
+    if names is None:
+        names = load_skeleton().result_joints
+    return {"joints_cam": cam, "joints_world": get(track, "joints_world"), "joint_names": list(names)}
+
+
+def _kinematic_input(det: dict):
+    """The detections dict as the kinematic stage takes it (its Detections type when it has one)."""
+    try:
+        from . import detections as dmod
+    except ImportError:
+        return det
+    cls = getattr(dmod, "Detections", None)
+    for maker in ("from_dict", "from_doc", "parse"):
+        if cls is not None and hasattr(cls, maker):
+            return getattr(cls, maker)(det)
+    for fn in ("parse_detections", "from_dict", "load_doc"):
+        if hasattr(dmod, fn):
+            return getattr(dmod, fn)(det)
+    return det
+
+
+def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default", max_frames: int | None = None,
+                 variants=ABLATION_VARIANTS, on_log=None) -> dict:
+    """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...) on each clip.
+
+    Calls physmotion.kinematic.fit_kinematic(detections, KinematicConfig(variant=v)) and
+    scores its track like the benchmark's; a failing clip is listed under "failed".
+    Returns {"variants": {v: {"clips": {clip: metrics}, "mean": {...}, "failed": {clip: error}}}}
+    or {"error": ...} when the kinematic stage cannot be imported.
+    """
+    try:
+        from .kinematic import KinematicConfig, fit_kinematic
+    except ImportError as e:
+        return {"error": f"physmotion.kinematic is not available ({e})"}
+    data = {name: make_clip(name, seed=seed, layout=layout, noise=noise, max_frames=max_frames) for name in clips}
+    res = {}
+    for v in variants:
+        row = {"clips": {}, "failed": {}}
+        for name, (det, gt) in data.items():
+            try:
+                track = _as_track(fit_kinematic(_kinematic_input(det), KinematicConfig(variant=v)))
+                row["clips"][name] = score_track(track, gt, det["camera"], det["fps"], track["joint_names"])
+            except Exception as e:
+                row["failed"][name] = f"{type(e).__name__}: {e}"
+            if on_log:
+                on_log(f"[ablation] {v} {name}: " + ("FAILED " + row["failed"][name] if name in row["failed"] else "done"))
+        row["mean"] = {k: _mean([m.get(k) for m in row["clips"].values()]) for k in METRIC_KEYS}
+        res[v] = row
+    return {"variants": res}

@@ -1,0 +1,94 @@
+"""The benchmark runner, with a stand-in reconstruction (the real one is tested with its stage)."""
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from physmotion import bench
+from physmotion.cli import build_parser
+from physmotion.schema import validate
+from physmotion.synth import make_clip
+
+
+def fake_reconstruct(detections, budget="fast", workers=None, ground=None, scene=None, seed=0, on_progress=None):
+    """Truth plus noise (kinematic) / a small offset (physics), in the result format."""
+    name = detections["source"]["synthetic"]
+    if name == "run":
+        raise RuntimeError("simulation diverged in window 2 (stand-in failure)")
+    T = len(detections["frames"])
+    _, gt = make_clip(name, noise="none", max_frames=T)
+    rng = np.random.default_rng(seed)
+    jitter = rng.normal(0.0, 0.02, gt["joints_cam"].shape)
+    tracks = {"kinematic": {"joints_cam": (gt["joints_cam"] + jitter).tolist(), "joints_world": (gt["joints_world"] + jitter).tolist()},
+              "physics": {"joints_cam": (gt["joints_cam"] + 0.01).tolist(), "joints_world": gt["joints_world"].tolist()}}
+    return {"schema": "physmotion.result/1", "fps": detections["fps"], "image_size": detections["image_size"],
+            "camera": detections["camera"], "ground": gt["ground"], "joint_names": gt["joint_names"], "tracks": tracks,
+            "body": {}, "scene": {}, "windows": [],
+            "metrics": {"wall_s": 0.1, "rollouts": 1200, "rollout_overhead": 1.12, "sim_steps": 40000}}
+
+
+def test_stand_in_matches_the_result_schema():
+    det, _ = make_clip("walk", max_frames=4)
+    try:
+        validate("result", fake_reconstruct(det))
+    except Exception as e:  # the schema's cross-file $ref may not resolve yet (owned by the schema's author)
+        if "Unresolvable" not in repr(e):
+            raise
+        pytest.xfail(f"result schema does not resolve its $ref: {e}")
+
+
+def test_bench_writes_json_and_markdown_and_survives_a_failing_clip(tmp_path):
+    report = bench.run_bench(["walk", "run", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct)
+    data = json.loads((tmp_path / "bench.json").read_text())
+    md = (tmp_path / "bench.md").read_text()
+    assert [c["clip"] for c in data["clips"]] == ["walk", "run", "jump"]
+    run = data["clips"][1]
+    assert "diverged" in run["error"] and run["tracks"] == {}
+    assert "| run | FAILED | RuntimeError: simulation diverged" in md
+    walk = report["clips"][0]
+    assert walk["error"] is None and walk["frames"] == 6 and walk["rollouts"] == 1200
+    assert walk["rollouts_per_video_s"] == pytest.approx(1200 / 0.2)
+    phys, kin = walk["tracks"]["physics"], walk["tracks"]["kinematic"]
+    assert phys["mpjpe_pa_mm"] == pytest.approx(0.0, abs=1e-6) and phys["mpjpe_g_mm"] == pytest.approx(1000 * np.sqrt(3) * 0.01)
+    assert kin["jitter_ratio"] > phys["jitter_ratio"]
+    s = data["summary"]
+    assert s["clips_ok"] == 2 and s["clips_failed"] == 1
+    assert s["physics_over_kinematic"]["vel_err_m_s"] < 0.1
+    assert s["targets"]["rollout_overhead"]["pass"] is True
+    assert "| **physics / kinematic** |" in md and "rollout overhead" in md and "| walk | physics |" in md
+
+
+def test_ablation_calls_the_kinematic_stage_per_variant(monkeypatch, tmp_path):
+    seen = []
+
+    class KinematicConfig:
+        def __init__(self, variant="SO+GT"):
+            self.variant = variant
+
+    def fit_kinematic(det, cfg=None, ground=None):
+        seen.append(cfg.variant)
+        if cfg.variant == "SO+T":
+            raise ValueError("stand-in failure")
+        _, gt = make_clip("walk", noise="none", max_frames=len(det["frames"]))
+        return {"joints_cam": gt["joints_cam"], "joints_world": gt["joints_world"], "joint_names": gt["joint_names"]}
+
+    fake = types.ModuleType("physmotion.kinematic")
+    fake.KinematicConfig, fake.fit_kinematic = KinematicConfig, fit_kinematic
+    monkeypatch.setitem(sys.modules, "physmotion.kinematic", fake)
+    monkeypatch.setattr(bench, "_kinematic_input", lambda det: det)
+    ab = bench.run_ablation(["walk"], max_frames=4)
+    assert seen == list(bench.ABLATION_VARIANTS)
+    assert ab["variants"]["SO+GT"]["mean"]["mpjpe_g_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert "stand-in failure" in ab["variants"]["SO+T"]["failed"]["walk"]
+    md = bench.render_markdown({"config": {"clips": ["walk"], "budget": "fast", "layout": "halpe26", "noise": "default",
+                                           "seed": 0, "workers": None, "known_ground": False, "machine": "test"},
+                                "clips": [], "ablation": ab})
+    assert "| +SO+GT |" in md and "| +S |" in md
+
+
+def test_cli_options():
+    args = build_parser("bench").parse_args(["bench", "--clips", "walk,run", "--budget", "default", "--out", "x", "--workers", "2", "--ablation"])
+    assert args.clips == "walk,run" and args.budget == "default" and args.workers == 2 and args.ablation
+    assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "moonwalk"])) == 2
