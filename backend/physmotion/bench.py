@@ -115,11 +115,11 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         for track in TRACKS:
             if track in result.get("tracks", {}):
                 rec["tracks"][track] = score_track(result["tracks"][track], gt, camera, fps, result["joint_names"])
-        m = result.get("metrics") or {}
-        rec["result_metrics"] = {k: v for k, v in m.items() if isinstance(v, (int, float, str, bool)) or v is None}
-        rec["rollouts"] = m.get("rollouts")
-        rec["rollout_overhead"] = m.get("rollout_overhead")
-        rec["sim_steps"] = m.get("sim_steps")
+        timing = _timing(result.get("metrics") or {})
+        rec["result_timing"] = timing
+        rec["rollouts"] = timing.get("rollouts")
+        rec["rollout_overhead"] = timing.get("rollout_overhead")
+        rec["sim_steps"] = timing.get("sim_steps")
         rec["gt_penetration_cm"] = float(100 * np.mean(np.maximum(0.0, -gt["lowest_point_world"][:, 1])))
     except Exception as e:  # one failing clip must not stop the benchmark
         rec["error"] = f"{type(e).__name__}: {e}"
@@ -133,6 +133,16 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         if video:
             rec["rollouts_per_video_s"] = rec["rollouts"] / video
     return rec
+
+
+def _timing(metrics: dict) -> dict:
+    """The result's scalar timing figures (wall_s, rollouts, rollout_overhead, sim_steps, ...), found at the
+    top level of result["metrics"] or in its "timing" entry."""
+    out = {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    nested = metrics.get("timing")
+    if isinstance(nested, dict):
+        out.update({k: v for k, v in nested.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    return out
 
 
 def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
@@ -266,7 +276,7 @@ def render_markdown(report: dict) -> str:
         if ab.get("error"):
             lines.append(f"Not run: {ab['error']}")
         else:
-            keys = ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct")
+            keys = ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct", "jitter_ratio")
             lines += ["| variant | " + " | ".join(METRIC_LABELS[k] for k in keys) + " | failed clips |", "|" + "---|" * (len(keys) + 2)]
             for v, row in ab["variants"].items():
                 lines.append(f"| +{v} | " + " | ".join(_fmt(row["mean"].get(k), _DIGITS.get(k, 1)) for k in keys) + f" | {len(row['failed'])} |")
@@ -313,18 +323,20 @@ def _as_track(out) -> dict:
 
 
 def _kinematic_input(det: dict):
-    """The detections dict as the kinematic stage takes it (its Detections type when it has one)."""
-    try:
-        from . import detections as dmod
-    except ImportError:
+    """The detections dict as the kinematic stage takes it: the module that defines the stage's
+    Detections type reads it (load_detections), else the dict goes as it is."""
+    import importlib
+
+    from . import kinematic
+
+    cls = getattr(kinematic, "Detections", None)
+    if cls is None:
         return det
-    cls = getattr(dmod, "Detections", None)
-    for maker in ("from_dict", "from_doc", "parse"):
-        if cls is not None and hasattr(cls, maker):
-            return getattr(cls, maker)(det)
-    for fn in ("parse_detections", "from_dict", "load_doc"):
-        if hasattr(dmod, fn):
-            return getattr(dmod, fn)(det)
+    mod = importlib.import_module(cls.__module__)
+    if hasattr(mod, "load_detections"):
+        return mod.load_detections(det)
+    if hasattr(cls, "from_dict"):
+        return cls.from_dict(det)
     return det
 
 

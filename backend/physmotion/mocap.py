@@ -33,8 +33,11 @@ capsules, boxes) of every link, not from their axis-aligned boxes.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,6 +190,25 @@ def resample_clip(frames: np.ndarray, fps: float = CLIP_FPS) -> dict:
 
 # --- the humanoid -----------------------------------------------------------------------------
 
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence pybullet's C-level URDF warnings ("no axis element for Joint ...") while loading."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (some test runners)
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
 class Humanoid:
     """pybullet's DeepMimic humanoid in its own DIRECT client, posed kinematically (no stepping)."""
 
@@ -197,7 +219,8 @@ class Humanoid:
         self.p = pybullet
         self.client = pybullet.connect(pybullet.DIRECT)
         pybullet.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
-        self.body = pybullet.loadURDF(URDF, globalScaling=GLOBAL_SCALING, physicsClientId=self.client)
+        with _quiet_stdout():
+            self.body = pybullet.loadURDF(URDF, globalScaling=GLOBAL_SCALING, physicsClientId=self.client)
         n = pybullet.getNumJoints(self.body, physicsClientId=self.client)
         self.link_index = {pybullet.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode(): j for j in range(n)}
         # Collision shapes: (link, type, dims, local pos, local quat x,y,z,w) relative to the link's inertial frame.

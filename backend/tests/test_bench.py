@@ -26,7 +26,7 @@ def fake_reconstruct(detections, budget="fast", workers=None, ground=None, scene
     return {"schema": "physmotion.result/1", "fps": detections["fps"], "image_size": detections["image_size"],
             "camera": detections["camera"], "ground": gt["ground"], "joint_names": gt["joint_names"], "tracks": tracks,
             "body": {}, "scene": {}, "windows": [],
-            "metrics": {"wall_s": 0.1, "rollouts": 1200, "rollout_overhead": 1.12, "sim_steps": 40000}}
+            "metrics": {"kinematic": {}, "timing": {"wall_s": 0.1, "rollouts": 1200, "rollout_overhead": 1.12, "sim_steps": 40000}}}
 
 
 def test_stand_in_matches_the_result_schema():
