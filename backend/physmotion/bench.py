@@ -322,29 +322,11 @@ def _as_track(out) -> dict:
     return {"joints_cam": cam, "joints_world": get(track, "joints_world"), "joint_names": list(names)}
 
 
-def _kinematic_input(det: dict):
-    """The detections dict as the kinematic stage takes it: the module that defines the stage's
-    Detections type reads it (load_detections), else the dict goes as it is."""
-    import importlib
-
-    from . import kinematic
-
-    cls = getattr(kinematic, "Detections", None)
-    if cls is None:
-        return det
-    mod = importlib.import_module(cls.__module__)
-    if hasattr(mod, "load_detections"):
-        return mod.load_detections(det)
-    if hasattr(cls, "from_dict"):
-        return cls.from_dict(det)
-    return det
-
-
 def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default", max_frames: int | None = None,
                  variants=ABLATION_VARIANTS, on_log=None) -> dict:
     """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...) on each clip.
 
-    Calls physmotion.kinematic.fit_kinematic(detections, KinematicConfig(variant=v)) and
+    Calls physmotion.kinematic.fit_kinematic(detections dict, KinematicConfig(variant=v)) and
     scores its track like the benchmark's; a failing clip is listed under "failed".
     Returns {"variants": {v: {"clips": {clip: metrics}, "mean": {...}, "failed": {clip: error}}}}
     or {"error": ...} when the kinematic stage cannot be imported.
@@ -359,7 +341,7 @@ def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default",
         row = {"clips": {}, "failed": {}}
         for name, (det, gt) in data.items():
             try:
-                track = _as_track(fit_kinematic(_kinematic_input(det), KinematicConfig(variant=v)))
+                track = _as_track(fit_kinematic(det, KinematicConfig(variant=v)))
                 row["clips"][name] = score_track(track, gt, det["camera"], det["fps"], track["joint_names"])
             except Exception as e:
                 row["failed"][name] = f"{type(e).__name__}: {e}"

@@ -14,13 +14,21 @@ y up, z to the body's right. Standing, its pelvis (hip centre) is 0.88 m above t
 the top of its head 1.62 m. Our body points (``shared/skeleton.json``) are read from it as:
 
 * joint centres: the link frame origin of the pybullet link of the same joint (hips, knees,
-  ankles, shoulders, elbows, wrists, chest, neck); ``pelvis`` := midpoint of the two hips
-  (which is also the root link origin); ``spine`` := 40 % of the way from the root origin to
-  the chest joint, fixed in the root link (the humanoid has no lumbar joint; our skeleton puts
-  its spine joint at 0.2 of pelvis-to-neck, which is 0.39 of pelvis-to-chest here).
+  ankles, shoulders, elbows, wrists); ``pelvis`` := midpoint of the two hips (which is also the
+  root link origin).
+* trunk, placed as shared/skeleton.json places them relative to the shoulders, so that our
+  body can match them. The skeleton's chest link carries the shoulders 0.36 torso and the neck
+  joint 0.45 torso straight above its chest joint, and the shoulders sit 0.91 torso above the
+  pelvis; the humanoid's shoulders sit 0.4797 m above its pelvis (standing), 2.4 cm behind the
+  chest axis, so torso := 0.527 m, and in the humanoid's chest link frame
+  ``neck`` := shoulder midpoint + 0.09 torso up (4.7 cm above the shoulder line; the humanoid's
+  own neck joint sits 2 cm *below* its shoulders), ``chest`` := shoulder midpoint - 0.36 torso
+  (5.4 cm above the humanoid's chest joint); ``spine`` := 0.2 torso above the pelvis, 1 cm back,
+  in the root link.
 * head: the head is the neck link's collision sphere (centre 0.175 m above the neck joint,
-  radius 0.1025 m). ``head`` := the sphere centre; ``head_top`` := its top; face points sit on
-  the sphere (offsets in ``POINT_OFFSETS``, neck link frame).
+  radius 0.1025 m). ``head`` (ear height) := the sphere centre; ``head_top`` := the sphere's
+  top; face points on the sphere, ears 7 cm to each side (offsets in ``POINT_OFFSETS``, neck
+  link frame).
 * feet: the ankle link's collision box spans x in [-0.0435, 0.1335] (heel to toe tip), y in
   [-0.05, 0.005] (sole 5 cm below the ankle), z in [-0.045, 0.045]. ``heel`` := back face,
   1 cm above the sole; ``toe`` (the ball, our toes joint) := 0.09 m forward, 2 cm above the
@@ -59,9 +67,12 @@ CLIP_JOINTS = [
 
 _HEAD_C = 0.175  # neck joint -> head sphere centre, metres (0.7 * 0.25)
 _HEAD_R = 0.1025  # head sphere radius
+_CHEST_Z = 0.236151  # the humanoid's chest joint above the root origin (0.944604 * 0.25)
+_SHOULDER = (-0.02405, 0.2435)  # shoulder midpoint in the chest link frame (x, y), metres
+_TORSO = (_CHEST_Z + _SHOULDER[1]) / 0.91  # the skeleton's torso (pelvis to neck joint): 0.527 m
 
 # Our point name -> (pybullet link name, offset in that link's frame: x forward, y up, z right), metres.
-# "left" points are at -z, "right" ones at +z. Points computed otherwise (pelvis, spine) are absent.
+# "left" points are at -z, "right" ones at +z. The pelvis (midpoint of the hips) is computed.
 POINT_OFFSETS: dict[str, tuple[str, tuple[float, float, float]]] = {
     "l_hip": ("left_hip", (0, 0, 0)), "r_hip": ("right_hip", (0, 0, 0)),
     "l_knee": ("left_knee", (0, 0, 0)), "r_knee": ("right_knee", (0, 0, 0)),
@@ -69,13 +80,15 @@ POINT_OFFSETS: dict[str, tuple[str, tuple[float, float, float]]] = {
     "l_shoulder": ("left_shoulder", (0, 0, 0)), "r_shoulder": ("right_shoulder", (0, 0, 0)),
     "l_elbow": ("left_elbow", (0, 0, 0)), "r_elbow": ("right_elbow", (0, 0, 0)),
     "l_wrist": ("left_wrist", (0, 0, 0)), "r_wrist": ("right_wrist", (0, 0, 0)),
-    "chest": ("chest", (0, 0, 0)), "neck": ("neck", (0, 0, 0)),
+    "spine": ("root", (-0.01, 0.2 * _TORSO, 0)),
+    "chest": ("chest", (_SHOULDER[0], _SHOULDER[1] - 0.36 * _TORSO, 0)),
+    "neck": ("chest", (_SHOULDER[0], _SHOULDER[1] + 0.09 * _TORSO, 0)),
     "head": ("neck", (0, _HEAD_C, 0)), "head_top": ("neck", (0, _HEAD_C + _HEAD_R, 0)),
     "nose": ("neck", (_HEAD_R + 0.005, _HEAD_C - 0.015, 0)),
     "l_eye": ("neck", (0.09, _HEAD_C + 0.025, -0.035)), "r_eye": ("neck", (0.09, _HEAD_C + 0.025, 0.035)),
     "l_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, -0.02)), "r_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, 0.02)),
     "l_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, -0.055)), "r_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, 0.055)),
-    "l_ear": ("neck", (-0.005, _HEAD_C, -_HEAD_R)), "r_ear": ("neck", (-0.005, _HEAD_C, _HEAD_R)),
+    "l_ear": ("neck", (-0.005, _HEAD_C, -0.07)), "r_ear": ("neck", (-0.005, _HEAD_C, 0.07)),
     "mouth_l": ("neck", (0.092, _HEAD_C - 0.045, -0.025)), "mouth_r": ("neck", (0.092, _HEAD_C - 0.045, 0.025)),
     "l_heel": ("left_ankle", (-0.0435, -0.04, 0)), "r_heel": ("right_ankle", (-0.0435, -0.04, 0)),
     "l_toe": ("left_ankle", (0.09, -0.03, 0)), "r_toe": ("right_ankle", (0.09, -0.03, 0)),
@@ -85,7 +98,6 @@ POINT_OFFSETS: dict[str, tuple[str, tuple[float, float, float]]] = {
     "l_pinky": ("left_wrist", (-0.02, -0.07, 0)), "r_pinky": ("right_wrist", (-0.02, -0.07, 0)),
     "l_thumb": ("left_wrist", (0.035, -0.035, 0)), "r_thumb": ("right_wrist", (0.035, -0.035, 0)),
 }
-SPINE_FRACTION = 0.4  # spine := root origin + 0.4 * (chest joint - root origin), fixed in the root link
 
 FOOT_POINTS = ("l_heel", "l_toe", "l_big_toe", "l_small_toe", "l_ankle",
                "r_heel", "r_toe", "r_big_toe", "r_small_toe", "r_ankle")
@@ -311,8 +323,6 @@ def pose_points(h: Humanoid) -> dict[str, np.ndarray]:
         pos, R = frames[link]
         out[name] = pos + R @ np.asarray(off, dtype=float)
     out["pelvis"] = 0.5 * (out["l_hip"] + out["r_hip"])
-    root_pos, _ = h.link_frame(-1)
-    out["spine"] = root_pos + SPINE_FRACTION * (out["chest"] - root_pos)
     return out
 
 
@@ -327,7 +337,7 @@ def load_motion(name: str, fps: float = CLIP_FPS) -> MocapMotion:
 
     pose = resample_clip(load_clip_frames(name), fps)
     T = len(pose["root_pos"])
-    names = [n for n in load_skeleton().point_names if n in POINT_OFFSETS or n in ("pelvis", "spine")]
+    names = [n for n in load_skeleton().point_names if n in POINT_OFFSETS or n == "pelvis"]
     pts = np.empty((T, len(names), 3))
     low = np.empty((T, 3))
     with Humanoid() as h:

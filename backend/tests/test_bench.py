@@ -77,7 +77,6 @@ def test_ablation_calls_the_kinematic_stage_per_variant(monkeypatch, tmp_path):
     fake = types.ModuleType("physmotion.kinematic")
     fake.KinematicConfig, fake.fit_kinematic = KinematicConfig, fit_kinematic
     monkeypatch.setitem(sys.modules, "physmotion.kinematic", fake)
-    monkeypatch.setattr(bench, "_kinematic_input", lambda det: det)
     ab = bench.run_ablation(["walk"], max_frames=4)
     assert seen == list(bench.ABLATION_VARIANTS)
     assert ab["variants"]["SO+GT"]["mean"]["mpjpe_g_mm"] == pytest.approx(0.0, abs=1e-9)
