@@ -56,6 +56,8 @@ def add_args(parser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
     parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT)")
+    parser.add_argument("--save-results", action="store_true",
+                        help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
 
 
 def main(args) -> int:
@@ -66,7 +68,7 @@ def main(args) -> int:
         return 2
     report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed,
                        layout=args.layout, noise=args.noise, max_frames=args.max_frames,
-                       known_ground=args.known_ground, on_log=print)
+                       known_ground=args.known_ground, save_results=args.save_results, on_log=print)
     if args.ablation:
         report["ablation"] = run_ablation(clips, seed=args.seed, layout=args.layout, noise=args.noise,
                                           max_frames=args.max_frames, on_log=print)
@@ -89,6 +91,8 @@ def _finite(x):
         return None
     if isinstance(x, (np.floating, np.integer)):
         return _finite(x.item())
+    if isinstance(x, np.ndarray):
+        return _finite(x.tolist())
     if isinstance(x, dict):
         return {k: _finite(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -97,9 +101,11 @@ def _finite(x):
 
 
 def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: int = 0, layout: str = "halpe26",
-             noise="default", max_frames: int | None = None, known_ground: bool = False, reconstruct=None) -> dict:
+             noise="default", max_frames: int | None = None, known_ground: bool = False, reconstruct=None,
+             save_dir: str | Path | None = None) -> dict:
     """One clip end to end. Returns {"clip", "frames", "video_s", "wall_s", "tracks": {track: metrics},
-    "rollouts", "rollout_overhead", "error"}; exceptions become "error" (what and where)."""
+    "rollouts", "rollout_overhead", "config", "error"}; exceptions become "error" (what and where).
+    save_dir: also write <clip>.detections.json and <clip>.result.json there."""
     rec = {"clip": name, "error": None, "tracks": {}}
     t0 = time.perf_counter()
     try:
@@ -107,9 +113,14 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         T = len(det["frames"])
         rec.update(frames=T, video_s=T / det["fps"])
         fn = reconstruct or _default_reconstruct()
+        if save_dir is not None:
+            _write_json(Path(save_dir) / f"{name}.detections.json", det)
         t1 = time.perf_counter()
         result = fn(det, budget=budget, workers=workers, ground=gt["ground"] if known_ground else None, seed=seed)
         rec["wall_s"] = time.perf_counter() - t1
+        if save_dir is not None:
+            _write_json(Path(save_dir) / f"{name}.result.json", result)
+        rec["config"] = result.get("config")
         camera = result.get("camera") or det["camera"]
         fps = float(result.get("fps") or det["fps"])
         for track in TRACKS:
@@ -147,8 +158,9 @@ def _timing(metrics: dict) -> dict:
 
 def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
               layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
-              reconstruct=None, on_log=None) -> dict:
-    """Every clip in turn; writes out_dir/bench.json and bench.md after each clip; returns the report."""
+              reconstruct=None, save_results: bool = False, on_log=None) -> dict:
+    """Every clip in turn; writes out_dir/bench.json and bench.md after each clip; returns the report.
+    reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct)."""
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
     report = {"schema": "physmotion.bench/1",
@@ -159,7 +171,8 @@ def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", wo
     for name in clips:
         if on_log:
             on_log(f"[bench] {name}: reconstructing ({budget})")
-        rec = run_clip(name, budget, workers, seed, layout, noise, max_frames, known_ground, reconstruct)
+        rec = run_clip(name, budget, workers, seed, layout, noise, max_frames, known_ground, reconstruct,
+                       save_dir=out_dir if save_results else None)
         report["clips"].append(rec)
         if on_log:
             on_log(f"[bench] {name}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
@@ -286,6 +299,11 @@ def render_markdown(report: dict) -> str:
               "> 5 cm above / below the ground truth's; pen. cm = mean depth below the track's own ground; jitter = mean "
               "joint acceleration ÷ the ground truth's. See physmotion/metrics.py.", ""]
     return "\n".join(lines)
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_finite(doc)))
 
 
 def write_report(report: dict, out_dir: str | Path) -> None:

@@ -40,7 +40,9 @@ def test_stand_in_matches_the_result_schema():
 
 
 def test_bench_writes_json_and_markdown_and_survives_a_failing_clip(tmp_path):
-    report = bench.run_bench(["walk", "run", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct)
+    report = bench.run_bench(["walk", "run", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct,
+                             save_results=True)
+    assert (tmp_path / "walk.result.json").exists() and (tmp_path / "run.detections.json").exists()
     data = json.loads((tmp_path / "bench.json").read_text())
     md = (tmp_path / "bench.md").read_text()
     assert [c["clip"] for c in data["clips"]] == ["walk", "run", "jump"]

@@ -44,6 +44,13 @@ def test_rest_pose_dimensions():
     assert pts["l_hip"][2] < 0 < pts["r_hip"][2]
     assert pts["nose"][0] > pts["head"][0] and pts["l_toe"][0] > pts["l_heel"][0]
     assert sole == pytest.approx(pts["l_ankle"][1] - 0.05, abs=1e-6)
+    # trunk points where shared/skeleton.json puts them: pelvis-to-neck = torso, shoulders at 0.91 torso
+    torso = pts["neck"][1] - pts["pelvis"][1]
+    shoulders = 0.5 * (pts["l_shoulder"] + pts["r_shoulder"])
+    assert torso == pytest.approx(0.527, abs=1e-3)
+    assert shoulders[1] - pts["pelvis"][1] == pytest.approx(0.91 * torso, abs=1e-6)
+    assert pts["chest"][1] - pts["pelvis"][1] == pytest.approx(0.55 * torso, abs=1e-6)
+    assert pts["spine"][1] - pts["pelvis"][1] == pytest.approx(0.2 * torso, abs=1e-6)
 
 
 def test_walk_ground_truth():
