@@ -94,10 +94,13 @@ class Body:
             I = self.link_inertia[i]
             c = self.link_com[i]
             lines.append(f'  <link name="{name}">')
+            # Only the diagonal: pybullet diagonalises a full tensor by rotating the inertial frame,
+            # and for spherical joints that rotates the joint axes away from our FK. The
+            # off-diagonal terms of these near-symmetric links are a few percent at most.
             lines.append("    <inertial>")
             lines.append(f'      <origin xyz="{c[0]:.6f} {c[1]:.6f} {c[2]:.6f}" rpy="0 0 0"/>')
             lines.append(f'      <mass value="{self.link_mass_kg[i]:.6f}"/>')
-            lines.append(f'      <inertia ixx="{I[0,0]:.8f}" ixy="{I[0,1]:.8f}" ixz="{I[0,2]:.8f}" iyy="{I[1,1]:.8f}" iyz="{I[1,2]:.8f}" izz="{I[2,2]:.8f}"/>')
+            lines.append(f'      <inertia ixx="{I[0,0]:.8f}" ixy="0" ixz="0" iyy="{I[1,1]:.8f}" iyz="0" izz="{I[2,2]:.8f}"/>')
             lines.append("    </inertial>")
             for link, a, b, r in self.capsules:
                 if link != i:
@@ -112,9 +115,10 @@ class Body:
             lines.append("  </link>")
         for i in range(1, sk.n_links):
             o = off[i]
-            lines.append(f'  <joint name="{sk.joint_names[i-1]}" type="spherical">')
+            kind = "fixed" if sk.joint_fixed[i - 1] else "spherical"
+            lines.append(f'  <joint name="{sk.joint_names[i-1]}" type="{kind}">')
             lines.append(f'    <parent link="{sk.link_names[sk.parents[i]]}"/><child link="{sk.link_names[i]}"/>')
-            lines.append(f'    <origin xyz="{o[0]:.6f} {o[1]:.6f} {o[2]:.6f}" rpy="0 0 0"/>')
+            lines.append(f'    <origin xyz="{o[0]:.6f} {o[1]:.6f} {o[2]:.6f}" rpy="0 0 0"/><axis xyz="1 0 0"/>')
             lines.append("  </joint>")
         lines.append("</robot>")
         return "\n".join(lines)

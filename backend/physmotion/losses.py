@@ -99,11 +99,12 @@ def tv_term(joints: np.ndarray, fps: float) -> float:
     return float(np.mean(np.abs(np.diff(acc, axis=0)).sum(-1).sum(-1)) / joints.shape[1])
 
 
-def limit_term(joint_quat, limits: np.ndarray, sharpness: float = 10.0) -> float:
-    """Exponential penalty on rotation-vector components outside [lo, hi] (J, 3, 2)."""
+def limit_term(joint_quat, limits: np.ndarray, sharpness: float = 5.0, cap: float = 6.0) -> float:
+    """Exponential penalty on rotation-vector components outside [lo, hi] (J, 3, 2). The exponent
+    is capped so that one flipped joint cannot swamp every other term in CMA-ES's ranking."""
     rv = quat_to_rotvec(joint_quat)
     over = np.maximum(0, rv - limits[..., 1]) + np.maximum(0, limits[..., 0] - rv)
-    return float(np.mean(np.sum(np.expm1(sharpness * over), axis=(-1, -2))))
+    return float(np.mean(np.sum(np.expm1(np.minimum(sharpness * over, cap)), axis=(-1, -2))))
 
 
 def total(terms: dict, w: LossWeights) -> float:

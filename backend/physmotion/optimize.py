@@ -49,8 +49,10 @@ class OptimizeConfig:
     """Approximate physics rate; the step is 1 / (fps * round(sim_hz / fps)) so frames fall on steps."""
     solver_iterations: int = 10
     """Bullet constraint-solver iterations per step."""
-    motor_gain: float = 0.5
-    """POSITION_CONTROL position gain of every joint motor."""
+    motor_gain: float = 2.5
+    """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
+    of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
+    at walking speeds; 2.5 halves the per-step error without overshoot."""
     opt_joints: tuple = ("spine", "chest", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip", "l_knee", "r_knee",
                          "l_ankle", "r_ankle", "l_toe", "r_toe")
     """Joints whose targets CMA-ES offsets; the others follow the kinematic track."""

@@ -151,3 +151,31 @@ class Evaluator:
 
     def close(self):
         self.sim.close()
+
+
+def measure_rollout_overhead(body: Body, scene: dict | None, dt_s: float, ctx: WindowContext, solver_iterations: int = 10,
+                             n: int = 8) -> dict:
+    """Time of a scored rollout ÷ time of its bare stepSimulation calls, side by side in one run."""
+    import time as _time
+
+    ev = Evaluator(body, scene, dt_s, solver_iterations)
+    try:
+        ev.set_context(ctx)
+        x = np.zeros((1, ctx.n_params))
+        ev.evaluate(x)  # warm up
+        n_steps = ctx.target_rotvec.shape[0]
+        t_roll, t_bare = 0.0, 0.0
+        for _ in range(n):
+            a = _time.perf_counter()
+            ev.evaluate(x)
+            t_roll += _time.perf_counter() - a
+            ev.sim.restore(ev.state_id)
+            ev.sim.set_targets(ctx.targets(x[0])[0], ctx.gain)
+            a = _time.perf_counter()
+            for _ in range(n_steps):
+                ev.sim.step()
+            t_bare += _time.perf_counter() - a
+        return {"rollout_overhead": round(t_roll / t_bare, 3), "step_us": round(t_bare / (n * n_steps) * 1e6, 1),
+                "rollout_ms": round(t_roll / n * 1e3, 3)}
+    finally:
+        ev.close()

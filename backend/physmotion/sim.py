@@ -118,14 +118,19 @@ class Sim:
         # pybullet numbers links depth-first; map them to the skeleton's order by name.
         by_name = {pb.getJointInfo(self.uid, j, physicsClientId=c)[12].decode(): j
                    for j in range(pb.getNumJoints(self.uid, physicsClientId=c))}
-        self.joints = [by_name[n] for n in sk.link_names[1:]]  # pybullet index of skeleton joint i
         self.link_of_pb = {-1: sk.link_names[0], **{by_name[n]: n for n in sk.link_names[1:]}}
+        # Actuated joints: skeleton joint indices and their pybullet indices. Locked joints stay
+        # at identity (their URDF joint is fixed).
+        self.active = np.flatnonzero(~sk.joint_fixed)
+        self.joints = [by_name[sk.link_names[i + 1]] for i in self.active]
+        self.n_skeleton_joints = sk.n_joints
         for j in [-1] + self.joints:  # body surfaces: friction 1 so the scene's value governs (Bullet multiplies)
             pb.changeDynamics(self.uid, j, lateralFriction=1.0, restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
                               linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=c)
         self._disable_rest_overlaps()
-        self.forces = [[float(f)] * 3 for f in self.body.max_torque_nm]
+        self.forces = [[float(f)] * 3 for f in self.body.max_torque_nm[self.active]]
         self.n_joints = len(self.joints)
+        self._identity = np.tile([0, 0, 0, 1.0], (sk.n_joints, 1))
         self.base_com = self.body.link_com[0].copy()
 
     def _disable_rest_overlaps(self):
@@ -164,8 +169,8 @@ class Sim:
         w = np.asarray(s.base_ang_vel, dtype=float)
         v_com = np.asarray(s.base_lin_vel) + np.cross(w, com - np.asarray(s.base_pos))
         pb.resetBaseVelocity(uid, v_com.tolist(), w.tolist(), physicsClientId=c)
-        pb.resetJointStatesMultiDof(uid, self.joints, targetValues=np.asarray(s.joint_quat).tolist(),
-                                    targetVelocities=np.asarray(s.joint_vel).tolist(), physicsClientId=c)
+        pb.resetJointStatesMultiDof(uid, self.joints, targetValues=np.asarray(s.joint_quat)[self.active].tolist(),
+                                    targetVelocities=np.asarray(s.joint_vel)[self.active].tolist(), physicsClientId=c)
 
     def get_state(self) -> SimState:
         c, uid = self.cid, self.uid
@@ -176,7 +181,10 @@ class Sim:
         w = np.array(w)
         lin = np.array(v) - np.cross(w, np.array(com) - pos)
         js = pb.getJointStatesMultiDof(uid, self.joints, physicsClientId=c)
-        return SimState(pos, q, lin, w, np.array([j[0] for j in js]), np.array([j[1] for j in js]))
+        jq, jv = self._identity.copy(), np.zeros((self.n_skeleton_joints, 3))
+        jq[self.active] = [j[0] for j in js]
+        jv[self.active] = [j[1] for j in js]
+        return SimState(pos, q, lin, w, jq, jv)
 
     def save(self) -> int:
         return pb.saveState(physicsClientId=self.cid)
@@ -189,9 +197,9 @@ class Sim:
 
     # --- stepping ----------------------------------------------------------------------
     def set_targets(self, joint_quat: np.ndarray, gain: float) -> None:
-        """POSITION_CONTROL targets (J, 4) for every joint, force-limited per joint."""
+        """POSITION_CONTROL targets (J, 4) for every actuated joint, force-limited per joint."""
         pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL,
-                                             targetPositions=joint_quat.tolist(), positionGains=[gain] * self.n_joints,
+                                             targetPositions=joint_quat[self.active].tolist(), positionGains=[gain] * self.n_joints,
                                              forces=self.forces, physicsClientId=self.cid)
 
     def step(self) -> None:
@@ -203,7 +211,9 @@ class Sim:
         com, q = pb.getBasePositionAndOrientation(uid, physicsClientId=c)
         js = pb.getJointStatesMultiDof(uid, self.joints, physicsClientId=c)
         q = np.array(q)
-        return np.array(com) - quat_to_matrix(q) @ self.base_com, q, np.array([j[0] for j in js])
+        jq = self._identity.copy()
+        jq[self.active] = [j[0] for j in js]
+        return np.array(com) - quat_to_matrix(q) @ self.base_com, q, jq
 
     def rollout(self, targets: np.ndarray, substeps: int, gain: float):
         """Run len(targets) steps with per-step joint targets (N, J, 4); record the pose after every
@@ -212,8 +222,8 @@ class Sim:
         F = n // substeps
         base_pos = np.empty((F, 3))
         base_quat = np.empty((F, 4))
-        joint_quat = np.empty((F, self.n_joints, 4))
-        tl = targets.tolist()
+        joint_quat = np.empty((F, self.n_skeleton_joints, 4))
+        tl = targets[:, self.active].tolist()
         c, uid, joints, forces = self.cid, self.uid, self.joints, self.forces
         gains = [gain] * self.n_joints
         setm, stepf, mode = pb.setJointMotorControlMultiDofArray, pb.stepSimulation, pb.POSITION_CONTROL

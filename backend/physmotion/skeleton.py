@@ -56,6 +56,8 @@ class Skeleton:
         self.joint_names: list[str] = [joints[n]["joint"] for n in self.link_names[1:]]
         self.joint_limits = np.array([joints[n]["limits"] for n in self.link_names[1:]], dtype=float)  # (J,3,2)
         self.max_torque_nm = np.array([joints[n]["max_torque_nm"] for n in self.link_names[1:]], dtype=float)
+        # Joints the simulation locks at the rest angle (see skeleton.json); the rest are actuated.
+        self.joint_fixed = np.array([joints[n].get("physics") == "fixed" for n in self.link_names[1:]])
         pts = {k: v for k, v in doc["points"].items() if k != "doc"}
         self.point_names: list[str] = list(pts)
         self.point_link = np.array([self.link_names.index(v[0]) for v in pts.values()])

@@ -1,0 +1,209 @@
+"""One reconstruction, from detections (or a video) to the result file.
+
+    detections --(kinematic)--> KinematicTrack --(body)--> Body --(optimize + sim)--> physics track
+                                                                         \\--> result.py --> result.json
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import schema
+from .body import build_body
+from .observations import load_detections
+from .executor import InlineExecutor, LocalExecutor, default_workers
+from .kinematic import KinematicConfig, fit_kinematic
+from .optimize import (BUDGETS, Cancelled, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
+                       optimize_windows, plan_windows, substeps_for, window_context)
+from .result import physics_arrays, self_metrics, track_dict, window_summary, write_json_atomic
+from .rollout import measure_rollout_overhead
+from .sim import resolve_scene
+
+
+def make_executor(kind: str, body, scene, dt_s: float, workers: int | None, solver_iterations: int):
+    if kind == "inline" or workers == 0:
+        return InlineExecutor(body, scene, dt_s, solver_iterations)
+    if kind == "local":
+        return LocalExecutor(body, scene, dt_s, workers or default_workers(), solver_iterations)
+    if kind == "ray":
+        from .cluster import RayExecutor  # optional install group `cluster`
+        return RayExecutor(body, scene, dt_s, workers or default_workers(), solver_iterations)
+    raise ValueError(f"unknown executor {kind!r}; expected local, ray or inline")
+
+
+def physics_problem(det, kin, body) -> PhysicsProblem:
+    T_cam_world = np.linalg.inv(kin.T_world_cam)
+    return PhysicsProblem(body=body, fps=det.fps, camera=kin.camera, T_cam_world=T_cam_world,
+                          root_pos=kin.root_pos_world, root_R=kin.root_R_world, joint_rotvec=kin.joint_rotvec,
+                          det_xy=det.keypoints[:, det.kp_idx], det_score=det.scores[:, det.kp_idx], det_points=det.pt_idx)
+
+
+def reconstruct(detections, budget: str = "fast", workers: int | None = None, ground: dict | None = None,
+                scene: dict | None = None, seed: int = 0, on_progress=None, on_window=None,
+                cancel: threading.Event | None = None, executor: str = "local", height_m: float | None = None,
+                mass_kg: float | None = None, fx: float | None = None, optimize: OptimizeConfig | None = None,
+                kinematic: KinematicConfig | None = None, physics: bool = True) -> dict:
+    """Detections (a physmotion.detections/1 dict or path) -> physmotion.result/1 dict."""
+    t0 = time.time()
+    det = load_detections(detections)
+    if ground is not None:
+        schema.validate("ground", ground)
+    if scene is not None:
+        schema.validate("scene", scene)
+    scene_r = resolve_scene(scene)
+    kcfg = kinematic or KinematicConfig()
+    kin = fit_kinematic(det, kcfg, ground=ground, height_m=height_m, fx=fx)
+    t_kin = time.time() - t0
+    body = build_body(kin.shape, mass_kg=mass_kg)
+    cfg = optimize or config_for_budget(budget, seed=seed)
+    prob = physics_problem(det, kin, body)
+    T_cam_world = prob.T_cam_world
+    kin_track, kin_pts, kin_low = track_dict(body, prob.root_pos, prob.root_R, prob.joint_rotvec, T_cam_world)
+    det_args = dict(det_xy=prob.det_xy, det_score=prob.det_score, det_points=prob.det_points, T_cam_world=T_cam_world,
+                    camera=prob.camera)
+    metrics = {"kinematic": self_metrics(body, kin_pts, kin_low, det.fps, **det_args)}
+    tracks = {"kinematic": kin_track}
+    windows = []
+    timing = {"kinematic_s": round(t_kin, 3)}
+    n_workers = 0
+    if physics:
+        t1 = time.time()
+        dt_s = 1.0 / (det.fps * substeps_for(det.fps, cfg.sim_hz))
+        s0 = initial_state(prob, 0)
+        ex = make_executor(executor, body, scene_r, dt_s, workers, cfg.solver_iterations)
+        n_workers = ex.n_workers
+        try:
+            windows = optimize_windows(prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
+                                       start_state=s0)
+        finally:
+            ex.close()
+        t_phys = time.time() - t1
+        arr = physics_arrays(prob, s0, windows)
+        phys_track, phys_pts, phys_low = track_dict(body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], T_cam_world,
+                                                    frames=arr["frames"], contacts=arr["contacts"])
+        tracks["physics"] = phys_track
+        metrics["physics"] = self_metrics(body, phys_pts, phys_low, det.fps, **{**det_args, **{
+            k: v[arr["frames"]] for k, v in det_args.items() if k in ("det_xy", "det_score")}})
+        rollouts = sum(w.evaluations for w in windows)
+        s, e, _ = plan_windows(prob.T, cfg)[0]
+        overhead = measure_rollout_overhead(body, scene_r, dt_s, window_context(prob, cfg, 0, s, e, s0, np.stack([prob.joints[0]] * 2)),
+                                            cfg.solver_iterations)
+        timing.update(physics_s=round(t_phys, 3), rollouts=int(rollouts), rollouts_per_s=round(rollouts / max(t_phys, 1e-9), 2),
+                      sim_steps=int(rollouts * (e - 1 - s) * substeps_for(det.fps, cfg.sim_hz)), **overhead)
+    wall = time.time() - t0
+    video_s = det.n_frames / det.fps
+    timing.update(wall_s=round(wall, 3), video_s=round(video_s, 3), wall_s_per_video_s=round(wall / video_s, 3),
+                  workers=n_workers)
+    metrics["timing"] = timing
+    result = {
+        "schema": "physmotion.result/1", "fps": det.fps, "image_size": list(det.image_size), "camera": kin.camera,
+        "ground": kin.ground, "T_world_cam": np.round(kin.T_world_cam, 6).tolist(),
+        "joint_names": list(body.skeleton.result_joints), "link_names": list(body.skeleton.link_names),
+        "tracks": tracks, "body": body.to_dict(), "scene": scene_r,
+        "config": {"budget": budget, "optimize": _jsonable(dataclasses.asdict(cfg)), "kinematic": _jsonable(dataclasses.asdict(kcfg)),
+                   "executor": executor, "workers": n_workers},
+        "windows": [window_summary(w) for w in windows], "metrics": metrics,
+        "kinematic_info": _jsonable(kin.info),
+    }
+    return result
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return np.round(x, 6).tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+# --- CLI -------------------------------------------------------------------------------------
+VIDEO_SUFFIXES = {".mp4", ".mov", ".m4v", ".webm", ".mkv", ".avi"}
+
+
+def add_args(p):
+    p.add_argument("input", help="a video file or a physmotion.detections/1 JSON file")
+    p.add_argument("-o", "--output", required=True, help="result JSON to write (physmotion.result/1)")
+    p.add_argument("--ground", help="known ground plane (physmotion.ground/1 JSON, camera coordinates)")
+    p.add_argument("--scene", help="physical scene (physmotion.scene/1 JSON): friction, stiffness, obstacles")
+    p.add_argument("--budget", choices=list(BUDGETS), default="default", help="time/quality preset (default: default)")
+    p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: number of cores)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local", help="where rollouts run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--height", type=float, default=None, help="the person's height in metres (default: estimated)")
+    p.add_argument("--mass", type=float, default=None, help="body mass in kg (default: BMI 22 at the height)")
+    p.add_argument("--fx", type=float, default=None, help="focal length in pixels (default: from the file or estimated)")
+    p.add_argument("--no-physics", action="store_true", help="stop after the kinematic stage")
+
+
+def _progress_printer():
+    last = {"w": -1}
+
+    def on_progress(p):
+        if p["iteration"] == p["iterations"] or p["window"] != last["w"]:
+            last["w"] = p["window"]
+        print(f"\r  window {p['window'] + 1}/{p['n_windows']}  iteration {p['iteration']}/{p['iterations']}  "
+              f"best loss {p['best_loss']:.4f}  evaluations {p['evaluations']}  eta {p['eta_s']:.0f} s   ",
+              end="", file=sys.stderr, flush=True)
+
+    def on_window(w):
+        print(f"\r  window frames {w.start}-{w.end - 1}: loss {w.loss_history[0]:.4f} -> {w.loss_history[-1]:.4f}, "
+              f"{w.evaluations} rollouts, {w.wall_s:.1f} s" + " " * 20, file=sys.stderr, flush=True)
+
+    return on_progress, on_window
+
+
+def _load_optional(path, kind):
+    return schema.read_json(path, kind) if path else None
+
+
+def main(args) -> int:
+    src = Path(args.input)
+    if not src.exists():
+        print(f"error: {src}: no such file", file=sys.stderr)
+        return 2
+    try:
+        ground = _load_optional(args.ground, "ground")
+        scene = _load_optional(args.scene, "scene")
+        if src.suffix.lower() in VIDEO_SUFFIXES:
+            from .detect import detect_video  # optional install group `detect`
+            print(f"detecting landmarks in {src} ...", file=sys.stderr)
+            detections = detect_video(str(src), fx=args.fx)
+            det_path = Path(args.output).with_suffix(".detections.json")
+            write_json_atomic(det_path, detections)
+            print(f"detections written to {det_path}", file=sys.stderr)
+        else:
+            detections = schema.read_json(src, "detections")
+        on_progress, on_window = _progress_printer()
+        result = reconstruct(detections, budget=args.budget, workers=args.workers, ground=ground, scene=scene,
+                             seed=args.seed, executor=args.executor, height_m=args.height, mass_kg=args.mass,
+                             fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics)
+    except (schema.SchemaError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ncancelled; nothing written", file=sys.stderr)
+        return 130
+    write_json_atomic(args.output, result)
+    print_summary(result, args.output)
+    return 0
+
+
+def print_summary(result: dict, path) -> None:
+    m = result["metrics"]
+    print(f"result written to {path}")
+    for track in ("kinematic", "physics"):
+        if track in m:
+            print(f"  {track:9s} " + "  ".join(f"{k} {v:.3g}" for k, v in m[track].items()))
+    t = m["timing"]
+    print(f"  wall {t['wall_s']:.1f} s for {t['video_s']:.2f} s of video ({t['wall_s_per_video_s']:.1f} s per second)"
+          + (f", {t['rollouts']} rollouts, {t['rollouts_per_s']:.0f}/s, overhead x{t.get('rollout_overhead', float('nan')):.2f}"
+             if "rollouts" in t else ""))

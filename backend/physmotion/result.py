@@ -1,0 +1,130 @@
+"""Result (physmotion.result/1): both tracks in camera and world coordinates, contacts, COM,
+per-window loss history, metrics. Also the metrics a result can give about itself without
+ground truth (2d error against the detections, foot skate, float, penetration, jitter).
+Quaternions: x, y, z, w.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .body import Body
+from .losses import project
+from .rotation import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_matrix
+
+FOOT_LOW_M = 0.05
+FOOT_STILL_M = 0.02
+FLOAT_M = 0.05
+
+
+def _r(a, nd=5):
+    return np.round(np.asarray(a, dtype=float), nd).tolist()
+
+
+def link_frames(body: Body, root_pos, root_R, joint_R):
+    return body.skeleton.fk(body.shape, root_pos, root_R, joint_R)
+
+
+def lowest_points(body: Body, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(T,) world height of the lowest capsule surface point per frame."""
+    low = np.full(R.shape[0], np.inf)
+    for l, a, b, r in body.capsules:
+        for e in (a, b):
+            y = (p[:, l] + np.einsum("tij,j->ti", R[:, l], e))[:, 1] - r
+            low = np.minimum(low, y)
+    return low
+
+
+def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: float, det_xy=None, det_score=None,
+                 det_points=None, T_cam_world=None, camera=None) -> dict:
+    """Plausibility of one track on its own (world frame: ground y = 0).
+
+    foot_skate_pct: frames where a foot is planted in this track (its lowest foot point below 5 cm)
+      and its horizontal displacement over the frame is more than 2 cm... measured against the
+      foot's own planted height, i.e. sliding while on the ground.
+    float_pct / penetration_cm: lowest body point more than 5 cm above / mean depth below y = 0.
+    reproj_px: score-weighted mean 2d distance to the detections.
+    """
+    sk = body.skeleton
+    out = {}
+    skates, planted = 0, 0
+    for side, idx in sk.foot_points.items():
+        foot = points_world[:, idx]  # (T, n, 3)
+        low = foot[..., 1].min(-1)
+        horiz = foot[..., [0, 2]].mean(1)
+        step = np.linalg.norm(np.diff(horiz, axis=0), axis=-1)
+        on = (low[1:] < FOOT_LOW_M) & (low[:-1] < FOOT_LOW_M)
+        planted += int(on.sum())
+        skates += int((on & (step > FOOT_STILL_M)).sum())
+    out["foot_skate_pct"] = 100.0 * skates / max(planted, 1)
+    out["float_pct"] = 100.0 * float(np.mean(lowest > FLOAT_M))
+    out["penetration_cm"] = 100.0 * float(np.mean(np.maximum(0.0, -lowest)))
+    joints = points_world[:, sk.result_idx]
+    if len(joints) >= 3:
+        out["accel_mps2"] = float(np.mean(np.linalg.norm(np.diff(joints, n=2, axis=0) * fps**2, axis=-1)))
+    if det_xy is not None:
+        err = np.linalg.norm(project(points_world[:, det_points], T_cam_world, camera) - det_xy, axis=-1)
+        out["reproj_px"] = float((err * det_score).sum() / max(det_score.sum(), 1e-9))
+    return {k: round(v, 4) for k, v in out.items()}
+
+
+def track_dict(body: Body, root_pos_w, root_R_w, joint_rotvec, T_cam_world, frames=None, contacts=None,
+               world_extra: dict | None = None) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Arrays of one track for the result file; returns (dict, points_world (T,P,3), lowest (T,))."""
+    sk = body.skeleton
+    R, p = link_frames(body, root_pos_w, root_R_w, rotvec_to_matrix(joint_rotvec))
+    pts = sk.points(body.shape, R, p)
+    joints_w = pts[:, sk.result_idx]
+    joints_c = joints_w @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    com = body.com(R, p)
+    d = {"joints_cam": _r(joints_c), "joints_world": _r(joints_w),
+         "root_pos_world": _r(root_pos_w), "root_quat_world": _r(matrix_to_quat(root_R_w)),
+         "joint_rotvecs": _r(joint_rotvec), "com_world": _r(com)}
+    if frames is not None:
+        d["frames"] = [int(f) for f in frames]
+    if contacts is not None:
+        d["contacts"] = contacts
+    if world_extra:
+        d.update(world_extra)
+    return d, pts, lowest_points(body, R, p)
+
+
+def physics_arrays(prob, initial_state, windows) -> dict:
+    """Stitch the kept frames of each window into one physics track (frame 0 = the start state)."""
+    s0 = initial_state
+    base_pos, base_quat, joint_quat, contacts, frames = [s0.base_pos], [s0.base_quat], [s0.joint_quat], [[]], [windows[0].start]
+    for w in windows:
+        n = w.keep_end - w.start
+        base_pos += list(w.record.base_pos[:n])
+        base_quat += list(w.record.base_quat[:n])
+        joint_quat += list(w.record.joint_quat[:n])
+        contacts += w.record.contacts[:n]
+        frames += list(range(w.start + 1, w.keep_end + 1))
+    return {"root_pos": np.array(base_pos), "root_R": quat_to_matrix(np.array(base_quat)),
+            "joint_rotvec": quat_to_rotvec(np.array(joint_quat)), "contacts": contacts, "frames": frames}
+
+
+def window_summary(w) -> dict:
+    return {"start": w.start, "end": w.end, "keep_end": w.keep_end,
+            "loss": {k: round(float(v), 6) for k, v in w.record.terms.items()} | {"total": round(float(w.record.loss), 6)},
+            "loss_history": [round(float(x), 6) for x in w.loss_history], "evaluations": int(w.evaluations),
+            "wall_s": round(float(w.wall_s), 3)}
+
+
+def write_json_atomic(path: str | os.PathLike, doc: dict) -> None:
+    """Write to a temporary file beside the target, then rename: never a half-written result."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f, separators=(",", ":"))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,105 @@
+"""Physics: contacts with the ground and boxes, scene parameters change the outcome, determinism."""
+import numpy as np
+import pytest
+
+from physmotion.body import build_body
+from physmotion.sim import Sim, resolve_scene
+
+
+@pytest.fixture(scope="module")
+def body():
+    return build_body(height_m=1.75)
+
+
+def _hold_rest(sim, steps):
+    tq = np.tile([0, 0, 0, 1.0], (sim.n_skeleton_joints, 1))
+    return sim.rollout(np.tile(tq, (steps, 1, 1)), 1, 0.5)
+
+
+def test_body_lands_on_ground_and_stays_above_it(body):
+    sim = Sim(body, dt_s=0.01)
+    sim.set_state(sim.rest_state(height=1.2))
+    pos, _, _ = _hold_rest(sim, 100)
+    cs = sim.contacts()
+    assert cs and all(c["other"] == "ground" for c in cs)
+    assert sum(c["normal_force"] for c in cs) > 0.5 * body.mass_kg * 9.81  # carries its weight
+    assert {c["body"] for c in cs} & {"l_foot", "r_foot", "l_toes", "r_toes"}
+    assert all(c["point"][1] > -0.02 for c in cs)
+    sim.close()
+
+
+def test_contact_with_a_box(body):
+    scene = {"obstacles": [{"type": "box", "center_m": [0, 0.25, 0], "half_extents_m": [0.5, 0.25, 0.5]}]}
+    sim = Sim(body, scene, dt_s=0.01)
+    sim.set_state(sim.rest_state(height=1.7))
+    pos, _, _ = _hold_rest(sim, 80)
+    cs = sim.contacts()
+    assert any(c["other"] == "obstacle0" for c in cs)
+    assert pos[-1][1] > 0.5 + 0.8  # standing on the box, not on the floor
+    sim.close()
+
+
+def _slide(body, friction):
+    scene = {"ground": {"tilt_deg": [20, 0], "lateral_friction": friction}}
+    sim = Sim(body, scene, dt_s=0.01)
+    st = sim.rest_state(height=1.5)
+    st.base_pos[2] = 0.0
+    sim.set_state(st)
+    pos, _, _ = _hold_rest(sim, 120)
+    sim.close()
+    return pos
+
+
+def test_friction_changes_the_outcome_of_the_same_controls(body):
+    slippery, grippy = _slide(body, 0.05), _slide(body, 1.5)
+    d_slip = np.linalg.norm(slippery[-1][[0, 2]] - slippery[0][[0, 2]])
+    d_grip = np.linalg.norm(grippy[-1][[0, 2]] - grippy[0][[0, 2]])
+    assert d_slip > d_grip + 0.2
+
+
+def _sink(body, ground):
+    sim = Sim(body, {"ground": ground}, dt_s=0.01)
+    sim.set_state(sim.rest_state())
+    pos, _, _ = _hold_rest(sim, 100)
+    sim.close()
+    return pos[:, 1].min()
+
+
+def test_soft_ground_lets_the_body_sink(body):
+    hard = _sink(body, {})
+    soft = _sink(body, {"contact_stiffness": 3000.0, "contact_damping": 300.0})
+    assert soft < hard - 0.02
+
+
+def test_same_controls_same_rollout_after_restore(body):
+    sim = Sim(body, dt_s=0.01)
+    sim.set_state(sim.rest_state())
+    sid = sim.save()
+    rng = np.random.default_rng(1)
+    tq = np.tile([0, 0, 0, 1.0], (60, sim.n_skeleton_joints, 1))
+    tq[:, :, :3] += rng.normal(0, 0.05, tq[:, :, :3].shape)
+    tq /= np.linalg.norm(tq, axis=-1, keepdims=True)
+    a = sim.rollout(tq, 3, 0.5)
+    sim.rollout(tq[::-1].copy(), 3, 0.5)  # something else in between
+    sim.restore(sid)
+    b = sim.rollout(tq, 3, 0.5)
+    sim.restore(sid)
+    c = sim.rollout(tq, 3, 0.5)
+    assert np.array_equal(b[0], c[0]) and np.array_equal(b[2], c[2])
+    # a second world with another history gives the same rollout from the same state
+    other = Sim(body, dt_s=0.01)
+    other.set_state(other.rest_state(height=2.0))
+    _hold_rest(other, 30)
+    other.set_state(sim.rest_state())
+    oid = other.save()
+    other.restore(oid)
+    d = other.rollout(tq, 3, 0.5)
+    assert np.allclose(d[0], c[0], atol=1e-9)
+    sim.close()
+    other.close()
+
+
+def test_scene_defaults_are_a_hard_floor():
+    s = resolve_scene(None)
+    assert s["ground"]["lateral_friction"] == 0.9 and s["ground"]["contact_stiffness"] is None
+    assert s["obstacles"] == [] and s["gravity_mps2"] == pytest.approx(9.81)
