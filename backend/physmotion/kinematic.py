@@ -1,0 +1,799 @@
+"""Kinematic stage (paper §3.4): camera, body shape, per-frame pose, ground plane, smoothed track.
+
+Stages (names as in the paper's table 2; `KinematicConfig.variant` picks how far to go):
+  init  direct estimate per frame, vectorised: root orientation by Procrustes on the torso's 3d
+        landmarks (or, without 3d landmarks, the best of 8 upright yaws against the 2d points),
+        limbs by aiming each bone at its 3d landmarks, root position by linear least squares on
+        the 2d reprojection. Stands in for the paper's per-frame network (HUND).
+  +S    body shape (the 9 segment lengths, left = right by construction) fitted jointly with the
+        poses of the n = 5 frames of highest mean score, then fixed; all frames re-initialised.
+  +O    every frame's pose and root position by non-linear least squares: score-weighted,
+        outlier-robust 2d reprojection, root-relative 3d landmarks, a weak pose prior, joint
+        limits as bounds.
+  +G    ground plane by eq. (6)-(7) (k lowest body points per frame, clipped at delta, left foot +
+        right foot + 2 x whole body) unless given, then used as term (6) when fitting poses.
+  +T    all frames at once with the temporal term (8) on body points and joint rotations.
+Coordinates: camera = OpenCV (x right, y down, z forward, metres). World: y along the ground
+normal (up), origin the ground point below frame 0's pelvis, z the camera's forward axis projected
+onto the ground, x = y cross z.
+Rotations are rotation vectors (axis * angle, radians) or 3x3 matrices; no quaternions here.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.optimize
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.optimize._numdiff import approx_derivative, group_columns
+
+from .observations import Detections, estimate_camera, load_detections
+from .rotation import matrix_to_rotvec, rotvec_to_matrix
+from .schema import SchemaError
+from .skeleton import Skeleton, load_skeleton
+
+VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT")
+
+
+@dataclass
+class KinematicConfig:
+    """Settings of the kinematic stage. Residuals are divided by their sigma (a 1-sigma error costs 1)."""
+    variant: str = "SO+GT"
+    """How far to go, as in the paper's table 2: "S" (shape from seed frames, direct per-frame
+    estimate), "SO" (+ per-frame non-linear fit), "SO+G" (+ ground term), "SO+T" (+ temporal term),
+    "SO+GT" (+ both). The ground plane is estimated (or taken as given) in every variant."""
+    n_seed: int = 5
+    """Seed frames (highest mean keypoint score) over which the body shape is fitted (paper: 5)."""
+    height_prior_m: float = 1.70
+    """Body height prior, metres; with 2d landmarks alone it is what fixes the scale."""
+    height_sigma_m: float = 0.10
+    """Width of the height prior (weak); a given `height_m` uses 2 mm instead."""
+    proportion_sigma: float = 0.08
+    """Relative width of the prior on segment proportions (segment / height against the
+    anthropometric ratios in shared/skeleton.json)."""
+    sigma_2d_px: float | None = None
+    """2d reprojection noise, pixels; None: 1.5 % of the median person height in the image."""
+    robust_scale: float = 2.0
+    """Soft-L1 robust loss scale, in sigmas: a landmark error beyond it costs linearly, not
+    quadratically (outliers)."""
+    sigma_3d_m: float = 0.05
+    """Noise of the root-relative 3d landmarks, metres."""
+    pose_prior_sigma_rad: float = 1.0
+    """Weak zero-mean prior on every joint rotation-vector component (rest = standing, arms down)."""
+    ground_k: int = 20
+    """k in eq. (6): the k lowest body points of each frame (and of each foot) count."""
+    ground_delta_m: float = 0.2
+    """delta in eq. (6): signed distances are clipped at this height, so frames in the air do not pull."""
+    ground_sigma_m: float = 0.04
+    """Weight of the ground term (6) when fitting poses (+G): a point this far off costs 1."""
+    ground_up_prior: float = 2.0
+    """Prior tying the estimated ground normal to the pelvis's mean up direction: eq. (7) plus
+    `ground_up_prior` x T x (1 - cos angle). Short clips leave the plane's tilt poorly fixed by
+    the feet alone (measured on the benchmark clips: mean normal error 7.1 degrees without it,
+    5.3 with 2.0); motions that are mostly upside down (cartwheels) prefer less."""
+    temporal_sigma_m: float = 0.03
+    """Temporal term (8) on body points: a frame-to-frame displacement this large costs 1."""
+    temporal_sigma_rad: float = 0.15
+    """Temporal term (8) on joint rotation vectors, radians per frame."""
+    capsule_samples: int = 20
+    """Samples along each capsule axis for the body points of eqs. (6)-(7) (lowest surface point of
+    each sphere = centre minus radius along the normal)."""
+    max_iter_seed: int = 40
+    """Levenberg-Marquardt iterations of the seed-frame (shape) fit."""
+    max_iter: int = 20
+    """Levenberg-Marquardt iterations of each all-frames fit (+O, +G/+T); one finite-difference
+    Jacobian of all frames costs about 57 (no temporal term) or 114 (temporal term) residual
+    evaluations of all frames at once."""
+
+
+@dataclass
+class KinematicTrack:
+    """The kinematic estimate of one clip. T frames, J joints, P named body points."""
+    fps: float
+    camera: dict
+    """fx fy cx cy pixels (+ "estimated": bool)."""
+    shape: np.ndarray
+    """(S,) segment lengths, metres (skeleton.shape_names)."""
+    height_m: float
+    root_pos_cam: np.ndarray
+    """(T, 3) pelvis position, camera coordinates, metres."""
+    root_R_cam: np.ndarray
+    """(T, 3, 3) pelvis orientation in camera coordinates."""
+    joint_rotvec: np.ndarray
+    """(T, J, 3) local joint rotations (child in parent frame), rotation vectors."""
+    ground: dict
+    """{"normal": [3], "point": [3]} camera coordinates, normal up (away from the floor)."""
+    T_world_cam: np.ndarray
+    """(4, 4) camera -> world (ground through the origin, +y = ground normal)."""
+    info: dict = field(default_factory=dict)
+    """Seed frames, per-stage loss and evaluations, timings (s), time per frame (ms), config."""
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.root_pos_cam.shape[0])
+
+    @property
+    def root_pos_world(self) -> np.ndarray:
+        """(T, 3) pelvis in world coordinates."""
+        return self.root_pos_cam @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+
+    @property
+    def root_R_world(self) -> np.ndarray:
+        """(T, 3, 3) pelvis orientation in world coordinates."""
+        return self.T_world_cam[:3, :3] @ self.root_R_cam
+
+    def link_frames_cam(self):
+        """(R (T, L, 3, 3), p (T, L, 3)) of every link, camera coordinates."""
+        return load_skeleton().fk(self.shape, self.root_pos_cam, self.root_R_cam, rotvec_to_matrix(self.joint_rotvec))
+
+    def points_cam(self) -> np.ndarray:
+        """(T, P, 3) every named body point (skeleton.point_names), camera coordinates."""
+        return load_skeleton().points(self.shape, *self.link_frames_cam())
+
+    def points_world(self) -> np.ndarray:
+        """(T, P, 3) every named body point, world coordinates."""
+        return self.points_cam() @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the result file's joint centres (skeleton.result_joints)."""
+        return list(load_skeleton().result_joints)
+
+    @property
+    def joints_cam(self) -> np.ndarray:
+        """(T, len(joint_names), 3) the result file's joint centres, camera coordinates."""
+        return self.points_cam()[:, load_skeleton().result_idx]
+
+    @property
+    def joints_world(self) -> np.ndarray:
+        """(T, len(joint_names), 3) the result file's joint centres, world coordinates."""
+        return self.points_world()[:, load_skeleton().result_idx]
+
+
+# ---------------------------------------------------------------------------------------------
+# entry point
+
+def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None = None,
+                  height_m: float | None = None, fx: float | None = None, progress=None, *,
+                  config: KinematicConfig | None = None) -> KinematicTrack:
+    """Detections -> KinematicTrack (see the module docstring for the stages).
+
+    det: `Detections`, or a detections dict / file path (read with `load_detections`).
+    ground: known plane {"normal", "point"} in camera coordinates (normal up), replaces +G's
+    estimate. height_m: known body height, fixes the shape's scale. fx: focal length override,
+    pixels. progress: optional callable(stage: str, fraction_done: float). `config` is an alias
+    of `cfg`.
+    """
+    if not isinstance(det, Detections):
+        det = load_detections(det)
+    cfg = cfg or config or KinematicConfig()
+    if cfg.variant not in VARIANTS:
+        raise ValueError(f"KinematicConfig.variant={cfg.variant!r}; expected one of {list(VARIANTS)}")
+    report = progress or (lambda stage, frac: None)
+    skel = load_skeleton()
+    cam = _camera(det, fx)
+    t_start = time.perf_counter()
+    timings, losses = {}, {}
+    given = _ground_from_dict(ground) if ground is not None else None
+    h0 = float(height_m) if height_m is not None else cfg.height_prior_m
+    if not (math.isfinite(h0) and 0.5 < h0 < 2.6):
+        raise ValueError(f"height_m={h0}: expected a body height in metres between 0.5 and 2.6")
+    data = _Data(skel, det, cam, cfg)
+
+    report("seed", 0.0)
+    t0 = time.perf_counter()
+    shape0 = skel.default_shape(h0)
+    seeds = _seed_frames(det, cfg.n_seed)
+    shape, seed_cost = _fit_seed_shape(data, seeds, shape0, h0, 0.002 if height_m is not None else cfg.height_sigma_m, given)
+    timings["seed_shape_s"] = time.perf_counter() - t0
+    losses["seed"] = seed_cost
+
+    report("init", 0.2)
+    t0 = time.perf_counter()
+    state = _direct_estimate(data, shape, np.arange(det.n_frames))
+    timings["init_s"] = time.perf_counter() - t0
+
+    if cfg.variant != "S":
+        report("pose", 0.3)
+        t0 = time.perf_counter()
+        state, losses["pose"] = _fit_frames(data, shape, state, None, temporal=False)
+        timings["pose_s"] = time.perf_counter() - t0
+
+    report("ground", 0.6)
+    t0 = time.perf_counter()
+    plane = given if given is not None else _fit_ground(data, shape, state)
+    _check_ground(data, shape, state, plane, given is not None)
+    timings["ground_s"] = time.perf_counter() - t0
+
+    use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
+    if use_g or use_t:
+        report("refine", 0.7)
+        t0 = time.perf_counter()
+        state, losses["refine"] = _fit_frames(data, shape, state, plane if use_g else None, temporal=use_t)
+        timings["refine_s"] = time.perf_counter() - t0
+    report("done", 1.0)
+
+    total = time.perf_counter() - t_start
+    timings["total_s"] = total
+    info = {"variant": cfg.variant, "seed_frames": [int(s) for s in seeds], "loss": losses, "timings_s": timings,
+            "time_per_frame_ms": 1000.0 * total / det.n_frames, "sigma_2d_px": data.sigma_2d,
+            "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
+            "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)]}
+    return _make_track(det, cam, shape, state, plane, info)
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs
+
+def _camera(det: Detections, fx: float | None) -> dict:
+    """Intrinsics: the file's, else the prior of `estimate_camera`; `fx` overrides the focal length."""
+    if det.camera is not None:
+        cam = dict(det.camera)
+        if fx is not None:
+            cam.update(estimate_camera(det.image_size, fx), cx=cam["cx"], cy=cam["cy"])
+            cam["estimated"] = False
+        return cam
+    cam = estimate_camera(det.image_size, fx)
+    cam["estimated"] = fx is None
+    return cam
+
+
+def _ground_from_dict(g: dict) -> tuple[np.ndarray, float]:
+    """{"normal", "point"} -> (unit normal (3,), d) with the plane n.x + d = 0, camera coordinates."""
+    try:
+        n = np.asarray(g["normal"], dtype=float).reshape(3)
+        p = np.asarray(g["point"], dtype=float).reshape(3)
+    except (KeyError, ValueError, TypeError) as e:
+        raise SchemaError(f"ground: expected {{'normal': [nx, ny, nz], 'point': [px, py, pz]}} in camera coordinates ({e})",
+                          field="ground") from None
+    if not (np.isfinite(n).all() and np.isfinite(p).all()):
+        raise SchemaError(f"ground: normal {n.tolist()} / point {p.tolist()} must be finite numbers", field="ground")
+    norm = np.linalg.norm(n)
+    if norm < 1e-9:
+        raise SchemaError(f"ground.normal: {n.tolist()} has zero length; give the up direction of the floor in camera "
+                          "coordinates, e.g. [0, -1, 0] for a level camera", field="ground.normal")
+    n = n / norm
+    return n, -float(n @ p)
+
+
+def _seed_frames(det: Detections, n: int) -> np.ndarray:
+    """The n frames (sorted) with the highest mean score; filled-in frames never count."""
+    mean = det.scores[:, det.kp_idx].mean(axis=1)
+    mean = np.where(det.interpolated, -1.0, mean)
+    return np.sort(np.argsort(-mean, kind="stable")[: min(n, det.n_frames)])
+
+
+class _Data:
+    """Observations of one clip arranged for the residuals (mapped keypoints only, M of them)."""
+
+    def __init__(self, skel: Skeleton, det: Detections, cam: dict, cfg: KinematicConfig):
+        self.skel, self.det, self.cam, self.cfg = skel, det, cam, cfg
+        self.pt_idx = det.pt_idx
+        self.uv = det.keypoints[:, det.kp_idx]  # (T, M, 2)
+        self.w2d = np.sqrt(det.scores[:, det.kp_idx])  # (T, M)
+        self.sigma_2d = float(cfg.sigma_2d_px) if cfg.sigma_2d_px else 0.015 * _person_height_px(det)
+        self.has_3d = det.world is not None
+        if self.has_3d:
+            names = [skel.point_names[i] for i in det.pt_idx]
+            hips = [names.index(h) for h in ("l_hip", "r_hip") if h in names]
+            self.hip_cols = hips
+            xyz = det.world[:, det.kp_idx]
+            if len(hips) == 2:
+                xyz = xyz - xyz[:, hips].mean(axis=1, keepdims=True)
+            self.xyz = xyz  # (T, M, 3) root-relative
+            self.w3d = self.w2d * det.world_valid[:, None]
+        names = [skel.point_names[i] for i in det.pt_idx]
+        self.col = {nm: i for i, nm in reversed(list(enumerate(names)))}  # point name -> first column
+        self.caps = _capsule_sets(skel, cfg.capsule_samples)
+        self.temporal_pts = skel.result_idx
+
+
+def _person_height_px(det: Detections) -> float:
+    """Median over frames of the vertical extent of the confident keypoints, pixels."""
+    y = np.where(det.scores > 0.3, det.keypoints[..., 1], np.nan)
+    ext = np.nanmax(y, axis=1) - np.nanmin(y, axis=1)
+    ext = ext[np.isfinite(ext) & (ext > 0)]
+    return float(np.median(ext)) if len(ext) else 0.3 * det.image_size[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters: per frame [root position (3), root rotation delta (3), joint rotation vectors (3J)]
+
+@dataclass
+class _State:
+    """Per-frame pose: root_pos (T, 3) camera metres, root_R (T, 3, 3), joint_rv (T, J, 3)."""
+    root_pos: np.ndarray
+    root_R: np.ndarray
+    joint_rv: np.ndarray
+
+    def take(self, idx) -> "_State":
+        return _State(self.root_pos[idx], self.root_R[idx], self.joint_rv[idx])
+
+
+def _pack(state: _State) -> np.ndarray:
+    T = state.root_pos.shape[0]
+    return np.concatenate([state.root_pos, np.zeros((T, 3)), state.joint_rv.reshape(T, -1)], axis=1)
+
+
+def _unpack(X: np.ndarray, R_ref: np.ndarray) -> _State:
+    """X (T, 6 + 3J) -> state; the root rotation is R_ref @ exp(delta) (no wrap-around at pi)."""
+    T = X.shape[0]
+    return _State(X[:, :3], R_ref @ rotvec_to_matrix(X[:, 3:6]), X[:, 6:].reshape(T, -1, 3))
+
+
+def _bounds(skel: Skeleton, T: int) -> tuple[np.ndarray, np.ndarray]:
+    lim = skel.joint_limits  # (J, 3, 2)
+    lo = np.concatenate([np.full(6, -np.inf), lim[..., 0].ravel()])
+    hi = np.concatenate([np.full(6, np.inf), lim[..., 1].ravel()])
+    return np.tile(lo, (T, 1)), np.tile(hi, (T, 1))
+
+
+def _clip_inside(X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    eps = 1e-6
+    return np.clip(X, np.where(np.isfinite(lo), lo + eps, lo), np.where(np.isfinite(hi), hi - eps, hi))
+
+
+# ---------------------------------------------------------------------------------------------
+# residuals
+
+def _capsule_sets(skel: Skeleton, n_samples: int) -> dict:
+    """Sample points along every capsule: link (N,), fractions, capsule index, set masks."""
+    link = np.array([c.link for c in skel.capsules])
+    names = skel.link_names
+    left = np.isin(link, [names.index("l_foot"), names.index("l_toes")])
+    right = np.isin(link, [names.index("r_foot"), names.index("r_toes")])
+    frac = np.linspace(0.0, 1.0, n_samples)
+    n_c = len(link)
+    cap = np.repeat(np.arange(n_c), n_samples)
+    return {"cap": cap, "frac": np.tile(frac, n_c), "link": link[cap], "left": left[cap], "right": right[cap]}
+
+
+def _capsule_local(skel: Skeleton, caps: dict, shape: np.ndarray):
+    """For this shape: W (3L, N) with sample n's link-frame position in the rows of its link,
+    and the radii (N,). With m (T, L, 3) the plane normal in each link frame, m.reshape(T, 3L) @ W
+    is each sample's offset along the normal."""
+    geo = skel.capsule_geometry(shape)
+    a = np.array([g[1] for g in geo])[caps["cap"]]
+    b = np.array([g[2] for g in geo])[caps["cap"]]
+    r = np.array([g[3] for g in geo])[caps["cap"]]
+    local = a + caps["frac"][:, None] * (b - a)
+    N = len(r)
+    W = np.zeros((3 * skel.n_links, N))
+    for k in range(3):
+        W[3 * caps["link"] + k, np.arange(N)] = local[:, k]
+    return W, r
+
+
+def _plane_distances(caps: dict, W: np.ndarray, radius: np.ndarray, R: np.ndarray, p: np.ndarray,
+                     n: np.ndarray, off: float) -> np.ndarray:
+    """(T, N) signed distance of each sample sphere's lowest point to the plane n.x + off = 0.
+
+    R (T, L, 3, 3), p (T, L, 3) link frames in the plane's coordinates; the lowest point of a
+    sphere of radius r at c is c - r n, so its distance is n.c + off - r.
+    """
+    T = R.shape[0]
+    m = np.einsum("tlji,j->tli", R, n).reshape(T, -1)  # the normal in each link's frame
+    return (p @ n)[:, caps["link"]] + m @ W + off - radius
+
+
+def _ground_terms(dist: np.ndarray, caps: dict, k: int, delta: float) -> list[np.ndarray]:
+    """Eq. (6) per frame for the sets of eq. (7): [(T, k_l), (T, k_r), (T, k_b)] clipped k lowest
+    signed distances, each already multiplied by sqrt of its weight (1, 1, 2)."""
+    out = []
+    for mask, w in ((caps["left"], 1.0), (caps["right"], 1.0), (np.ones_like(caps["left"]), 2.0)):
+        sub = dist[:, mask]
+        kk = min(k, sub.shape[1])
+        d = np.sort(np.partition(sub, kk - 1, axis=1)[:, :kk] if kk < sub.shape[1] else sub, axis=1)
+        out.append(math.sqrt(w) * np.minimum(delta, d))
+    return out
+
+
+def _robust(e: np.ndarray, c: float) -> np.ndarray:
+    """Soft-L1 on the norm of the last axis: e (..., D) -> scaled e whose squared norm is
+    2c^2 (sqrt(1 + |e|^2/c^2) - 1)."""
+    s = np.sum(e * e, axis=-1, keepdims=True)
+    rho = 2.0 * c * c * (np.sqrt(1.0 + s / (c * c)) - 1.0)
+    return e * np.sqrt(rho / np.maximum(s, 1e-12))
+
+
+def _project(cam: dict, X: np.ndarray) -> np.ndarray:
+    """(..., 3) camera coordinates -> (..., 2) pixels (points behind 5 cm are clamped)."""
+    z = np.maximum(X[..., 2], 0.05)
+    return np.stack([cam["fx"] * X[..., 0] / z + cam["cx"], cam["fy"] * X[..., 1] / z + cam["cy"]], axis=-1)
+
+
+class _Problem:
+    """One least-squares problem over frames `idx`: parameters [shape (S) if free] + (T, 6 + 3J)."""
+
+    def __init__(self, data: _Data, idx: np.ndarray, R_ref: np.ndarray, shape: np.ndarray, free_shape: bool,
+                 plane=None, temporal: bool = False, height=None):
+        self.d, self.idx, self.R_ref = data, np.asarray(idx), R_ref
+        self.shape0, self.free_shape = np.asarray(shape, float), free_shape
+        self.plane, self.temporal, self.height = plane, temporal, height  # height: (h0, sigma) if free shape
+        self.T = len(self.idx)
+        self.n_pf = 6 + 3 * data.skel.n_joints
+        self.S = len(shape) if free_shape else 0
+        d = data
+        self.uv, self.w2d = d.uv[self.idx], d.w2d[self.idx]
+        self._caps_local = _capsule_local(d.skel, d.caps, self.shape0)
+        if d.has_3d:
+            self.xyz, self.w3d = d.xyz[self.idx], d.w3d[self.idx]
+
+    def split(self, x: np.ndarray):
+        shape = x[: self.S] if self.free_shape else self.shape0
+        return shape, x[self.S:].reshape(self.T, self.n_pf)
+
+    def frame_residuals(self, shape, st: _State):
+        """(T, n_frame) residuals of each frame, and the body points (T, P, 3)."""
+        d, cfg, skel = self.d, self.d.cfg, self.d.skel
+        R, p = skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+        pts = skel.points(shape, R, p)
+        obs = pts[:, d.pt_idx]
+        e2 = (_project(d.cam, obs) - self.uv) / d.sigma_2d
+        parts = [(_robust(e2, cfg.robust_scale) * self.w2d[..., None]).reshape(self.T, -1)]
+        if d.has_3d:
+            rel = obs - (obs[:, d.hip_cols].mean(axis=1, keepdims=True) if len(d.hip_cols) == 2 else p[:, None, 0])
+            e3 = (rel - self.xyz) / cfg.sigma_3d_m
+            parts.append((_robust(e3, cfg.robust_scale) * self.w3d[..., None]).reshape(self.T, -1))
+        parts.append(st.joint_rv.reshape(self.T, -1) / cfg.pose_prior_sigma_rad)
+        if self.plane is not None:
+            n, off = self.plane
+            local, radius = self._caps_local if not self.free_shape else _capsule_local(skel, d.caps, shape)
+            dist = _plane_distances(d.caps, local, radius, R, p, n, off)
+            parts += [g / cfg.ground_sigma_m for g in _ground_terms(dist, d.caps, cfg.ground_k, cfg.ground_delta_m)]
+        return np.concatenate(parts, axis=1), pts
+
+    def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
+        """(T - 1, n_temporal) eq. (8): body point and joint rotation differences of consecutive frames."""
+        cfg = self.d.cfg
+        dp = (pts[1:, self.d.temporal_pts] - pts[:-1, self.d.temporal_pts]) / cfg.temporal_sigma_m
+        dq = (st.joint_rv[1:] - st.joint_rv[:-1]) / cfg.temporal_sigma_rad
+        return np.concatenate([dp.reshape(self.T - 1, -1), dq.reshape(self.T - 1, -1)], axis=1)
+
+    def shape_residuals(self, shape) -> np.ndarray:
+        """Height prior and proportion prior (free shape only)."""
+        skel, cfg = self.d.skel, self.d.cfg
+        h = skel.height(shape)
+        h0, sigma = self.height
+        ratio = skel.shape_ratios / skel.height(skel.shape_ratios)
+        prop = (shape / h - ratio) / (cfg.proportion_sigma * ratio)
+        return np.concatenate([[(h - h0) / sigma], prop])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        shape, X = self.split(x)
+        st = _unpack(X, self.R_ref)
+        fr, pts = self.frame_residuals(shape, st)
+        out = [fr.ravel()]
+        if self.temporal and self.T > 1:
+            out.append(self.temporal_residuals(st, pts).ravel())
+        if self.free_shape:
+            out.append(self.shape_residuals(shape))
+        return np.concatenate(out)
+
+    def sparsity(self, n_frame: int, n_temp: int) -> sp.csr_matrix:
+        """Which residuals depend on which parameters (frames couple only through (8) and shape)."""
+        T, n_pf = self.T, self.n_pf
+        blocks = [sp.kron(sp.eye(T), np.ones((n_frame, n_pf)))]
+        if self.temporal and T > 1:
+            E = sp.eye(T - 1, T) + sp.eye(T - 1, T, k=1)
+            blocks.append(sp.kron(E, np.ones((n_temp, n_pf))))
+        A = sp.vstack(blocks)
+        if self.free_shape:
+            A = sp.hstack([np.ones((A.shape[0], self.S)), A])
+            shape_rows = sp.hstack([np.ones((1 + self.S, self.S)), sp.csr_matrix((1 + self.S, T * n_pf))])
+            A = sp.vstack([A, shape_rows])
+        return sp.csr_matrix(A)
+
+
+def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int):
+    """Minimise |prob(x)|^2 within bounds. Returns (x, cost = 0.5 |r|^2, residual evaluations)."""
+    shape, X = prob.split(x0)
+    st = _unpack(X, prob.R_ref)
+    fr, pts = prob.frame_residuals(shape, st)
+    n_temp = prob.temporal_residuals(st, pts).shape[1] if prob.temporal and prob.T > 1 else 0
+    A = prob.sparsity(fr.shape[1], n_temp)
+    return _levenberg_marquardt(prob, np.clip(x0, lo, hi), lo, hi, A, max_iter)
+
+
+def _levenberg_marquardt(fun, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: sp.csr_matrix, max_iter: int,
+                         ftol: float = 1e-4):
+    """Projected Levenberg-Marquardt with a sparse finite-difference Jacobian and a sparse direct solve.
+
+    A (m, n) sparsity of the Jacobian; columns that never share a row are differenced together
+    (scipy's column grouping), so one Jacobian of T independent frames costs about n / T
+    evaluations. Steps are clipped to the bounds [lo, hi]. Returns (x, cost, evaluations).
+    """
+    groups = group_columns(A)
+    r = fun(x)
+    cost, n_eval, lam = 0.5 * float(r @ r), 1, 1e-3
+    step = 1e-6 * np.maximum(1.0, np.abs(x))
+    for _ in range(max_iter):
+        J = sp.csr_matrix(approx_derivative(fun, x, method="2-point", abs_step=step, f0=r, sparsity=(A, groups)))
+        n_eval += int(groups.max()) + 1
+        g = J.T @ r
+        H = (J.T @ J).tocsc()
+        d = H.diagonal() + 1e-9
+        improved = False
+        while lam < 1e10:
+            dx = spla.spsolve(H + sp.diags(lam * d, format="csc"), -g)
+            x_new = np.clip(x + dx, lo, hi)
+            r_new = fun(x_new)
+            n_eval += 1
+            c_new = 0.5 * float(r_new @ r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                improved = True
+                break
+            lam *= 4.0
+        if not improved:
+            break
+        rel = (cost - c_new) / max(cost, 1e-12)
+        x, r, cost, lam = x_new, r_new, c_new, max(lam / 3.0, 1e-7)
+        if rel < ftol:
+            break
+    return x, cost, n_eval
+
+
+# ---------------------------------------------------------------------------------------------
+# stages
+
+def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: float, h_sigma: float, plane):
+    """+S: shape (S,) jointly with the seed frames' poses. Returns (shape, cost)."""
+    skel = data.skel
+    st = _direct_estimate(data, shape0, seeds)
+    prob = _Problem(data, seeds, st.root_R, shape0, True, plane=plane, height=(h0, h_sigma))
+    lo_f, hi_f = _bounds(skel, len(seeds))
+    lo = np.concatenate([0.2 * shape0, lo_f.ravel()])
+    hi = np.concatenate([3.0 * shape0, hi_f.ravel()])
+    x0 = np.concatenate([shape0, _pack(st).ravel()])
+    x, cost, _ = _solve(prob, x0, lo, hi, data.cfg.max_iter_seed)
+    return x[: len(shape0)].copy(), cost
+
+
+def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool):
+    """+O / +G / +T: all frames at once, shape fixed. Returns (state, info dict)."""
+    T = st.root_pos.shape[0]
+    prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal)
+    lo, hi = _bounds(data.skel, T)
+    t0 = time.perf_counter()
+    x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), data.cfg.max_iter)
+    new = _unpack(x.reshape(T, -1), st.root_R)
+    return new, {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0}
+
+
+# --- direct per-frame estimate (init) --------------------------------------------------------
+
+# (link whose joint is set, point at its joint, point it aims at, bend partner point, bend sign)
+_LIMBS = [("l_thigh", "l_hip", "l_knee", "l_ankle", 1.0), ("r_thigh", "r_hip", "r_knee", "r_ankle", 1.0),
+          ("l_shin", "l_knee", "l_ankle", None, 0.0), ("r_shin", "r_knee", "r_ankle", None, 0.0),
+          ("l_upper_arm", "l_shoulder", "l_elbow", "l_wrist", -1.0), ("r_upper_arm", "r_shoulder", "r_elbow", "r_wrist", -1.0),
+          ("l_forearm", "l_elbow", "l_wrist", None, 0.0), ("r_forearm", "r_elbow", "r_wrist", None, 0.0)]
+_TORSO = ("l_hip", "r_hip", "l_shoulder", "r_shoulder")
+
+
+def _rest_points(skel: Skeleton, shape: np.ndarray) -> np.ndarray:
+    """(P, 3) named points in the rest pose, pelvis at the origin, body axes."""
+    J = skel.n_joints
+    R, p = skel.fk(shape, np.zeros(3), np.eye(3), np.broadcast_to(np.eye(3), (J, 3, 3)))
+    return skel.points(shape, R, p)
+
+
+def _direct_estimate(data: _Data, shape: np.ndarray, idx: np.ndarray) -> _State:
+    """Per-frame estimate without iterations, vectorised over frames `idx`."""
+    skel, T = data.skel, len(idx)
+    J = skel.n_joints
+    rv = np.zeros((T, J, 3))
+    if data.has_3d:
+        root_R = _procrustes_root(data, shape, idx)
+        rv = _aim_limbs(data, shape, idx, root_R, rv)
+        pos = _translation(data, shape, idx, root_R, rv)
+    else:
+        root_R, pos = _best_yaw(data, shape, idx)
+    lo, hi = skel.joint_limits[..., 0], skel.joint_limits[..., 1]
+    return _State(pos, root_R, np.clip(rv, lo, hi))
+
+
+def _procrustes_root(data: _Data, shape: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) root rotation aligning the rest torso to the 3d landmarks (weighted Kabsch)."""
+    skel = data.skel
+    cols = [data.col[n] for n in _TORSO if n in data.col]
+    rest = _rest_points(skel, shape)[data.pt_idx[cols]]  # (n, 3)
+    obs = data.xyz[idx][:, cols]  # (T, n, 3)
+    w = data.w3d[idx][:, cols] + 1e-6
+    ws = w / w.sum(axis=1, keepdims=True)
+    a = rest[None] - np.einsum("tn,nj->tj", ws, rest)[:, None]
+    b = obs - np.einsum("tn,tnj->tj", ws, obs)[:, None]
+    H = np.einsum("tn,tni,tnj->tij", ws, a, b)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.ones((len(idx), 3))
+    D[:, 2] = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    return np.swapaxes(Vt, 1, 2) @ (D[..., None] * np.swapaxes(U, 1, 2))
+
+
+def _frame_from_axes(y: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotation with columns x, y, z from a y axis and an x hint (T, 3)."""
+    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    x = x_hint - np.sum(x_hint * y, axis=-1, keepdims=True) * y
+    x = x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-9)
+    return np.stack([x, y, np.cross(x, y)], axis=-1)
+
+
+def _aim_limbs(data: _Data, shape: np.ndarray, idx: np.ndarray, root_R: np.ndarray, rv: np.ndarray) -> np.ndarray:
+    """Set thigh, shin, upper-arm and forearm joints so each bone points at its 3d landmark.
+
+    Upper links also take their twist from the bend plane (knees flex about +x, elbows about -x).
+    """
+    skel = data.skel
+    T = len(idx)
+    xyz, w = data.xyz[idx], data.w3d[idx]
+    rest = _rest_points(skel, shape)
+    for link, a, b, c, sign in _LIMBS:
+        if a not in data.col or b not in data.col:
+            continue
+        li = skel.link_names.index(link)
+        ca, cb = data.col[a], data.col[b]
+        ok = (w[:, ca] > 0.1) & (w[:, cb] > 0.1)
+        R_w, _ = skel.fk(shape, np.zeros((T, 3)), root_R, rotvec_to_matrix(rv))
+        R_par = R_w[:, skel.parents[li]]
+        bone = xyz[:, cb] - xyz[:, ca]
+        u_rest = rest[data.pt_idx[cb]] - rest[data.pt_idx[ca]]
+        u_rest = u_rest / np.linalg.norm(u_rest)
+        y_world = -bone  # link -y runs along the bone in the rest pose (limbs hang down)
+        x_hint = R_par[:, :, 0]
+        if c is not None and c in data.col:
+            bend = np.cross(bone, xyz[:, data.col[c]] - xyz[:, cb])
+            strong = (np.linalg.norm(bend, axis=-1) > 0.2 * np.linalg.norm(bone, axis=-1) ** 2) & (w[:, data.col[c]] > 0.1)
+            x_hint = np.where(strong[:, None], sign * bend, x_hint)
+        R_link = _frame_from_axes(y_world, x_hint)
+        # correct for the rest bone not being exactly along -y
+        R_fix = _min_rotation(np.array([0.0, -1.0, 0.0]), u_rest)
+        R_joint = np.swapaxes(R_par, 1, 2) @ R_link @ R_fix.T
+        rv[:, li - 1] = np.where(ok[:, None], matrix_to_rotvec(R_joint), rv[:, li - 1])
+    return rv
+
+
+def _min_rotation(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(3, 3) smallest rotation taking unit vector u to unit vector v."""
+    axis = np.cross(u, v)
+    s, c = np.linalg.norm(axis), float(u @ v)
+    if s < 1e-9:
+        return np.eye(3)
+    return rotvec_to_matrix(axis / s * math.atan2(s, c))
+
+
+def _translation(data: _Data, shape, idx, root_R, rv) -> np.ndarray:
+    """(T, 3) root positions minimising the linearised 2d reprojection of the posed body."""
+    skel, cam = data.skel, data.cam
+    T = len(idx)
+    R, p = skel.fk(shape, np.zeros((T, 3)), root_R, rotvec_to_matrix(rv))
+    X = skel.points(shape, R, p)[:, data.pt_idx]  # (T, M, 3) root-relative, camera axes
+    return _solve_translation(cam, X, data.uv[idx], data.w2d[idx] ** 2)
+
+
+def _solve_translation(cam: dict, X: np.ndarray, uv: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted linear least squares for t in fx (X + t)_x = (u - cx)(X + t)_z (and y). (T, 3)."""
+    T, M = w.shape
+    du, dv = uv[..., 0] - cam["cx"], uv[..., 1] - cam["cy"]
+    A = np.zeros((T, M, 2, 3))
+    A[..., 0, 0], A[..., 0, 2] = cam["fx"], -du
+    A[..., 1, 1], A[..., 1, 2] = cam["fy"], -dv
+    b = np.stack([du * X[..., 2] - cam["fx"] * X[..., 0], dv * X[..., 2] - cam["fy"] * X[..., 1]], axis=-1)
+    A, b = A.reshape(T, 2 * M, 3), b.reshape(T, 2 * M)
+    ww = np.repeat(w, 2, axis=1) + 1e-9
+    N = np.einsum("tmi,tm,tmj->tij", A, ww, A) + 1e-9 * np.eye(3)
+    t = np.linalg.solve(N, np.einsum("tmi,tm,tm->ti", A, ww, b)[..., None])[..., 0]
+    t[:, 2] = np.maximum(t[:, 2], 0.5)
+    return t
+
+
+def _best_yaw(data: _Data, shape: np.ndarray, idx: np.ndarray):
+    """Without 3d landmarks: upright body (level camera), the best of 8 yaws per frame."""
+    skel, cam = data.skel, data.cam
+    T = len(idx)
+    rest = _rest_points(skel, shape)[data.pt_idx]  # (M, 3)
+    upright = np.diag([1.0, -1.0, -1.0])  # body +y -> camera -y, body faces the camera
+    best_err, best_R, best_t = np.full(T, np.inf), np.zeros((T, 3, 3)), np.zeros((T, 3))
+    w = data.w2d[idx] ** 2
+    for yaw in np.arange(8) * (np.pi / 4):
+        Rr = upright @ rotvec_to_matrix(np.array([0.0, yaw, 0.0]))
+        X = np.broadcast_to(rest @ Rr.T, (T,) + rest.shape)
+        t = _solve_translation(cam, X, data.uv[idx], w)
+        err = np.sum(w * np.sum((_project(cam, X + t[:, None]) - data.uv[idx]) ** 2, axis=-1), axis=1)
+        better = err < best_err
+        best_err = np.where(better, err, best_err)
+        best_R[better], best_t[better] = Rr, t[better]
+    return best_R, best_t
+
+
+# --- ground -----------------------------------------------------------------------------------
+
+def _link_frames(data: _Data, shape: np.ndarray, st: _State):
+    """(R (T, L, 3, 3), p (T, L, 3)) link frames of a state, camera coordinates."""
+    return data.skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+
+
+def _fit_ground(data: _Data, shape: np.ndarray, st: _State) -> tuple[np.ndarray, float]:
+    """Eq. (6)-(7) over the plane (unit normal n, offset d: n.x + d = 0), camera coordinates."""
+    cfg = data.cfg
+    R, p = _link_frames(data, shape, st)
+    local, radius = _capsule_local(data.skel, data.caps, shape)
+    up = _mean_up(st.root_R)
+    e1 = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.cross(up, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    T = p.shape[0]
+
+    def plane(z):
+        n = up + z[0] * e1 + z[1] * e2
+        return n / np.linalg.norm(n), z[2]
+
+    def objective(z):
+        n, off = plane(z)
+        terms = _ground_terms(_plane_distances(data.caps, local, radius, R, p, n, off), data.caps, cfg.ground_k,
+                              cfg.ground_delta_m)
+        return sum(np.linalg.norm(g, axis=1).sum() for g in terms) + cfg.ground_up_prior * T * (1.0 - n @ up)
+
+    lowest = np.min(_plane_distances(data.caps, local, radius, R, p, up, 0.0), axis=1)
+    best = None
+    for q in (10, 50):  # start from a low and a typical per-frame lowest point
+        z0 = np.array([0.0, 0.0, -np.percentile(lowest, q)])
+        res = scipy.optimize.minimize(objective, z0, method="Nelder-Mead",
+                                      options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 2000,
+                                               "initial_simplex": z0 + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05]])})
+        if best is None or res.fun < best.fun:
+            best = res
+    return plane(best.x)
+
+
+def _mean_up(root_R: np.ndarray) -> np.ndarray:
+    """(3,) mean of the pelvis's +y axis over frames, camera coordinates, unit length."""
+    up = root_R[:, :, 1].mean(axis=0)
+    norm = np.linalg.norm(up)
+    return up / norm if norm > 1e-6 else np.array([0.0, -1.0, 0.0])
+
+
+def _check_ground(data: _Data, shape: np.ndarray, st: _State, plane, given: bool) -> None:
+    """A plane the body cannot stand on (mostly above the pelvis, or steeper than 60 degrees
+    against the body's mean up direction) is an error, not a result."""
+    n, off = plane
+    what = "the ground file's plane" if given else "the estimated ground plane"
+    pelvis_h = st.root_pos @ n + off
+    frac_below = float(np.mean(pelvis_h < 0.0))
+    if frac_below > 0.5:
+        raise SchemaError(f"ground: {what} is above the person's pelvis in {100 * frac_below:.0f} % of the frames (median "
+                          f"pelvis height {np.median(pelvis_h):.2f} m); the normal must point up, away from the floor, in "
+                          "camera coordinates (OpenCV: y down, so a level camera's floor normal is about [0, -1, 0]) and "
+                          "the point must lie on the floor", field="ground.normal" if given else "ground")
+    tilt = math.degrees(math.acos(np.clip(n @ _mean_up(st.root_R), -1.0, 1.0)))
+    if tilt > 60.0:
+        raise SchemaError(f"ground: {what} is tilted {tilt:.0f} degrees against the person's mean up direction; the body "
+                          "cannot stand on it. Check the normal (camera coordinates, pointing up) or leave the ground out "
+                          "to estimate it", field="ground.normal" if given else "ground")
+
+
+# --- output -----------------------------------------------------------------------------------
+
+def _world_from_camera(n: np.ndarray, off: float, pelvis0: np.ndarray) -> np.ndarray:
+    """(4, 4) camera -> world: y = n, origin below frame 0's pelvis, z = camera z on the ground."""
+    origin = pelvis0 - (pelvis0 @ n + off) * n
+    z = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    if np.linalg.norm(z) < 1e-6:  # camera looking straight down: use camera -y instead
+        z = np.array([0.0, -1.0, 0.0]) - (-n[1]) * n
+    z /= np.linalg.norm(z)
+    x = np.cross(n, z)
+    R = np.stack([x, n, z])  # rows: world axes in camera coordinates
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, -R @ origin
+    return T
+
+
+def _make_track(det: Detections, cam: dict, shape, st: _State, plane, info: dict) -> KinematicTrack:
+    n, off = plane
+    T_wc = _world_from_camera(n, off, st.root_pos[0])
+    origin = -T_wc[:3, :3].T @ T_wc[:3, 3]
+    return KinematicTrack(fps=det.fps, camera=dict(cam), shape=np.asarray(shape, float).copy(),
+                          height_m=load_skeleton().height(shape), root_pos_cam=st.root_pos.copy(),
+                          root_R_cam=st.root_R.copy(), joint_rotvec=st.joint_rv.copy(),
+                          ground={"normal": n.tolist(), "point": origin.tolist()}, T_world_cam=T_wc, info=info)
