@@ -82,23 +82,49 @@ class IdentityRule:
     """When a detection is not the person of the frames before it.
 
     The hip centre may move at most `jump_torso` torso lengths plus `speed_torso_per_s` times the
-    time since the person was last seen (a torso is about 0.5 m, so 10/s is about 5 m/s), and the
-    torso length may change by at most the factor `scale_ratio` (end-on torsos are widened, see
-    `anchor`).
+    time since the person was last seen (a torso is about 0.5 m, so 10/s is about 5 m/s); the
+    torso length may change by more than the factor `scale_ratio` only with a hip jump of less than
+    half that (a crouch, a flip or a turn changes the torso's image length, not its place).
+    Tuned on sports2d_demo.mp4: the detector's own frame-to-frame hip jumps stay below 1 torso
+    length during a back flip off a wall, the jumps to another person are 5 and 8.6.
     """
 
-    jump_torso: float = 0.5
+    jump_torso: float = 1.5
     speed_torso_per_s: float = 10.0
     scale_ratio: float = 1.6
+    max_gap_s: float = 0.5
+    """After this long unseen, the person is looked for only as far as they could go in this time
+    (someone reappearing farther away is taken for someone else)."""
 
     def allowed_jump(self, gap_s: float) -> float:
-        return self.jump_torso + self.speed_torso_per_s * max(gap_s, 0.0)
+        return self.jump_torso + self.speed_torso_per_s * min(max(gap_s, 0.0), self.max_gap_s)
 
     def is_switch(self, prev: Anchor, cur: Anchor, gap_s: float) -> bool:
         jump = float(np.linalg.norm(cur.hip - prev.hip)) / prev.torso_px
         ratio = max(cur.torso_px / prev.torso_px, prev.torso_px / cur.torso_px)
-        grow = self.scale_ratio ** (1.0 + gap_s)  # more time, more room for a change of distance
-        return jump > self.allowed_jump(gap_s) or ratio > grow
+        grow = self.scale_ratio ** (1.0 + min(gap_s, self.max_gap_s))  # more time, more room for a change of distance
+        allowed = self.allowed_jump(gap_s)
+        return jump > allowed or (ratio > grow and jump > 0.5 * allowed)
+
+
+@dataclass
+class TrackReference:
+    """The person a track follows: the last hip centre and the median torso of the last
+    `history` frames seen (one odd pose, e.g. a crouch or a flip, does not change the scale)."""
+
+    rule: IdentityRule = IdentityRule()
+    history: int = 15
+    ref: Anchor | None = None
+    t_s: float = 0.0
+    torsos: tuple = ()
+
+    def is_switch(self, cur: Anchor, t_s: float) -> bool:
+        return self.ref is not None and self.rule.is_switch(self.ref, cur, abs(t_s - self.t_s))
+
+    def update(self, cur: Anchor, t_s: float) -> None:
+        self.torsos = (self.torsos + (cur.torso_px,))[-self.history:]
+        self.ref = Anchor(hip=cur.hip, torso_px=float(np.median(self.torsos)))
+        self.t_s = t_s
 
 
 def identity_switches(keypoints: np.ndarray, times_s: np.ndarray, layout: str,
@@ -106,18 +132,19 @@ def identity_switches(keypoints: np.ndarray, times_s: np.ndarray, layout: str,
     """Frames where the track jumps to someone else.
 
     keypoints (T, K, 3), times_s (T,). A frame is flagged when its person moved or changed size
-    more than `rule` allows since the last frame the person was seen; the flagged frame then
-    becomes the new reference (so a switch back is flagged too).
+    more than `rule` allows since the last frame the person was seen (`TrackReference`); the
+    flagged frame then becomes the new reference (so a switch back is flagged too).
     """
     flagged = []
-    prev, prev_t = None, None
+    track = TrackReference(rule=rule)
     for t in range(len(keypoints)):
         cur = anchor(keypoints[t], layout)
         if cur is None:
             continue
-        if prev is not None and rule.is_switch(prev, cur, float(times_s[t] - prev_t)):
+        if track.is_switch(cur, float(times_s[t])):
             flagged.append(t)
-        prev, prev_t = cur, float(times_s[t])
+            track = TrackReference(rule=rule)  # a new person: forget the old one's scale
+        track.update(cur, float(times_s[t]))
     return flagged
 
 
