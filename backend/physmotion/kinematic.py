@@ -293,9 +293,10 @@ class _Data:
 
 def _person_height_px(det: Detections) -> float:
     """Median over frames of the vertical extent of the confident keypoints, pixels."""
-    y = np.where(det.scores > 0.3, det.keypoints[..., 1], np.nan)
-    ext = np.nanmax(y, axis=1) - np.nanmin(y, axis=1)
-    ext = ext[np.isfinite(ext) & (ext > 0)]
+    seen = det.scores > 0.3
+    y = np.where(seen, det.keypoints[..., 1], np.nan)[seen.any(axis=1)]
+    ext = np.nanmax(y, axis=1) - np.nanmin(y, axis=1) if len(y) else np.zeros(0)
+    ext = ext[ext > 0]
     return float(np.median(ext)) if len(ext) else 0.3 * det.image_size[1]
 
 

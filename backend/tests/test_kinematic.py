@@ -1,0 +1,142 @@
+"""Kinematic stage on synthetic input with known truth (tests/conftest.py make_synthetic_clip)."""
+import numpy as np
+import pytest
+
+from physmotion.kinematic import VARIANTS, KinematicConfig, KinematicTrack, fit_kinematic
+from physmotion.observations import load_detections
+from physmotion.schema import SchemaError
+from physmotion.skeleton import load_skeleton
+
+from conftest import make_synthetic_clip
+
+
+def mpjpe_pa_mm(X: np.ndarray, Y: np.ndarray) -> float:
+    """Mean per-joint error after a per-frame similarity (Procrustes) alignment of X (T, J, 3) to Y."""
+    errs = []
+    for x, y in zip(X, Y):
+        a, b = x - x.mean(0), y - y.mean(0)
+        U, S, Vt = np.linalg.svd(a.T @ b)
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        R = Vt.T @ D @ U.T
+        s = np.sum(S * np.diag(D)) / np.sum(a * a)
+        errs.append(np.linalg.norm(s * a @ R.T - b, axis=1).mean())
+    return 1000.0 * float(np.mean(errs))
+
+
+def ground_errors(track: KinematicTrack, truth: dict):
+    """(normal angle in degrees, height of the true floor above the estimated plane in metres)."""
+    n, n_true = np.array(track.ground["normal"]), np.array(truth["ground"]["normal"])
+    angle = np.degrees(np.arccos(np.clip(n @ n_true, -1.0, 1.0)))
+    return angle, float((np.array(truth["ground"]["point"]) - np.array(track.ground["point"])) @ n)
+
+
+@pytest.fixture(scope="module")
+def full_fit():
+    doc, truth = make_synthetic_clip(T=30)
+    return fit_kinematic(load_detections(doc)), truth
+
+
+def test_recovers_ground_shape_and_pose(full_fit):
+    track, truth = full_fit
+    angle, height = ground_errors(track, truth)
+    assert angle < 3.0 and abs(height) < 0.03
+    assert np.all(np.abs(track.shape / truth["shape"] - 1.0) < 0.05)
+    assert abs(track.height_m - truth["height_m"]) < 0.04
+    joints_true = truth["points_cam"][:, load_skeleton().result_idx]
+    assert mpjpe_pa_mm(track.joints_cam, joints_true) < 25.0
+    assert np.linalg.norm(track.joints_cam - joints_true, axis=-1).mean() < 0.05  # MPJPE-G, camera coordinates
+
+
+def test_track_layout_and_world_frame(full_fit):
+    track, truth = full_fit
+    skel = load_skeleton()
+    T = len(truth["root_pos_cam"])
+    assert track.root_pos_cam.shape == (T, 3) and track.root_R_cam.shape == (T, 3, 3)
+    assert track.joint_rotvec.shape == (T, skel.n_joints, 3)
+    assert track.points_cam().shape == (T, len(skel.point_names), 3)
+    assert track.joint_names == skel.result_joints and track.joints_world.shape == (T, len(skel.result_joints), 3)
+    lim = skel.joint_limits
+    assert np.all(track.joint_rotvec >= lim[..., 0] - 1e-9) and np.all(track.joint_rotvec <= lim[..., 1] + 1e-9)
+    R = track.T_world_cam[:3, :3]
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
+    assert np.allclose(R @ track.ground["normal"], [0, 1, 0], atol=1e-9)  # world +y = ground normal
+    origin = track.T_world_cam @ np.r_[track.ground["point"], 1.0]
+    assert np.allclose(origin[:3], 0.0, atol=1e-9)
+    p0 = track.root_pos_world[0]
+    assert abs(p0[0]) < 1e-9 and abs(p0[2]) < 1e-9 and 0.7 < p0[1] < 1.2  # origin below frame 0's pelvis
+    assert (R @ [0, 0, 1])[0] == pytest.approx(0.0, abs=1e-9)  # camera forward has no world-x part
+    feet = track.points_world()[:, skel.foot_points["left"] + skel.foot_points["right"], 1]
+    assert np.all(feet.min(axis=1) > -0.05) and np.all(feet.min(axis=1) < 0.08)  # standing on the floor
+    assert track.info["seed_frames"] and len(track.info["seed_frames"]) == 5
+    assert track.info["time_per_frame_ms"] > 0 and "refine" in track.info["loss"]
+
+
+def test_given_ground_and_height(synthetic_clip):
+    doc, truth = synthetic_clip
+    det = load_detections(doc).subset(slice(0, 16))
+    track = fit_kinematic(det, KinematicConfig(variant="SO+G"), ground=truth["ground"], height_m=truth["height_m"])
+    assert track.info["ground_source"] == "given"
+    assert np.allclose(track.ground["normal"], truth["ground"]["normal"], atol=1e-9)
+    assert track.height_m == pytest.approx(truth["height_m"], abs=0.01)
+    assert np.all(np.abs(track.shape / truth["shape"] - 1.0) < 0.05)
+
+
+def test_two_d_only_uses_ground_for_scale():
+    doc, truth = make_synthetic_clip(T=12, with_world=False, seed=1)
+    track = fit_kinematic(doc, KinematicConfig(variant="SO+G", max_iter=8), ground=truth["ground"])
+    assert track.height_m == pytest.approx(truth["height_m"], rel=0.05)
+    err_g = np.linalg.norm(track.joints_cam - truth["points_cam"][:, load_skeleton().result_idx], axis=-1).mean()
+    assert err_g < 0.25  # 2d alone leaves limb depths ambiguous; scale and position come out right
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_runs(synthetic_clip, variant):
+    doc, truth = synthetic_clip
+    det = load_detections(doc).subset(slice(0, 10))
+    track = fit_kinematic(det, config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8))
+    assert track.info["variant"] == variant and np.isfinite(track.root_pos_cam).all()
+    assert ("refine" in track.info["loss"]) == (variant in ("SO+G", "SO+T", "SO+GT"))
+
+
+def test_unknown_variant(synthetic_detections):
+    with pytest.raises(ValueError, match="variant='SOG'.*expected one of"):
+        fit_kinematic(synthetic_detections, KinematicConfig(variant="SOG"))
+
+
+def test_camera_estimate_and_override(synthetic_clip):
+    doc, _ = synthetic_clip
+    del doc["camera"]
+    doc["frames"] = doc["frames"][:6]
+    cfg = KinematicConfig(variant="S", max_iter_seed=3)
+    track = fit_kinematic(doc, cfg)
+    assert track.camera["estimated"] is True and track.camera["fx"] == pytest.approx(np.hypot(1280, 720))
+    track = fit_kinematic(doc, cfg, fx=1000.0)
+    assert track.camera["estimated"] is False and track.camera["fx"] == 1000.0 and track.camera["cx"] == 640.0
+
+
+@pytest.mark.parametrize("ground, message", [
+    ({"normal": [0, 0, 0], "point": [0, 1, 4]}, "zero length"),
+    ({"normal": [0, -1, 0], "point": [0, -1.5, 4]}, "above the person's pelvis"),  # a ceiling
+    ({"normal": [0, 1, 0], "point": [0, 1.5, 4]}, "above the person's pelvis"),  # the floor, normal pointing down
+    ({"normal": [1, 0, 0], "point": [-1, 0, 4]}, "tilted .* degrees"),  # a wall
+    ({"normal": [0, -1, float("nan")], "point": [0, 1, 4]}, "finite"),
+])
+def test_ground_the_body_cannot_stand_on(synthetic_clip, ground, message):
+    doc, _ = synthetic_clip
+    doc["frames"] = doc["frames"][:6]
+    with pytest.raises(SchemaError, match=message):
+        fit_kinematic(doc, KinematicConfig(variant="S", max_iter_seed=3), ground=ground)
+
+
+def test_gap_frames_are_bridged(synthetic_clip):
+    doc, truth = synthetic_clip
+    doc["frames"] = doc["frames"][:14]
+    for t in (6, 7):
+        for kp in doc["frames"][t]["keypoints"]:
+            kp[2] = 0.0
+    track = fit_kinematic(doc, KinematicConfig(variant="SO+T", max_iter=8))
+    assert track.info["interpolated_frames"] == [6, 7]
+    assert 6 not in track.info["seed_frames"] and 7 not in track.info["seed_frames"]
+    joints_true = truth["points_cam"][:14, load_skeleton().result_idx]
+    err = np.linalg.norm(track.joints_cam - joints_true, axis=-1).mean(axis=1)
+    assert err[6:8].max() < 0.08
