@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import cma
 import numpy as np
 from scipy.interpolate import BSpline
+from scipy.signal import savgol_filter
 
 from . import losses
 from .body import Body
@@ -37,18 +38,23 @@ class OptimizeConfig:
     """Length of one optimization window, in video frames."""
     overlap_frames: int = 6
     """Frames each window shares with the next; only the first window_frames - overlap are kept."""
-    knot_every_frames: float = 4.0
+    knot_every_frames: float = 8.0
     """Spacing of the B-spline control points of the target offsets, in frames."""
     popsize: int = 12
     """CMA-ES samples per generation."""
     iterations: int = 30
     """CMA-ES generations per window."""
-    sigma0: float = 0.08
+    sigma0: float = 0.03
     """Initial CMA-ES step size, radians of target offset."""
     sim_hz: float = 100.0
     """Approximate physics rate; the step is 1 / (fps * round(sim_hz / fps)) so frames fall on steps."""
     solver_iterations: int = 10
     """Bullet constraint-solver iterations per step."""
+    target_smoothing_frames: int = 5
+    """Savitzky-Golay window (frames, odd; 0 = off) applied to the kinematic joint rotations before
+    they become control targets: detector noise would otherwise drive the stiff motors."""
+    lead_compensation: bool = True
+    """Shift targets ahead by the motors' steady-state lag, (1 - a) / a steps with a = motor_gain * 0.2."""
     motor_gain: float = 2.5
     """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
@@ -93,6 +99,7 @@ class PhysicsProblem:
     det_xy: np.ndarray  # (T, N, 2)
     det_score: np.ndarray  # (T, N)
     det_points: np.ndarray  # (N,)
+    control_base: np.ndarray | None = None  # (T, J, 3) smoothed targets; set by optimize_windows
 
     def __post_init__(self):
         sk, b = self.body.skeleton, self.body
@@ -153,16 +160,32 @@ def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
     return BSpline.design_matrix(t, knots, 3).toarray()
 
 
+BULLET_ERP = 0.2  # Bullet's default error reduction of joint motors per step
+
+
+def control_base(prob: PhysicsProblem, cfg: OptimizeConfig) -> np.ndarray:
+    """(T, J, 3) the kinematic joint rotations smoothed for use as motor targets."""
+    rv = prob.joint_rotvec
+    w = cfg.target_smoothing_frames
+    if w and w >= 3 and prob.T >= w:
+        rv = savgol_filter(rv, w if w % 2 else w + 1, 2, axis=0, mode="interp")
+    return rv
+
+
 def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: int, end: int,
                    state: SimState, joints_prev: np.ndarray) -> WindowContext:
     sk = prob.body.skeleton
     sub = substeps_for(prob.fps, cfg.sim_hz)
     n = (end - 1 - start) * sub
-    t = start + np.arange(1, n + 1) / sub  # fractional frame of each step
+    a_step = min(1.0, cfg.motor_gain * BULLET_ERP)
+    lead = (1 - a_step) / a_step if cfg.lead_compensation else 0.0
+    t = start + (np.arange(1, n + 1) + lead) / sub  # fractional frame each step aims at
+    t = np.clip(t, 0, prob.T - 1)
     i0 = np.clip(np.floor(t).astype(int), 0, prob.T - 1)
     i1 = np.clip(i0 + 1, 0, prob.T - 1)
     a = (t - i0)[:, None, None]
-    target = (1 - a) * prob.joint_rotvec[i0] + a * prob.joint_rotvec[i1]
+    base = prob.control_base if prob.control_base is not None else prob.joint_rotvec
+    target = (1 - a) * base[i0] + a * base[i1]
     fr = slice(start + 1, end)
     prior = losses.PosePrior.from_limits(sk.joint_limits)
     sk_state_com = _state_com(prob, state)
@@ -189,20 +212,30 @@ def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
     return sk.points(b.shape, R, p)[sk.result_idx]
 
 
+def _seam_offset(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.ndarray | None) -> np.ndarray | None:
+    """The previous window's target offset at this window's first frame (keeps targets continuous)."""
+    if prev_ctx is None or prev_x is None:
+        return None
+    k = (ctx.start - prev_ctx.start) * ctx.substeps - 1
+    return prev_ctx.offsets(prev_x)[k].copy()
+
+
 def _warm_start(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.ndarray | None) -> np.ndarray:
-    """Least-squares fit of the new spline to the previous window's offsets over the overlap."""
+    """Least-squares fit of the new spline (first control point fixed) to the previous window's
+    offsets over the overlap, decaying to zero beyond it."""
     if prev_ctx is None or prev_x is None:
         return np.zeros(ctx.n_params)
-    C_prev = prev_x.reshape(prev_ctx.basis.shape[1], -1)
-    off_prev = prev_ctx.basis @ C_prev  # (N_prev, Jo*3) per step of the previous window
+    off_prev = prev_ctx.offsets(prev_x)  # (N_prev, Jo*3) per step of the previous window
     shift = (ctx.start - prev_ctx.start) * ctx.substeps
     overlap = off_prev[shift:]
     n_ov = min(len(overlap), ctx.basis.shape[0])
     B = ctx.basis
-    target = np.zeros((B.shape[0], C_prev.shape[1]))
+    target = np.zeros((B.shape[0], off_prev.shape[1]))
     target[:n_ov] = overlap[:n_ov]
+    target -= B[:, :1] @ ctx.control_points(np.zeros(ctx.n_params))[:1]
+    B1 = B[:, 1:]
     lam = 1e-3
-    C = np.linalg.solve(B.T @ B + lam * np.eye(B.shape[1]), B.T @ target)
+    C = np.linalg.solve(B1.T @ B1 + lam * np.eye(B1.shape[1]), B1.T @ target)
     return C.ravel()
 
 
@@ -231,6 +264,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     """Optimize all windows in order (or those covering `frames` = (first, last)); returns them.
     `warm` maps a window start frame to stored parameters to warm-start from."""
     windows = plan_windows(prob.T, cfg)
+    prob.control_base = control_base(prob, cfg)
     if frames is not None:
         windows = [w for w in windows if w[2] > frames[0] and w[0] < frames[1]]
     state = start_state or initial_state(prob, windows[0][0] if windows else 0)
@@ -241,6 +275,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, state, joints_prev)
+        ctx.c0 = _seam_offset(ctx, prev_ctx, prev_x)
         executor.set_context(ctx)
         x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev_ctx, prev_x)
         es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, k))

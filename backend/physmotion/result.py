@@ -88,9 +88,11 @@ def track_dict(body: Body, root_pos_w, root_R_w, joint_rotvec, T_cam_world, fram
         d["frames"] = [int(f) for f in frames]
     if contacts is not None:
         d["contacts"] = contacts
+    low = lowest_points(body, R, p)
+    d["lowest_height_world"] = _r(low)
     if world_extra:
         d.update(world_extra)
-    return d, pts, lowest_points(body, R, p)
+    return d, pts, low
 
 
 def physics_arrays(prob, initial_state, windows) -> dict:

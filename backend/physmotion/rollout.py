@@ -50,16 +50,26 @@ class WindowContext:
     prior_mean: np.ndarray
     prior_std: np.ndarray
     joints_prev: np.ndarray  # (2, R, 3) result joints of the two frames before the first recorded one
+    c0: np.ndarray | None = None  # (Jo * 3,) first control point, fixed: the previous window's offset at the seam
 
     @property
     def n_params(self) -> int:
-        return self.basis.shape[1] * len(self.opt_joints) * 3
+        """CMA-ES searches every control point but the first (which keeps targets continuous at seams)."""
+        return (self.basis.shape[1] - 1) * len(self.opt_joints) * 3
+
+    def control_points(self, params: np.ndarray) -> np.ndarray:
+        """(C, Jo * 3) all control points: the fixed first one, then the parameters."""
+        c0 = np.zeros(len(self.opt_joints) * 3) if self.c0 is None else self.c0
+        return np.concatenate([c0[None], np.asarray(params).reshape(self.basis.shape[1] - 1, -1)], 0)
+
+    def offsets(self, params: np.ndarray) -> np.ndarray:
+        """(N, Jo * 3) target offsets at every step."""
+        return self.basis @ self.control_points(params)
 
     def targets(self, params: np.ndarray) -> np.ndarray:
         """(N, J, 4) joint target quaternions for a parameter vector."""
         rv = self.target_rotvec.copy()
-        C = params.reshape(self.basis.shape[1], len(self.opt_joints), 3)
-        rv[:, self.opt_joints] += np.einsum("nc,cjk->njk", self.basis, C)
+        rv[:, self.opt_joints] += self.offsets(params).reshape(-1, len(self.opt_joints), 3)
         return rotvec_to_quat(rv)
 
 

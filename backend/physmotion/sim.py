@@ -124,9 +124,12 @@ class Sim:
         self.active = np.flatnonzero(~sk.joint_fixed)
         self.joints = [by_name[sk.link_names[i + 1]] for i in self.active]
         self.n_skeleton_joints = sk.n_joints
-        for j in [-1] + self.joints:  # body surfaces: friction 1 so the scene's value governs (Bullet multiplies)
+        # Body surfaces: friction 1 so the scene's value governs (Bullet multiplies the two). Sleeping
+        # off: saveState/restoreState does not restore it, which makes rollouts history-dependent.
+        for j in range(-1, pb.getNumJoints(self.uid, physicsClientId=c)):
             pb.changeDynamics(self.uid, j, lateralFriction=1.0, restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
-                              linearDamping=0.0, angularDamping=0.0, jointDamping=0.0, physicsClientId=c)
+                              linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
         self._disable_rest_overlaps()
         self.forces = [[float(f)] * 3 for f in self.body.max_torque_nm[self.active]]
         self.n_joints = len(self.joints)

@@ -1,0 +1,118 @@
+"""Trajectory optimization: splines, windows, CMA-ES lowering the loss, determinism, cancel."""
+import threading
+
+import numpy as np
+import pytest
+
+from physmotion.body import build_body
+from physmotion.executor import InlineExecutor, LocalExecutor
+from physmotion.losses import project
+from physmotion.optimize import (Cancelled, PhysicsProblem, config_for_budget, initial_state, optimize_windows,
+                                 plan_windows, spline_basis, substeps_for)
+from physmotion.rotation import rotvec_to_matrix
+from physmotion.sim import Sim
+
+
+def test_spline_basis_is_a_partition_of_unity_and_reproduces_lines():
+    B = spline_basis(45, 16, 4.0)
+    assert B.shape == (45, 7)
+    assert np.allclose(B.sum(1), 1.0)
+    assert np.all(B >= 0)
+    # clamped cubic B-splines reproduce a linear function exactly from Greville-placed control points
+    knots = np.concatenate([[0] * 3, np.linspace(0, 45, 5), [45] * 3])
+    greville = np.array([knots[i + 1:i + 4].mean() for i in range(7)])
+    t = np.arange(1, 46, dtype=float)
+    t[-1] -= 1e-9
+    assert np.allclose(B @ (2 * greville + 1), 2 * t + 1, atol=1e-6)
+
+
+def test_windows_cover_every_frame_once():
+    cfg = config_for_budget("fast", window_frames=10, overlap_frames=4)
+    wins = plan_windows(47, cfg)
+    kept = [f for s, e, k in wins for f in range(s + 1, k + 1)]
+    assert kept == list(range(1, 47))
+    assert all(e - s <= 10 for s, e, k in wins)
+    assert all(w2[0] == w1[2] for w1, w2 in zip(wins, wins[1:]))  # each starts where the last kept part ends
+    with pytest.raises(ValueError, match="overlap"):
+        plan_windows(20, config_for_budget("fast", window_frames=8, overlap_frames=8))
+
+
+def standing_problem(T=12, fps=30.0):
+    """A standing body waving an arm, seen by a camera 4 m in front; detections are exact."""
+    body = build_body(height_m=1.75)
+    sk = body.skeleton
+    sim = Sim(body)
+    y0 = -sim.lowest_point_rest()
+    sim.close()
+    t = np.arange(T) / fps
+    root_pos = np.stack([0 * t, y0 + 0 * t, 0 * t], 1)
+    root_R = np.tile(np.eye(3), (T, 1, 1))
+    jr = np.zeros((T, sk.n_joints, 3))
+    jr[:, sk.joint_names.index("l_shoulder"), 2] = 0.6 * np.sin(2 * np.pi * t)
+    T_cam_world = np.eye(4)
+    T_cam_world[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_cam_world[:3, 3] = -T_cam_world[:3, :3] @ np.array([0, 1.0, 4.0])
+    cam = {"fx": 1000.0, "fy": 1000.0, "cx": 640.0, "cy": 360.0}
+    R, p = sk.fk(body.shape, root_pos, root_R, rotvec_to_matrix(jr))
+    _, pt = sk.layout_map("coco17")
+    xy = project(sk.points(body.shape, R, p)[:, pt], T_cam_world, cam)
+    return PhysicsProblem(body, fps, cam, T_cam_world, root_pos, root_R, jr, xy, np.ones(xy.shape[:2]), pt)
+
+
+def _run(prob, cfg, executor=None, **kw):
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    ex = executor or InlineExecutor(prob.body, None, dt)
+    try:
+        return optimize_windows(prob, ex, cfg, **kw)
+    finally:
+        ex.close()
+
+
+TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0.05)
+
+
+def test_cma_lowers_the_loss_of_a_perturbed_window():
+    prob = standing_problem(T=9)
+    # start far from the kinematic targets: CMA-ES must find its way back
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 12, "popsize": 8})
+    res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * len(cfg.opt_joints) * 3, 0.15)})
+    h = res[0].loss_history
+    assert h[-1] < 0.9 * h[0]
+    assert res[0].evaluations == 1 + 12 * 8
+
+
+def test_same_seed_same_result_and_workers_do_not_change_it():
+    prob = standing_problem(T=12)
+    cfg = config_for_budget("fast", **TINY)
+    a = _run(prob, cfg)
+    b = _run(prob, cfg)
+    assert [w.loss_history for w in a] == [w.loss_history for w in b]
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    c = _run(prob, cfg, executor=LocalExecutor(prob.body, None, dt, n_workers=2))
+    assert [w.loss_history for w in a] == [w.loss_history for w in c]
+    assert np.array_equal(a[-1].record.base_pos, c[-1].record.base_pos)
+
+
+def test_windows_stream_out_and_cancel_stops_within_one_generation():
+    prob = standing_problem(T=20)
+    cfg = config_for_budget("fast", **TINY)
+    cancel = threading.Event()
+    seen, progress = [], []
+
+    def on_window(w):
+        seen.append((w.start, w.keep_end))
+        cancel.set()  # cancel as soon as the first window is handed over
+
+    with pytest.raises(Cancelled):
+        _run(prob, cfg, on_window=on_window, cancel=cancel, on_progress=progress.append)
+    assert seen == [(0, 5)]
+    # the next window did not get past its first generation check
+    assert all(p["window"] == 0 for p in progress)
+    assert progress[-1]["iteration"] == cfg.iterations and progress[-1]["evaluations"] > 0
+
+
+def test_initial_state_snaps_a_nearly_grounded_pose_onto_the_floor():
+    prob = standing_problem(T=6)
+    prob.root_pos[:, 1] += 0.04  # floating 4 cm
+    s = initial_state(prob, 0)
+    assert s.base_pos[1] == pytest.approx(prob.root_pos[0, 1] - 0.04 + 0.002, abs=1e-6)
