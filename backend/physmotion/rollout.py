@@ -102,7 +102,8 @@ class Evaluator:
             self.sim.forget(self.state_id)
         self.ctx = ctx
         self.prior = losses.PosePrior(ctx.prior_mean, ctx.prior_std)
-        # A fresh state from a clean restore: the same in every worker whatever ran before.
+        # The same saved state in every worker whatever ran before: no contact history.
+        self.sim.drop_contacts()
         self.sim.set_state(ctx.state)
         self.state_id = self.sim.save()
 

@@ -193,7 +193,16 @@ class Sim:
         return pb.saveState(physicsClientId=self.cid)
 
     def restore(self, state_id: int) -> None:
+        """Restore a saved state with no contact history. restoreState keeps the contact manifolds of
+        whatever ran before (their cached impulses seed the solver), so a rollout would depend on the
+        previous one; lifting the body away and running collision detection drops those manifolds."""
+        self.drop_contacts()
         pb.restoreState(stateId=state_id, physicsClientId=self.cid)
+
+    def drop_contacts(self) -> None:
+        c = self.cid
+        pb.resetBasePositionAndOrientation(self.uid, [0, 1000.0, 0], [0, 0, 0, 1], physicsClientId=c)
+        pb.performCollisionDetection(physicsClientId=c)
 
     def forget(self, state_id: int) -> None:
         pb.removeState(state_id, physicsClientId=self.cid)

@@ -68,7 +68,7 @@ def _run(prob, cfg, executor=None, **kw):
         ex.close()
 
 
-TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0.05)
+TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0.05, knot_every_frames=4.0)
 
 
 def test_cma_lowers_the_loss_of_a_perturbed_window():
