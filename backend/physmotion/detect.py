@@ -140,7 +140,7 @@ class FrameResult:
 
     kp: np.ndarray | None = None
     world: np.ndarray | None = None
-    mask: np.ndarray | None = None
+    mask: np.ndarray | dict | None = None  # (h, w) in [0, 1] from the tracker, then its `_rle` encoding
     rejected: bool = False  # the detector offered someone else here
 
 
@@ -164,7 +164,7 @@ class SubjectTracker:
     lock: bool = True
     segmentation: bool = False
     rule: IdentityRule = field(default_factory=IdentityRule)
-    headroom_s: float = 0.25  # the crop allows this much motion beyond the current need
+    headroom_s: float = 0.15  # the crop allows this much motion beyond the current need
     distractor_s: float = 1.0  # how long a rejected person's box stays greyed out
     box: np.ndarray | None = None  # the subject's last landmark box
     crop: np.ndarray | None = None  # the detector's current window (x0, y0, x1, y1), integers
@@ -174,6 +174,7 @@ class SubjectTracker:
 
     def __post_init__(self):
         self.pose = _new_pose(static=False, segmentation=self.segmentation)
+        self.still = None  # a single-image detector for re-finding a lost subject, made when first needed
         self.track = TrackReference(rule=self.rule)
 
     def start_from(self, out: PoseOut, t_s: float) -> None:
@@ -182,6 +183,28 @@ class SubjectTracker:
 
     def close(self) -> None:
         self.pose.close()
+        if self.still is not None:
+            self.still.close()
+
+    def _refind(self, img: np.ndarray, t_s: float) -> PoseOut | None:
+        """The subject missed by the tracking detector: look again, single-image mode, on a tight
+        crop around where they were (small or partly hidden people are found this way)."""
+        if not self.lock or self.box is None or abs(t_s - self.track.t_s) > self.rule.max_gap_s:
+            return None
+        if self.still is None:
+            self.still = _new_pose(static=True, segmentation=self.segmentation)
+        b = self.search_region(t_s)
+        x0, y0, x1, y1 = _int_box(b)
+        hide = self._hidden(t_s)
+        view = mask_outside(img, None, hide, restore=self.box) if hide else img
+        out = _run_pose(self.still, np.ascontiguousarray(view[y0:y1, x0:x1]))
+        if out is not None:
+            out.kp[:, :2] += [x0, y0]
+            if out.mask is not None:
+                full = np.zeros(img.shape[:2], np.float32)
+                full[y0:y1, x0:x1] = out.mask
+                out.mask = full
+        return out
 
     def _restart(self) -> None:
         self.pose.close()
@@ -189,11 +212,13 @@ class SubjectTracker:
         self.restarts += 1
 
     def search_region(self, t_s: float, extra_s: float = 0.0) -> np.ndarray | None:
-        """(4,) box the subject's landmarks may be in at time t_s (+ extra_s); None: the whole frame."""
+        """(4,) box the subject's landmarks may be in at time t_s (+ extra_s): the last landmark box
+        grown by half a torso plus the distance the hips may have moved; None: the whole frame."""
         if not self.lock or self.box is None:
             return None
         torso, gap = self.track.ref.torso_px, abs(t_s - self.track.t_s)
-        return grow(self.box, self.rule.allowed_jump(gap + extra_s) * torso, self.size)
+        reach = self.rule.speed_torso_per_s * min(gap + extra_s, self.rule.max_gap_s + extra_s)
+        return grow(self.box, (0.5 + reach) * torso, self.size)
 
     def _update_crop(self, t_s: float) -> None:
         need = self.search_region(t_s)
@@ -233,6 +258,8 @@ class SubjectTracker:
     def step(self, img: np.ndarray, t_s: float) -> FrameResult:
         """img (h, w, 3) the detection image at time t_s -> the subject on it (or nothing)."""
         out = self._detect(img, t_s)
+        if out is None:
+            out = self._refind(img, t_s)
         cur = None if out is None else anchor(out.kp, LAYOUT)
         if cur is None:
             return FrameResult()
@@ -343,7 +370,7 @@ def _frame_record(res: FrameResult, scale: np.ndarray, with_mask: bool) -> dict:
     kp[:, :2] *= scale
     rec = {"keypoints": keypoints_list(kp), "world_landmarks": np.round(res.world, 4).tolist()}
     if with_mask:
-        rec["mask"] = _rle(res.mask) if res.mask is not None else None
+        rec["mask"] = res.mask  # already run-length encoded
     return rec
 
 
@@ -358,7 +385,7 @@ def _backward_frames(video: Video, stop: int, size, chunk: int = 24):
 
 def detect_video(path, *, subject=None, subject_box=None, subject_frame: int = 0, fx: float | None = None,
                  progress=None, max_frames: int | None = None, mask: bool = False, lock: bool = True,
-                 max_side: int | None = 960) -> dict:
+                 max_side: int | None = 1280) -> dict:
     """Detect the subject's landmarks on every frame of a video -> detections dict (validated).
 
     subject: (x, y) pixel of the upright video on frame `subject_frame`; subject_box: (x0, y0, x1, y1).
@@ -391,7 +418,10 @@ def detect_video(path, *, subject=None, subject_box=None, subject_frame: int = 0
             for f in frames:
                 if f.index >= n:
                     break
-                results[f.index] = tracker.step(f.image, f.time_s)
+                res = tracker.step(f.image, f.time_s)
+                if res.mask is not None:  # encoded at once: a float mask per frame would not stay in memory
+                    res.mask = _rle(res.mask)
+                results[f.index] = res
                 times[f.index] = f.time_s
                 if results[f.index].rejected:
                     rejected.append(f.index)
@@ -461,7 +491,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fx", type=float, help="focal length in pixels (default: estimated from a 53 degree diagonal field of view)")
     p.add_argument("--mask", action="store_true", help="also store a compact person mask per frame")
     p.add_argument("--no-lock", action="store_true", help="plain detector on the whole frame: identity switches are only reported")
-    p.add_argument("--max-side", type=int, default=960, help="shrink frames to this longer side before detection (0: full size)")
+    p.add_argument("--max-side", type=int, default=1280, help="shrink frames to this longer side before detection (0: full size; the detector sees a crop around the subject, so this barely changes its speed)")
     p.add_argument("--max-frames", type=int, help="only the first N frames")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
