@@ -187,6 +187,7 @@ def write_detections(path: str | os.PathLike, doc: dict) -> Path:
             json.dump(doc, f, separators=(",", ":"))
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a detections file is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -163,6 +163,7 @@ def test_cli_detect_writes_a_valid_file(tmp_path, capsys):
     assert cli.main(["detect", str(SAMPLE_VIDEO), "-o", str(out), "--max-frames", "3", "--quiet", "--fx", "1400"]) == 0
     doc = read_json(out, "detections")
     assert len(doc["frames"]) == 3 and doc["camera"]["fx"] == 1400.0
+    assert out.stat().st_mode & 0o777 == 0o644
     assert "identity switches at none" in capsys.readouterr().out
 
 
