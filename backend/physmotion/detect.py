@@ -11,11 +11,11 @@ person facing the camera), re-centred on the hip midpoint.
 
 One subject among several people (`SubjectTracker`): after the subject is found (the first
 person detected, or the one under `subject` / inside `subject_box` on `subject_frame`), the
-detector sees only a search region around the subject's last box (the rest of the frame is grey),
-growing with the time since the subject was last seen. A detection that moved or changed size
-more than `keypoints.IdentityRule` allows is someone else: it is dropped (score 0), its box is
-greyed out for a second and the detector restarts. `lock=False` runs the plain detector on the
-whole frame and only reports identity switches.
+detector sees only a crop around the subject's last box, as large as their hips may have moved
+since they were last seen. A detection that moved or changed size more than
+`keypoints.IdentityRule` allows is someone else: it is dropped (score 0), its box is greyed out
+for a second and the detector restarts. `lock=False` runs the plain detector on the whole frame
+and only reports identity switches.
 Frames without a person get keypoints with score 0 and world_landmarks null.
 """
 from __future__ import annotations
@@ -89,41 +89,34 @@ def _int_box(b) -> tuple[int, int, int, int]:
     return int(np.floor(b[0])), int(np.floor(b[1])), int(np.ceil(b[2])), int(np.ceil(b[3]))
 
 
-def mask_outside(img: np.ndarray, keep: np.ndarray | None, hide: list[np.ndarray] = (), restore: np.ndarray | None = None) -> np.ndarray:
-    """A copy of img (h, w, 3) grey outside box `keep` and inside the boxes `hide` (but not inside `restore`)."""
-    if keep is None and not hide:
+def grey_out(img: np.ndarray, hide: list[np.ndarray], restore: np.ndarray | None = None) -> np.ndarray:
+    """img (h, w, 3), or a copy grey inside the boxes `hide` (but not inside the box `restore`)."""
+    if not hide:
         return img
-    out = np.full_like(img, GREY) if keep is not None else img.copy()
-    if keep is not None:
-        x0, y0, x1, y1 = _int_box(keep)
-        out[y0:y1, x0:x1] = img[y0:y1, x0:x1]
+    out = img.copy()
     for b in hide:
         x0, y0, x1, y1 = _int_box(b)
         out[y0:y1, x0:x1] = GREY
-    if restore is not None and hide:
+    if restore is not None:
         x0, y0, x1, y1 = _int_box(restore)
         out[y0:y1, x0:x1] = img[y0:y1, x0:x1]
     return out
 
 
-def find_people(img: np.ndarray, max_people: int = 4) -> list[PoseOut]:
-    """Several people on one image with a one-person detector: detect, grey that person out, repeat."""
-    pose = _new_pose(static=True, segmentation=False)
-    size = (img.shape[1], img.shape[0])
-    found, hide = [], []
-    try:
-        for _ in range(max_people):
-            out = _run_pose(pose, mask_outside(img, None, hide))
-            if out is None:
-                break
-            b = bbox(out.kp, size)
-            if any(_iou(b, h) > 0.5 for h in hide):
-                break  # found the same person again through the grey
-            found.append(out)
-            hide.append(grow(b, 0.1 * max(b[2] - b[0], b[3] - b[1]), size))
-    finally:
-        pose.close()
-    return found
+def run_on_crop(pose, img: np.ndarray, box) -> PoseOut | None:
+    """The detector on img[box] (x0, y0, x1, y1) at the crop's resolution; results in img pixels."""
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = _int_box(np.clip(np.asarray(box, dtype=float), 0, [w, h, w, h]))
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    out = _run_pose(pose, np.ascontiguousarray(img[y0:y1, x0:x1]))
+    if out is not None:
+        out.kp[:, :2] += [x0, y0]
+        if out.mask is not None:
+            full = np.zeros((h, w), np.float32)
+            full[y0:y1, x0:x1] = out.mask
+            out.mask = full
+    return out
 
 
 def _iou(a, b) -> float:
@@ -193,18 +186,8 @@ class SubjectTracker:
             return None
         if self.still is None:
             self.still = _new_pose(static=True, segmentation=self.segmentation)
-        b = self.search_region(t_s)
-        x0, y0, x1, y1 = _int_box(b)
-        hide = self._hidden(t_s)
-        view = mask_outside(img, None, hide, restore=self.box) if hide else img
-        out = _run_pose(self.still, np.ascontiguousarray(view[y0:y1, x0:x1]))
-        if out is not None:
-            out.kp[:, :2] += [x0, y0]
-            if out.mask is not None:
-                full = np.zeros(img.shape[:2], np.float32)
-                full[y0:y1, x0:x1] = out.mask
-                out.mask = full
-        return out
+        view = grey_out(img, self._hidden(t_s), restore=self.box)
+        return run_on_crop(self.still, view, self.search_region(t_s))
 
     def _restart(self) -> None:
         self.pose.close()
@@ -240,20 +223,9 @@ class SubjectTracker:
         if not self.lock:
             return _run_pose(self.pose, img)
         self._update_crop(t_s)
-        hide = self._hidden(t_s)
         recent = self.box if (self.box is not None and abs(t_s - self.track.t_s) < 0.2) else None
-        view = mask_outside(img, None, hide, restore=recent) if hide else img
-        if self.crop is None:
-            return _run_pose(self.pose, view)
-        x0, y0, x1, y1 = (int(v) for v in self.crop)
-        out = _run_pose(self.pose, np.ascontiguousarray(view[y0:y1, x0:x1]))
-        if out is not None:
-            out.kp[:, :2] += [x0, y0]
-            if out.mask is not None:
-                full = np.zeros(img.shape[:2], np.float32)
-                full[y0:y1, x0:x1] = out.mask
-                out.mask = full
-        return out
+        view = grey_out(img, self._hidden(t_s), restore=recent)
+        return _run_pose(self.pose, view) if self.crop is None else run_on_crop(self.pose, view, self.crop)
 
     def step(self, img: np.ndarray, t_s: float) -> FrameResult:
         """img (h, w, 3) the detection image at time t_s -> the subject on it (or nothing)."""
@@ -283,18 +255,12 @@ class SubjectTracker:
 # --- choosing the subject ---------------------------------------------------------------------
 
 def detect_in_crop(img: np.ndarray, box) -> PoseOut | None:
-    """The person in img[box] (x0, y0, x1, y1), at the crop's full resolution; img pixels."""
-    x0, y0, x1, y1 = _int_box(np.clip(box, 0, [img.shape[1], img.shape[0]] * 2))
-    if x1 - x0 < 16 or y1 - y0 < 16:
-        return None
+    """The person in img[box] (x0, y0, x1, y1), single-image mode, at the crop's resolution; img pixels."""
     pose = _new_pose(static=True, segmentation=False)
     try:
-        out = _run_pose(pose, np.ascontiguousarray(img[y0:y1, x0:x1]))
+        return run_on_crop(pose, img, box)
     finally:
         pose.close()
-    if out is not None:
-        out.kp[:, :2] += [x0, y0]
-    return out
 
 
 def choose_subject(img: np.ndarray, *, point=None, box=None) -> PoseOut:
