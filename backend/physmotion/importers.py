@@ -3,6 +3,7 @@
 Formats (found from the input's structure; the layout from the keypoint count, or `--layout`):
   coco-results   a JSON list of {"image_id", "keypoints": [x, y, s, ...], "score"} - the COCO
                  results format that ViTPose, MMPose 0.x and AlphaPose (Halpe-26) write
+                 (COCO-WholeBody's 133 keypoints, e.g. RTMW or DWPose, become Halpe-26)
   mmpose         MMPose 1.x / RTMPose predictions: {"instance_info": [{"frame_id", "instances":
                  [{"keypoints": [[x, y], ...], "keypoint_scores": [...]}]}]}, or a bare list of
                  such frames, or one file of instances per frame in a folder
@@ -34,6 +35,10 @@ from .schema import SchemaError
 from .skeleton import load_skeleton
 
 LAYOUT_BY_COUNT = {17: "coco17", 26: "halpe26", 33: "mediapipe33", 25: "body25"}
+# COCO-WholeBody (133 keypoints: RTMW, DWPose, RTMPose-wholebody) -> Halpe-26: the 17 body
+# keypoints, then its feet (17-22: left big toe, small toe, heel, right big toe, small toe, heel)
+# into Halpe's order; head_top, neck and hip_mid have no counterpart and stay missing (score 0).
+WHOLEBODY_TO_HALPE = list(range(17)) + [None, None, None, 17, 20, 18, 21, 19, 22]
 
 
 class KeypointImportError(ValueError):
@@ -204,6 +209,8 @@ def parse_document(doc) -> Parsed:
         return parse_mmpose(doc)
     if isinstance(doc, dict) and "people" in doc:
         raise KeypointImportError("an OpenPose file holds one frame; pass the folder of *_keypoints.json files")
+    if isinstance(doc, dict) and doc.get("schema") == "physmotion.detections/1":
+        raise KeypointImportError("already a physmotion detections file; give it to `physmotion reconstruct` as it is")
     if isinstance(doc, list) and doc:
         head = doc[0]
         if isinstance(head, dict) and "image_id" in head and "keypoints" in head:
@@ -249,8 +256,21 @@ def parse_input(path: str | Path) -> Parsed:
 
 # --- one person, one layout -------------------------------------------------------------------
 
+def wholebody_to_halpe(kp: np.ndarray) -> np.ndarray:
+    """(133, 3) COCO-WholeBody keypoints -> (26, 3) Halpe-26 (three of them missing)."""
+    out = np.zeros((26, 3))
+    for i, j in enumerate(WHOLEBODY_TO_HALPE):
+        if j is not None:
+            out[i] = kp[j]
+    return out
+
+
 def _layout_for(parsed: Parsed, layout: str | None) -> str:
     counts = {len(p) for people in parsed.frames for p in people}
+    if counts == {133} and layout in (None, "halpe26"):
+        parsed.frames = [[wholebody_to_halpe(p) for p in people] for people in parsed.frames]
+        parsed.fmt += " (COCO-WholeBody 133 -> Halpe-26)"
+        return "halpe26"
     if not counts:
         raise KeypointImportError(f"{parsed.fmt} input: no person in any frame; nothing to import")
     if len(counts) > 1:
@@ -259,7 +279,7 @@ def _layout_for(parsed: Parsed, layout: str | None) -> str:
     if layout is None:
         if k not in LAYOUT_BY_COUNT:
             raise KeypointImportError(f"{parsed.fmt} input: {k} keypoints a person; expected 17 (COCO), 26 (Halpe), 25 (OpenPose "
-                               "BODY_25) or 33 (MediaPipe); name the layout with --layout")
+                               "BODY_25), 33 (MediaPipe) or 133 (COCO-WholeBody); name the layout with --layout")
         return LAYOUT_BY_COUNT[k]
     n = len(load_skeleton().layouts[layout])
     if n != k:

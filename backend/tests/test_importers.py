@@ -99,6 +99,20 @@ def test_yolo_pose_json_and_txt(tmp_path):
     assert np.allclose(_hip_x(det), 200 + 4 * np.arange(T), atol=0.01)
 
 
+def test_coco_wholebody_becomes_halpe26(tmp_path):
+    body = person("coco17", 0)
+    feet = np.array([[180, 400, 0.8], [170, 395, 0.8], [185, 385, 0.8], [230, 400, 0.7], [240, 395, 0.7], [225, 385, 0.7]])
+    kp = np.concatenate([body, feet, np.full((110, 3), [300.0, 100.0, 0.5])])
+    inst = [{"keypoints": kp[:, :2].tolist(), "keypoint_scores": kp[:, 2].tolist()}]
+    src = tmp_path / "rtmw.json"
+    src.write_text(json.dumps([{"frame_id": t, "instances": inst} for t in range(3)]))
+    det = _import(tmp_path, src)
+    assert det["layout"] == "halpe26" and "WholeBody" in det["source"]["importer"]
+    k = np.array(det["frames"][0]["keypoints"])
+    assert np.allclose(k[:17], body) and (k[17:20, 2] == 0).all()
+    assert np.allclose(k[20], feet[0]) and np.allclose(k[21], feet[3]) and np.allclose(k[25], feet[5])
+
+
 def test_openpose_body25_folder(tmp_path):
     folder = tmp_path / "openpose"
     folder.mkdir()
@@ -167,6 +181,7 @@ def test_bad_inputs_say_what_is_wrong(tmp_path, capsys):
         "odd.json": (json.dumps({"hello": 1}), "unrecognised keypoints JSON"),
         "k5.json": (json.dumps([{"image_id": 0, "keypoints": [1, 2, 1] * 5}]), "5 keypoints a person"),
         "none.json": (json.dumps([{"image_id": 0, "keypoints": [0, 0, 0] * 17}]), "no frame has a person"),
+        "ours.json": (json.dumps({"schema": "physmotion.detections/1", "frames": []}), "already a physmotion detections file"),
     }
     for name, (text, expect) in cases.items():
         (tmp_path / name).write_text(text)
