@@ -24,8 +24,9 @@ def test_containers_and_codecs_decode_every_frame(tmp_path, ext, codec):
     assert frames[0].image.shape == (size[1], size[0], 3) and frames[0].image.dtype == np.uint8
 
 
-def test_frame_by_index_matches_streamed_frame(tmp_path):
-    path = write_video(tmp_path / "clip.mp4", n=25, stream_options={"g": "8"})  # a keyframe every 8 frames
+@pytest.mark.parametrize("ext,codec", [("mp4", "libx264"), ("mkv", "libx264"), ("webm", "libvpx-vp9")])
+def test_frame_by_index_matches_streamed_frame(tmp_path, ext, codec):
+    path = write_video(tmp_path / f"clip.{ext}", codec=codec, n=25, stream_options={"g": "8"})  # a keyframe every 8 frames
     video = Video(path)
     streamed = {f.index: f.image for f in video.frames()}
     for i in (0, 7, 13, 24):
