@@ -10,9 +10,12 @@ Stages (names as in the paper's table 2; `KinematicConfig.variant` picks how far
   +O    every frame's pose and root position by non-linear least squares: score-weighted,
         outlier-robust 2d reprojection, root-relative 3d landmarks, a weak pose prior, joint
         limits as bounds.
+  +T    all frames at once with the temporal term (8) on body points and joint rotations.
   +G    ground plane by eq. (6)-(7) (k lowest body points per frame, clipped at delta, left foot +
         right foot + 2 x whole body) unless given, then used as term (6) when fitting poses.
-  +T    all frames at once with the temporal term (8) on body points and joint rotations.
+Order: init -> +S -> +O -> (+T) -> ground -> (+G, with +T when asked). The plane is estimated
+from the +T track when there is one (smoother feet, better planes), else from the +O track, and
+in every variant (the track always carries a ground).
 Coordinates: camera = OpenCV (x right, y down, z forward, metres). World: y along the ground
 normal (up), origin the ground point below frame 0's pelvis, z the camera's forward axis projected
 onto the ground, x = y cross z.
@@ -67,17 +70,24 @@ class KinematicConfig:
     """k in eq. (6): the k lowest body points of each frame (and of each foot) count."""
     ground_delta_m: float = 0.2
     """delta in eq. (6): signed distances are clipped at this height, so frames in the air do not pull."""
-    ground_sigma_m: float = 0.04
-    """Weight of the ground term (6) when fitting poses (+G): a point this far off costs 1."""
+    ground_sigma_m: float = 0.1
+    """Weight of the ground term (6) when fitting poses (+G; whole body, T_g fixed): a lowest
+    point this far off the plane costs 1 (per point). 0.04 pulled swing feet and jumps down:
+    benchmark jump MPJPE-G 69 mm against 32 with 0.1."""
     ground_up_prior: float = 2.0
     """Prior tying the estimated ground normal to the pelvis's mean up direction: eq. (7) plus
     `ground_up_prior` x T x (1 - cos angle). Short clips leave the plane's tilt poorly fixed by
     the feet alone (measured on the benchmark clips: mean normal error 7.1 degrees without it,
     5.3 with 2.0); motions that are mostly upside down (cartwheels) prefer less."""
-    temporal_sigma_m: float = 0.03
-    """Temporal term (8) on body points: a frame-to-frame displacement this large costs 1."""
+    temporal_order: int = 2
+    """Finite difference of the temporal term: 1 = the paper's eq. (8) (frame-to-frame change; it
+    penalises velocity, so fast motion lags: on the benchmark's run clip MPJPE-G grew from 69 to
+    545 mm), 2 = second differences (penalises acceleration, not steady motion; default)."""
+    temporal_sigma_m: float = 0.02
+    """Temporal term on body points (the result joints): a difference this large, metres per
+    frame^order, costs 1."""
     temporal_sigma_rad: float = 0.15
-    """Temporal term (8) on joint rotation vectors, radians per frame."""
+    """Temporal term on joint rotation vectors, radians per frame^order."""
     capsule_samples: int = 20
     """Samples along each capsule axis for the body points of eqs. (6)-(7) (lowest surface point of
     each sphere = centre minus radius along the normal)."""
@@ -87,6 +97,8 @@ class KinematicConfig:
     """Levenberg-Marquardt iterations of each all-frames fit (+O, +G/+T); one finite-difference
     Jacobian of all frames costs about 57 (no temporal term) or 114 (temporal term) residual
     evaluations of all frames at once."""
+    max_iter_refine: int = 10
+    """Iterations of the last fit of "SO+GT" (ground + temporal), which starts from the +T result."""
 
 
 @dataclass
@@ -202,17 +214,24 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
         state, losses["pose"] = _fit_frames(data, shape, state, None, temporal=False)
         timings["pose_s"] = time.perf_counter() - t0
 
-    report("ground", 0.6)
+    use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
+    if use_t:
+        report("temporal", 0.5)
+        t0 = time.perf_counter()
+        state, losses["temporal"] = _fit_frames(data, shape, state, None, temporal=True)
+        timings["temporal_s"] = time.perf_counter() - t0
+
+    report("ground", 0.7)
     t0 = time.perf_counter()
     plane = given if given is not None else _fit_ground(data, shape, state)
     _check_ground(data, shape, state, plane, given is not None)
     timings["ground_s"] = time.perf_counter() - t0
 
-    use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
-    if use_g or use_t:
-        report("refine", 0.7)
+    if use_g:
+        report("refine", 0.8)
         t0 = time.perf_counter()
-        state, losses["refine"] = _fit_frames(data, shape, state, plane if use_g else None, temporal=use_t)
+        state, losses["refine"] = _fit_frames(data, shape, state, plane, temporal=use_t,
+                                              max_iter=cfg.max_iter_refine if use_t else cfg.max_iter)
         timings["refine_s"] = time.perf_counter() - t0
     report("done", 1.0)
 
@@ -444,15 +463,22 @@ class _Problem:
             n, off = self.plane
             local, radius = self._caps_local if not self.free_shape else _capsule_local(skel, d.caps, shape)
             dist = _plane_distances(d.caps, local, radius, R, p, n, off)
-            parts += [g / cfg.ground_sigma_m for g in _ground_terms(dist, d.caps, cfg.ground_k, cfg.ground_delta_m)]
+            body = _ground_terms(dist, d.caps, cfg.ground_k, cfg.ground_delta_m)[2] / math.sqrt(2.0)
+            parts.append(body / cfg.ground_sigma_m)  # eq. (6) on the whole body (T_g fixed)
         return np.concatenate(parts, axis=1), pts
 
+    @property
+    def order(self) -> int:
+        """Temporal difference order in use (0: no temporal term)."""
+        return min(self.d.cfg.temporal_order, self.T - 1) if self.temporal else 0
+
     def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
-        """(T - 1, n_temporal) eq. (8): body point and joint rotation differences of consecutive frames."""
-        cfg = self.d.cfg
-        dp = (pts[1:, self.d.temporal_pts] - pts[:-1, self.d.temporal_pts]) / cfg.temporal_sigma_m
-        dq = (st.joint_rv[1:] - st.joint_rv[:-1]) / cfg.temporal_sigma_rad
-        return np.concatenate([dp.reshape(self.T - 1, -1), dq.reshape(self.T - 1, -1)], axis=1)
+        """(T - order, n_temporal) eq. (8): differences of body points and joint rotations over
+        consecutive frames (first or second differences, `KinematicConfig.temporal_order`)."""
+        cfg, k = self.d.cfg, self.order
+        dp = np.diff(pts[:, self.d.temporal_pts], n=k, axis=0) / cfg.temporal_sigma_m
+        dq = np.diff(st.joint_rv, n=k, axis=0) / cfg.temporal_sigma_rad
+        return np.concatenate([dp.reshape(self.T - k, -1), dq.reshape(self.T - k, -1)], axis=1)
 
     def shape_residuals(self, shape) -> np.ndarray:
         """Height prior and proportion prior (free shape only)."""
@@ -468,7 +494,7 @@ class _Problem:
         st = _unpack(X, self.R_ref)
         fr, pts = self.frame_residuals(shape, st)
         out = [fr.ravel()]
-        if self.temporal and self.T > 1:
+        if self.order > 0:
             out.append(self.temporal_residuals(st, pts).ravel())
         if self.free_shape:
             out.append(self.shape_residuals(shape))
@@ -478,8 +504,9 @@ class _Problem:
         """Which residuals depend on which parameters (frames couple only through (8) and shape)."""
         T, n_pf = self.T, self.n_pf
         blocks = [sp.kron(sp.eye(T), np.ones((n_frame, n_pf)))]
-        if self.temporal and T > 1:
-            E = sp.eye(T - 1, T) + sp.eye(T - 1, T, k=1)
+        if self.order > 0:
+            k = self.order
+            E = sum(sp.eye(T - k, T, k=j) for j in range(k + 1))
             blocks.append(sp.kron(E, np.ones((n_temp, n_pf))))
         A = sp.vstack(blocks)
         if self.free_shape:
@@ -494,7 +521,7 @@ def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_i
     shape, X = prob.split(x0)
     st = _unpack(X, prob.R_ref)
     fr, pts = prob.frame_residuals(shape, st)
-    n_temp = prob.temporal_residuals(st, pts).shape[1] if prob.temporal and prob.T > 1 else 0
+    n_temp = prob.temporal_residuals(st, pts).shape[1] if prob.order > 0 else 0
     A = prob.sparsity(fr.shape[1], n_temp)
     return _levenberg_marquardt(prob, np.clip(x0, lo, hi), lo, hi, A, max_iter)
 
@@ -553,13 +580,13 @@ def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: floa
     return x[: len(shape0)].copy(), cost
 
 
-def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool):
+def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool, max_iter: int | None = None):
     """+O / +G / +T: all frames at once, shape fixed. Returns (state, info dict)."""
     T = st.root_pos.shape[0]
     prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal)
     lo, hi = _bounds(data.skel, T)
     t0 = time.perf_counter()
-    x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), data.cfg.max_iter)
+    x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), max_iter or data.cfg.max_iter)
     new = _unpack(x.reshape(T, -1), st.root_R)
     return new, {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0}
 

@@ -95,7 +95,9 @@ def test_every_variant_runs(synthetic_clip, variant):
     det = load_detections(doc).subset(slice(0, 10))
     track = fit_kinematic(det, config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8))
     assert track.info["variant"] == variant and np.isfinite(track.root_pos_cam).all()
-    assert ("refine" in track.info["loss"]) == (variant in ("SO+G", "SO+T", "SO+GT"))
+    assert ("pose" in track.info["loss"]) == (variant != "S")
+    assert ("temporal" in track.info["loss"]) == ("T" in variant)
+    assert ("refine" in track.info["loss"]) == ("G" in variant)
 
 
 def test_unknown_variant(synthetic_detections):
