@@ -11,8 +11,6 @@ COMMANDS = {
     "import": ("physmotion.importers", "convert keypoints from other detectors -> detections.json"),
     "reconstruct": ("physmotion.reconstruct", "video or detections -> physically simulated motion (result.json)"),
     "bench": ("physmotion.bench", "synthetic benchmark against motion capture"),
-    "export": ("physmotion.export", "result.json -> BVH, GLB or CSV"),
-    "serve": ("physmotion.server", "the studio and its HTTP API"),
 }
 
 

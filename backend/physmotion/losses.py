@@ -32,6 +32,8 @@ class LossWeights:
     """(1) COM velocity, per (m/s)^2."""
     pose: float = 0.4
     """(2) joint and root orientation, per rad (summed over joints)."""
+    root: float = 1.0
+    """(2) extra multiplier of the root (global) orientation inside the pose term: balance."""
     reproj: float = 0.03
     """(3) 2d reprojection, per pixel."""
     prior: float = 0.01
@@ -66,9 +68,9 @@ def com_terms(com: np.ndarray, com_ref: np.ndarray, com_prev: np.ndarray, com_ve
     return float(np.mean(np.sum((com - com_ref) ** 2, -1))), float(np.mean(np.sum((vel - com_vel_ref) ** 2, -1)))
 
 
-def pose_term(root_quat, root_quat_ref, joint_quat, joint_quat_ref) -> float:
+def pose_term(root_quat, root_quat_ref, joint_quat, joint_quat_ref, root_weight: float = 1.0) -> float:
     """(F, 4), (F, 4), (F, J, 4), (F, J, 4) -> mean over frames of the summed angles, eq. (2)."""
-    a = quat_angle(root_quat, root_quat_ref) + quat_angle(joint_quat, joint_quat_ref).sum(-1)
+    a = root_weight * quat_angle(root_quat, root_quat_ref) + quat_angle(joint_quat, joint_quat_ref).sum(-1)
     return float(np.mean(a))
 
 

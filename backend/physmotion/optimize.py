@@ -55,13 +55,16 @@ class OptimizeConfig:
     they become control targets: detector noise would otherwise drive the stiff motors."""
     lead_compensation: bool = True
     """Shift targets ahead by the motors' steady-state lag, (1 - a) / a steps with a = motor_gain * 0.2."""
-    motor_gain: float = 2.5
+    motor_gain: float = 6.0
     """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
-    at walking speeds; 2.5 halves the per-step error without overshoot."""
-    opt_joints: tuple = ("spine", "chest", "neck", "l_shoulder", "r_shoulder", "l_hip", "r_hip", "l_knee", "r_knee",
-                         "l_ankle", "r_ankle", "l_toe", "r_toe")
-    """Joints whose targets CMA-ES offsets; the others follow the kinematic track."""
+    at walking speeds and sags under gravity. Measured on the walk clip (joint error against the
+    targets, 90 Hz): kp 2.5: 20 mm, 5: 9 mm, 7: 7 mm, 10: 7 mm, 15: unstable."""
+    opt_dofs: tuple = ("spine:xyz", "chest:xz", "l_hip:xyz", "r_hip:xyz", "l_knee:x", "r_knee:x",
+                       "l_ankle:xz", "r_ankle:xz", "l_shoulder:xz", "r_shoulder:xz")
+    """Degrees of freedom whose targets CMA-ES offsets ("joint:axes", axes of the joint's rotation
+    vector: x lateral, y vertical, z forward); the others follow the kinematic track. The trunk, hips,
+    knees and ankles carry balance; fewer dimensions let a small budget converge."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
@@ -160,6 +163,20 @@ def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
     return BSpline.design_matrix(t, knots, 3).toarray()
 
 
+def parse_dofs(specs, joint_names) -> tuple[np.ndarray, np.ndarray]:
+    """("l_hip:xyz", ...) -> joint indices and axis indices of each optimized degree of freedom."""
+    joints, axes = [], []
+    for spec in specs:
+        name, _, ax = spec.partition(":")
+        if name not in joint_names or not ax or set(ax) - set("xyz"):
+            raise ValueError(f"optimized degree of freedom {spec!r}: expected 'joint:axes' with a joint of "
+                             f"{joint_names} and axes from 'xyz'")
+        for a in ax:
+            joints.append(joint_names.index(name))
+            axes.append("xyz".index(a))
+    return np.array(joints), np.array(axes)
+
+
 BULLET_ERP = 0.2  # Bullet's default error reduction of joint motors per step
 
 
@@ -188,11 +205,12 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     target = (1 - a) * base[i0] + a * base[i1]
     fr = slice(start + 1, end)
     prior = losses.PosePrior.from_limits(sk.joint_limits)
+    dof_joint, dof_axis = parse_dofs(cfg.opt_dofs, sk.joint_names)
     sk_state_com = _state_com(prob, state)
     return WindowContext(
         window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
         target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
-        opt_joints=np.array([sk.joint_names.index(j) for j in cfg.opt_joints]),
+        dof_joint=dof_joint, dof_axis=dof_axis,
         com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
         root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
@@ -225,7 +243,7 @@ def _warm_start(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.n
     offsets over the overlap, decaying to zero beyond it."""
     if prev_ctx is None or prev_x is None:
         return np.zeros(ctx.n_params)
-    off_prev = prev_ctx.offsets(prev_x)  # (N_prev, Jo*3) per step of the previous window
+    off_prev = prev_ctx.offsets(prev_x)  # (N_prev, D) per step of the previous window
     shift = (ctx.start - prev_ctx.start) * ctx.substeps
     overlap = off_prev[shift:]
     n_ov = min(len(overlap), ctx.basis.shape[0])
@@ -318,3 +336,29 @@ def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
     sk, b = prob.body.skeleton, prob.body
     R, p = sk.fk(b.shape, rec.base_pos, quat_to_matrix(rec.base_quat), quat_to_matrix(rec.joint_quat))
     return sk.points(b.shape, R, p)[:, sk.result_idx]
+
+
+def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: dict,
+                   start_state: SimState | None = None) -> list[WindowResult]:
+    """Simulate stored controls ({window start frame: parameters}; missing windows: the kinematic
+    targets) window by window, no optimization: the instant feedback for a scene or body edit."""
+    windows = plan_windows(prob.T, cfg)
+    prob.control_base = control_base(prob, cfg)
+    state = start_state or initial_state(prob, 0)
+    joints_prev = np.stack([_state_joints(prob, state)] * 2)
+    results, prev_ctx, prev_x = [], None, None
+    for k, (s, e, keep) in enumerate(windows):
+        t0 = time.time()
+        ctx = window_context(prob, cfg, k, s, e, state, joints_prev)
+        ctx.c0 = _seam_offset(ctx, prev_ctx, prev_x)
+        x = np.asarray(params.get(s, np.zeros(ctx.n_params)), dtype=float)
+        if len(x) != ctx.n_params:
+            raise ValueError(f"stored controls of window {k} (frame {s}) have {len(x)} values, the settings need "
+                             f"{ctx.n_params}; re-optimize after changing window or control settings")
+        executor.set_context(ctx)
+        rec = executor.detail(x)
+        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x))
+        state = rec.states[keep - s - 1]
+        joints_prev = np.concatenate([joints_prev, _record_joints(prob, rec)[: keep - s]], 0)[-2:]
+        prev_ctx, prev_x = ctx, x
+    return results

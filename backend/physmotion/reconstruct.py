@@ -19,7 +19,7 @@ from .observations import load_detections
 from .executor import InlineExecutor, LocalExecutor, default_workers
 from .kinematic import KinematicConfig, fit_kinematic
 from .optimize import (BUDGETS, Cancelled, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
-                       optimize_windows, plan_windows, substeps_for, window_context)
+                       optimize_windows, plan_windows, replay_windows, substeps_for, window_context)
 from .result import physics_arrays, self_metrics, track_dict, window_summary, write_json_atomic
 from .rollout import measure_rollout_overhead
 from .sim import resolve_scene
@@ -43,74 +43,116 @@ def physics_problem(det, kin, body) -> PhysicsProblem:
                           det_xy=det.keypoints[:, det.kp_idx], det_score=det.scores[:, det.kp_idx], det_points=det.pt_idx)
 
 
+class Reconstruction:
+    """One reconstruction as steps a server can run separately: `prepare` (detections -> kinematic
+    track -> body), `optimize` (all windows or a frame range, warm-started, streamed, cancellable),
+    `replay` (stored controls under the current scene, no optimization) and `result`."""
+
+    def __init__(self, detections, *, ground: dict | None = None, scene: dict | None = None,
+                 height_m: float | None = None, mass_kg: float | None = None, fx: float | None = None,
+                 kinematic: KinematicConfig | None = None):
+        t0 = time.time()
+        self.det = load_detections(detections)
+        if ground is not None:
+            schema.validate("ground", ground)
+        self.kcfg = kinematic or KinematicConfig()
+        self.kin = fit_kinematic(self.det, self.kcfg, ground=ground, height_m=height_m, fx=fx)
+        self.mass_kg = mass_kg
+        self.body = build_body(self.kin.shape, mass_kg=mass_kg)
+        self.prob = physics_problem(self.det, self.kin, self.body)
+        self.set_scene(scene)
+        self.timing = {"kinematic_s": round(time.time() - t0, 3)}
+
+    def set_scene(self, scene: dict | None) -> None:
+        if scene is not None:
+            schema.validate("scene", scene)
+        self.scene = resolve_scene(scene)
+
+    def set_body(self, height_m: float | None = None, mass_kg: float | None = None) -> None:
+        """Resize the body (the kinematic track keeps its proportions) and rebuild the problem."""
+        self.body = build_body(self.kin.shape, height_m=height_m, mass_kg=mass_kg)
+        self.prob = physics_problem(self.det, self.kin, self.body)
+
+    def dt_s(self, cfg: OptimizeConfig) -> float:
+        return 1.0 / (self.det.fps * substeps_for(self.det.fps, cfg.sim_hz))
+
+    def optimize(self, cfg: OptimizeConfig, *, executor: str = "local", workers: int | None = None, on_progress=None,
+                 on_window=None, cancel: threading.Event | None = None, frames: tuple[int, int] | None = None,
+                 start_state=None, warm: dict | None = None) -> list:
+        """CMA-ES over the windows (those overlapping `frames` if given); returns WindowResults."""
+        t1 = time.time()
+        ex = make_executor(executor, self.body, self.scene, self.dt_s(cfg), workers, cfg.solver_iterations)
+        self.n_workers = ex.n_workers
+        try:
+            windows = optimize_windows(self.prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
+                                       frames=frames, start_state=start_state or initial_state(self.prob, 0), warm=warm)
+        finally:
+            ex.close()
+        self.timing["physics_s"] = round(time.time() - t1, 3)
+        return windows
+
+    def replay(self, cfg: OptimizeConfig, params: dict) -> list:
+        """Simulate stored controls ({window start frame: parameters}) under the current scene and body."""
+        ex = InlineExecutor(self.body, self.scene, self.dt_s(cfg), cfg.solver_iterations)
+        try:
+            return replay_windows(self.prob, ex, cfg, params)
+        finally:
+            ex.close()
+
+    def result(self, cfg: OptimizeConfig, windows: list, *, budget: str = "custom", executor: str = "local") -> dict:
+        det, kin, body, prob = self.det, self.kin, self.body, self.prob
+        T_cam_world = prob.T_cam_world
+        kin_track, kin_pts, kin_low = track_dict(body, prob.root_pos, prob.root_R, prob.joint_rotvec, T_cam_world)
+        det_args = dict(det_xy=prob.det_xy, det_score=prob.det_score, det_points=prob.det_points, T_cam_world=T_cam_world,
+                        camera=prob.camera)
+        metrics = {"kinematic": self_metrics(body, kin_pts, kin_low, det.fps, **det_args)}
+        tracks = {"kinematic": kin_track}
+        timing = dict(self.timing)
+        if windows:
+            s0 = initial_state(prob, windows[0].start)
+            arr = physics_arrays(prob, s0, windows)
+            phys_track, phys_pts, phys_low = track_dict(body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], T_cam_world,
+                                                        frames=arr["frames"], contacts=arr["contacts"])
+            tracks["physics"] = phys_track
+            metrics["physics"] = self_metrics(body, phys_pts, phys_low, det.fps, **{**det_args, **{
+                k: v[arr["frames"]] for k, v in det_args.items() if k in ("det_xy", "det_score")}})
+            rollouts = sum(w.evaluations for w in windows)
+            s, e, _ = plan_windows(prob.T, cfg)[0]
+            ctx = window_context(prob, cfg, 0, s, e, s0, np.stack([prob.joints[0]] * 2))
+            timing.update(rollouts=int(rollouts), sim_steps=int(rollouts * (e - 1 - s) * substeps_for(det.fps, cfg.sim_hz)),
+                          **measure_rollout_overhead(body, self.scene, self.dt_s(cfg), ctx, cfg.solver_iterations))
+            if "physics_s" in timing:
+                timing["rollouts_per_s"] = round(rollouts / max(timing["physics_s"], 1e-9), 2)
+        video_s = det.n_frames / det.fps
+        wall = timing.get("kinematic_s", 0) + timing.get("physics_s", 0)
+        timing.update(wall_s=round(wall, 3), video_s=round(video_s, 3), wall_s_per_video_s=round(wall / video_s, 3),
+                      workers=getattr(self, "n_workers", 0))
+        metrics["timing"] = timing
+        return {
+            "schema": "physmotion.result/1", "fps": det.fps, "image_size": list(det.image_size), "camera": kin.camera,
+            "ground": kin.ground, "T_world_cam": np.round(kin.T_world_cam, 6).tolist(),
+            "joint_names": list(body.skeleton.result_joints), "link_names": list(body.skeleton.link_names),
+            "tracks": tracks, "body": body.to_dict(), "scene": self.scene,
+            "config": {"budget": budget, "optimize": _jsonable(dataclasses.asdict(cfg)),
+                       "kinematic": _jsonable(dataclasses.asdict(self.kcfg)), "executor": executor,
+                       "workers": getattr(self, "n_workers", 0)},
+            "windows": [window_summary(w) for w in windows], "metrics": metrics,
+            "kinematic_info": _jsonable(kin.info),
+        }
+
+
 def reconstruct(detections, budget: str = "fast", workers: int | None = None, ground: dict | None = None,
                 scene: dict | None = None, seed: int = 0, on_progress=None, on_window=None,
                 cancel: threading.Event | None = None, executor: str = "local", height_m: float | None = None,
                 mass_kg: float | None = None, fx: float | None = None, optimize: OptimizeConfig | None = None,
                 kinematic: KinematicConfig | None = None, physics: bool = True) -> dict:
     """Detections (a physmotion.detections/1 dict or path) -> physmotion.result/1 dict."""
-    t0 = time.time()
-    det = load_detections(detections)
-    if ground is not None:
-        schema.validate("ground", ground)
-    if scene is not None:
-        schema.validate("scene", scene)
-    scene_r = resolve_scene(scene)
-    kcfg = kinematic or KinematicConfig()
-    kin = fit_kinematic(det, kcfg, ground=ground, height_m=height_m, fx=fx)
-    t_kin = time.time() - t0
-    body = build_body(kin.shape, mass_kg=mass_kg)
+    rec = Reconstruction(detections, ground=ground, scene=scene, height_m=height_m, mass_kg=mass_kg, fx=fx,
+                         kinematic=kinematic)
     cfg = optimize or config_for_budget(budget, seed=seed)
-    prob = physics_problem(det, kin, body)
-    T_cam_world = prob.T_cam_world
-    kin_track, kin_pts, kin_low = track_dict(body, prob.root_pos, prob.root_R, prob.joint_rotvec, T_cam_world)
-    det_args = dict(det_xy=prob.det_xy, det_score=prob.det_score, det_points=prob.det_points, T_cam_world=T_cam_world,
-                    camera=prob.camera)
-    metrics = {"kinematic": self_metrics(body, kin_pts, kin_low, det.fps, **det_args)}
-    tracks = {"kinematic": kin_track}
-    windows = []
-    timing = {"kinematic_s": round(t_kin, 3)}
-    n_workers = 0
-    if physics:
-        t1 = time.time()
-        dt_s = 1.0 / (det.fps * substeps_for(det.fps, cfg.sim_hz))
-        s0 = initial_state(prob, 0)
-        ex = make_executor(executor, body, scene_r, dt_s, workers, cfg.solver_iterations)
-        n_workers = ex.n_workers
-        try:
-            windows = optimize_windows(prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
-                                       start_state=s0)
-        finally:
-            ex.close()
-        t_phys = time.time() - t1
-        arr = physics_arrays(prob, s0, windows)
-        phys_track, phys_pts, phys_low = track_dict(body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], T_cam_world,
-                                                    frames=arr["frames"], contacts=arr["contacts"])
-        tracks["physics"] = phys_track
-        metrics["physics"] = self_metrics(body, phys_pts, phys_low, det.fps, **{**det_args, **{
-            k: v[arr["frames"]] for k, v in det_args.items() if k in ("det_xy", "det_score")}})
-        rollouts = sum(w.evaluations for w in windows)
-        s, e, _ = plan_windows(prob.T, cfg)[0]
-        overhead = measure_rollout_overhead(body, scene_r, dt_s, window_context(prob, cfg, 0, s, e, s0, np.stack([prob.joints[0]] * 2)),
-                                            cfg.solver_iterations)
-        timing.update(physics_s=round(t_phys, 3), rollouts=int(rollouts), rollouts_per_s=round(rollouts / max(t_phys, 1e-9), 2),
-                      sim_steps=int(rollouts * (e - 1 - s) * substeps_for(det.fps, cfg.sim_hz)), **overhead)
-    wall = time.time() - t0
-    video_s = det.n_frames / det.fps
-    timing.update(wall_s=round(wall, 3), video_s=round(video_s, 3), wall_s_per_video_s=round(wall / video_s, 3),
-                  workers=n_workers)
-    metrics["timing"] = timing
-    result = {
-        "schema": "physmotion.result/1", "fps": det.fps, "image_size": list(det.image_size), "camera": kin.camera,
-        "ground": kin.ground, "T_world_cam": np.round(kin.T_world_cam, 6).tolist(),
-        "joint_names": list(body.skeleton.result_joints), "link_names": list(body.skeleton.link_names),
-        "tracks": tracks, "body": body.to_dict(), "scene": scene_r,
-        "config": {"budget": budget, "optimize": _jsonable(dataclasses.asdict(cfg)), "kinematic": _jsonable(dataclasses.asdict(kcfg)),
-                   "executor": executor, "workers": n_workers},
-        "windows": [window_summary(w) for w in windows], "metrics": metrics,
-        "kinematic_info": _jsonable(kin.info),
-    }
-    return result
+    windows = rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
+                           cancel=cancel) if physics else []
+    return rec.result(cfg, windows, budget=budget, executor=executor)
 
 
 def _jsonable(x):

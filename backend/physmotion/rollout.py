@@ -34,7 +34,8 @@ class WindowContext:
     state: SimState  # at frame `start`
     target_rotvec: np.ndarray  # (N, J, 3) kinematic targets at each step, N = (end-1-start) * substeps
     basis: np.ndarray  # (N, C) B-spline basis
-    opt_joints: np.ndarray  # (Jo,) joints whose targets the parameters offset
+    dof_joint: np.ndarray  # (D,) joint index of each optimized degree of freedom
+    dof_axis: np.ndarray  # (D,) rotation-vector axis (0 x, 1 y, 2 z) of each
     # references, frames start+1 .. end-1 (F frames)
     com_ref: np.ndarray  # (F, 3)
     com_vel_ref: np.ndarray  # (F, 3)
@@ -50,26 +51,26 @@ class WindowContext:
     prior_mean: np.ndarray
     prior_std: np.ndarray
     joints_prev: np.ndarray  # (2, R, 3) result joints of the two frames before the first recorded one
-    c0: np.ndarray | None = None  # (Jo * 3,) first control point, fixed: the previous window's offset at the seam
+    c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
 
     @property
     def n_params(self) -> int:
         """CMA-ES searches every control point but the first (which keeps targets continuous at seams)."""
-        return (self.basis.shape[1] - 1) * len(self.opt_joints) * 3
+        return (self.basis.shape[1] - 1) * len(self.dof_joint)
 
     def control_points(self, params: np.ndarray) -> np.ndarray:
-        """(C, Jo * 3) all control points: the fixed first one, then the parameters."""
-        c0 = np.zeros(len(self.opt_joints) * 3) if self.c0 is None else self.c0
+        """(C, D) all control points: the fixed first one, then the parameters."""
+        c0 = np.zeros(len(self.dof_joint)) if self.c0 is None else self.c0
         return np.concatenate([c0[None], np.asarray(params).reshape(self.basis.shape[1] - 1, -1)], 0)
 
     def offsets(self, params: np.ndarray) -> np.ndarray:
-        """(N, Jo * 3) target offsets at every step."""
+        """(N, D) target offsets at every step."""
         return self.basis @ self.control_points(params)
 
     def targets(self, params: np.ndarray) -> np.ndarray:
         """(N, J, 4) joint target quaternions for a parameter vector."""
         rv = self.target_rotvec.copy()
-        rv[:, self.opt_joints] += self.offsets(params).reshape(-1, len(self.opt_joints), 3)
+        rv[:, self.dof_joint, self.dof_axis] += self.offsets(params)
         return rotvec_to_quat(rv)
 
 
@@ -120,7 +121,7 @@ class Evaluator:
         com = body.com(R, p)
         t = {}
         t["com"], t["com_vel"] = losses.com_terms(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, ctx.fps)
-        t["pose"] = losses.pose_term(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref)
+        t["pose"] = losses.pose_term(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref, ctx.weights.root)
         t["reproj"] = losses.reproj_term(pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera)
         t["prior"] = losses.prior_term(joint_quat, self.prior)
         joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)

@@ -31,12 +31,7 @@ def fake_reconstruct(detections, budget="fast", workers=None, ground=None, scene
 
 def test_stand_in_matches_the_result_schema():
     det, _ = make_clip("walk", max_frames=4)
-    try:
-        validate("result", fake_reconstruct(det))
-    except Exception as e:  # the schema's cross-file $ref may not resolve yet (owned by the schema's author)
-        if "Unresolvable" not in repr(e):
-            raise
-        pytest.xfail(f"result schema does not resolve its $ref: {e}")
+    validate("result", fake_reconstruct(det))
 
 
 def test_bench_writes_json_and_markdown_and_survives_a_failing_clip(tmp_path):

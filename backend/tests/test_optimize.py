@@ -75,7 +75,8 @@ def test_cma_lowers_the_loss_of_a_perturbed_window():
     prob = standing_problem(T=9)
     # start far from the kinematic targets: CMA-ES must find its way back
     cfg = config_for_budget("fast", **{**TINY, "iterations": 12, "popsize": 8})
-    res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * len(cfg.opt_joints) * 3, 0.15)})
+    n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
+    res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)})
     h = res[0].loss_history
     assert h[-1] < 0.9 * h[0]
     assert res[0].evaluations == 1 + 12 * 8
