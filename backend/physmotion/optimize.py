@@ -230,21 +230,42 @@ def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
     return sk.points(b.shape, R, p)[sk.result_idx]
 
 
-def _seam_offset(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.ndarray | None) -> np.ndarray | None:
+@dataclass
+class Handover:
+    """What a window passes to the next: the state where its kept part ends, the result joints of
+    its last two kept frames (for the TV term), and its target offsets per step (for continuity and
+    warm starts). Stored per window, it lets a job resume exactly where it stopped."""
+
+    start: int  # first frame of the window that handed over
+    state: SimState
+    joints_prev: np.ndarray  # (2, R, 3)
+    offsets: np.ndarray | None  # (N, D) the window's target offsets per step
+
+    def to_dict(self) -> dict:
+        return {"start": self.start, "state": self.state.to_dict(), "joints_prev": np.asarray(self.joints_prev).tolist(),
+                "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Handover":
+        return cls(int(d["start"]), SimState.from_dict(d["state"]), np.asarray(d["joints_prev"], dtype=float),
+                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float))
+
+
+def _seam_offset(ctx: WindowContext, prev: Handover | None) -> np.ndarray | None:
     """The previous window's target offset at this window's first frame (keeps targets continuous)."""
-    if prev_ctx is None or prev_x is None:
+    if prev is None or prev.offsets is None:
         return None
-    k = (ctx.start - prev_ctx.start) * ctx.substeps - 1
-    return prev_ctx.offsets(prev_x)[k].copy()
+    k = (ctx.start - prev.start) * ctx.substeps - 1
+    return prev.offsets[k].copy()
 
 
-def _warm_start(ctx: WindowContext, prev_ctx: WindowContext | None, prev_x: np.ndarray | None) -> np.ndarray:
+def _warm_start(ctx: WindowContext, prev: Handover | None) -> np.ndarray:
     """Least-squares fit of the new spline (first control point fixed) to the previous window's
     offsets over the overlap, decaying to zero beyond it."""
-    if prev_ctx is None or prev_x is None:
+    if prev is None or prev.offsets is None:
         return np.zeros(ctx.n_params)
-    off_prev = prev_ctx.offsets(prev_x)  # (N_prev, D) per step of the previous window
-    shift = (ctx.start - prev_ctx.start) * ctx.substeps
+    off_prev = prev.offsets  # (N_prev, D) per step of the previous window
+    shift = (ctx.start - prev.start) * ctx.substeps
     overlap = off_prev[shift:]
     n_ov = min(len(overlap), ctx.basis.shape[0])
     B = ctx.basis
@@ -274,28 +295,46 @@ class WindowResult:
     evaluations: int
     wall_s: float
     x: np.ndarray
+    handover: Handover | None = None
+
+
+def _start(prob: PhysicsProblem, windows, start_state: SimState | None, after: Handover | None) -> Handover | None:
+    if after is not None:
+        return after
+    state = start_state or initial_state(prob, windows[0][0] if windows else 0)
+    return Handover(windows[0][0] if windows else 0, state, np.stack([_state_joints(prob, state)] * 2), None)
+
+
+def _handover(prob: PhysicsProblem, ctx: WindowContext, x: np.ndarray, rec: WindowRecord, keep: int,
+              prev: Handover) -> Handover:
+    kept = _record_joints(prob, rec)[: keep - ctx.start]
+    return Handover(ctx.start, rec.states[keep - ctx.start - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:],
+                    ctx.offsets(x))
 
 
 def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_progress=None, on_window=None,
                      cancel: threading.Event | None = None, frames: tuple[int, int] | None = None,
-                     start_state: SimState | None = None, warm: dict | None = None) -> list[WindowResult]:
-    """Optimize all windows in order (or those covering `frames` = (first, last)); returns them.
+                     start_state: SimState | None = None, warm: dict | None = None,
+                     after: Handover | None = None) -> list[WindowResult]:
+    """Optimize all windows in order (or those covering `frames` = (first, last), or those after
+    the window that handed over `after`: resuming a job); returns them as they are finished.
     `warm` maps a window start frame to stored parameters to warm-start from."""
     windows = plan_windows(prob.T, cfg)
     prob.control_base = control_base(prob, cfg)
     if frames is not None:
         windows = [w for w in windows if w[2] > frames[0] and w[0] < frames[1]]
-    state = start_state or initial_state(prob, windows[0][0] if windows else 0)
-    joints_prev = np.stack([_state_joints(prob, state)] * 2)
-    results, prev_ctx, prev_x = [], None, None
+    if after is not None:
+        windows = [w for w in windows if w[0] > after.start]
+    prev = _start(prob, windows, start_state, after)
+    results = []
     t_start = time.time()
     evals_total = 0
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
-        ctx = window_context(prob, cfg, k, s, e, state, joints_prev)
-        ctx.c0 = _seam_offset(ctx, prev_ctx, prev_x)
+        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
+        ctx.c0 = _seam_offset(ctx, prev)
         executor.set_context(ctx)
-        x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev_ctx, prev_x)
+        x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev)
         es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, k))
         best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
         history, evals = [best_f], 1
@@ -321,14 +360,11 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
             raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
                                      "check the ground plane and the body size, or raise the budget")
         evals_total += evals
-        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x)
+        prev = _handover(prob, ctx, best_x, rec, keep, prev)
+        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev)
         results.append(res)
         if on_window:
             on_window(res)
-        state = rec.states[keep - s - 1]
-        kept_joints = _record_joints(prob, rec)[: keep - s]
-        joints_prev = np.concatenate([joints_prev, kept_joints], 0)[-2:]
-        prev_ctx, prev_x = ctx, best_x
     return results
 
 
@@ -344,21 +380,18 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
     targets) window by window, no optimization: the instant feedback for a scene or body edit."""
     windows = plan_windows(prob.T, cfg)
     prob.control_base = control_base(prob, cfg)
-    state = start_state or initial_state(prob, 0)
-    joints_prev = np.stack([_state_joints(prob, state)] * 2)
-    results, prev_ctx, prev_x = [], None, None
+    prev = _start(prob, windows, start_state, None)
+    results = []
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
-        ctx = window_context(prob, cfg, k, s, e, state, joints_prev)
-        ctx.c0 = _seam_offset(ctx, prev_ctx, prev_x)
+        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
+        ctx.c0 = _seam_offset(ctx, prev)
         x = np.asarray(params.get(s, np.zeros(ctx.n_params)), dtype=float)
         if len(x) != ctx.n_params:
             raise ValueError(f"stored controls of window {k} (frame {s}) have {len(x)} values, the settings need "
                              f"{ctx.n_params}; re-optimize after changing window or control settings")
         executor.set_context(ctx)
         rec = executor.detail(x)
-        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x))
-        state = rec.states[keep - s - 1]
-        joints_prev = np.concatenate([joints_prev, _record_joints(prob, rec)[: keep - s]], 0)[-2:]
-        prev_ctx, prev_x = ctx, x
+        prev = _handover(prob, ctx, x, rec, keep, prev)
+        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
     return results

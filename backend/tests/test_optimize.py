@@ -117,3 +117,16 @@ def test_initial_state_snaps_a_nearly_grounded_pose_onto_the_floor():
     prob.root_pos[:, 1] += 0.04  # floating 4 cm
     s = initial_state(prob, 0)
     assert s.base_pos[1] == pytest.approx(prob.root_pos[0, 1] - 0.04 + 0.002, abs=1e-6)
+
+
+def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
+    from physmotion.optimize import Handover
+    prob = standing_problem(T=20)
+    cfg = config_for_budget("fast", **TINY)
+    full = _run(prob, cfg)
+    assert len(full) >= 3
+    stored = Handover.from_dict(full[0].handover.to_dict())  # as a server would store it
+    rest = _run(prob, cfg, after=stored)
+    assert [w.start for w in rest] == [w.start for w in full[1:]]
+    assert [w.loss_history for w in rest] == [w.loss_history for w in full[1:]]
+    assert np.array_equal(rest[-1].record.base_pos, full[-1].record.base_pos)
