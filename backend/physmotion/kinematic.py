@@ -188,52 +188,31 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     skel = load_skeleton()
     cam = _camera(det, fx)
     t_start = time.perf_counter()
-    timings, losses = {}, {}
+    losses = {}
     given = _ground_from_dict(ground) if ground is not None else None
     h0 = float(height_m) if height_m is not None else cfg.height_prior_m
     if not (math.isfinite(h0) and 0.5 < h0 < 2.6):
         raise ValueError(f"height_m={h0}: expected a body height in metres between 0.5 and 2.6")
     data = _Data(skel, det, cam, cfg)
+    timed = _Stopwatch(report)
 
-    report("seed", 0.0)
-    t0 = time.perf_counter()
     shape0 = skel.default_shape(h0)
     seeds = _seed_frames(det, cfg.n_seed)
-    shape, seed_cost = _fit_seed_shape(data, seeds, shape0, h0, 0.002 if height_m is not None else cfg.height_sigma_m, given)
-    timings["seed_shape_s"] = time.perf_counter() - t0
-    losses["seed"] = seed_cost
-
-    report("init", 0.2)
-    t0 = time.perf_counter()
-    state = _direct_estimate(data, shape, np.arange(det.n_frames))
-    timings["init_s"] = time.perf_counter() - t0
-
+    h_sigma = 0.002 if height_m is not None else cfg.height_sigma_m
+    shape, losses["seed"] = timed("seed_shape", 0.0, _fit_seed_shape, data, seeds, shape0, h0, h_sigma, given)
+    state = timed("init", 0.2, _direct_estimate, data, shape, np.arange(det.n_frames))
     if cfg.variant != "S":
-        report("pose", 0.3)
-        t0 = time.perf_counter()
-        state, losses["pose"] = _fit_frames(data, shape, state, None, temporal=False)
-        timings["pose_s"] = time.perf_counter() - t0
-
+        state, losses["pose"] = timed("pose", 0.3, _fit_frames, data, shape, state, None, False)
     use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
     if use_t:
-        report("temporal", 0.5)
-        t0 = time.perf_counter()
-        state, losses["temporal"] = _fit_frames(data, shape, state, None, temporal=True)
-        timings["temporal_s"] = time.perf_counter() - t0
-
-    report("ground", 0.7)
-    t0 = time.perf_counter()
-    plane = given if given is not None else _fit_ground(data, shape, state)
+        state, losses["temporal"] = timed("temporal", 0.5, _fit_frames, data, shape, state, None, True)
+    plane = given if given is not None else timed("ground", 0.7, _fit_ground, data, shape, state)
     _check_ground(data, shape, state, plane, given is not None)
-    timings["ground_s"] = time.perf_counter() - t0
-
     if use_g:
-        report("refine", 0.8)
-        t0 = time.perf_counter()
-        state, losses["refine"] = _fit_frames(data, shape, state, plane, temporal=use_t,
-                                              max_iter=cfg.max_iter_refine if use_t else cfg.max_iter)
-        timings["refine_s"] = time.perf_counter() - t0
+        state, losses["refine"] = timed("refine", 0.8, _fit_frames, data, shape, state, plane, use_t,
+                                        cfg.max_iter_refine if use_t else cfg.max_iter)
     report("done", 1.0)
+    timings = timed.seconds
 
     total = time.perf_counter() - t_start
     timings["total_s"] = total
@@ -242,6 +221,20 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
             "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
             "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)]}
     return _make_track(det, cam, shape, state, plane, info)
+
+
+class _Stopwatch:
+    """Runs one stage: reports progress(stage, fraction) first, records its wall time in seconds."""
+
+    def __init__(self, report):
+        self.report, self.seconds = report, {}
+
+    def __call__(self, stage: str, fraction: float, fn, *args):
+        self.report(stage, fraction)
+        t0 = time.perf_counter()
+        out = fn(*args)
+        self.seconds[f"{stage}_s"] = time.perf_counter() - t0
+        return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -93,8 +93,12 @@ def test_two_d_only_uses_ground_for_scale():
 def test_every_variant_runs(synthetic_clip, variant):
     doc, truth = synthetic_clip
     det = load_detections(doc).subset(slice(0, 10))
-    track = fit_kinematic(det, config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8))
+    seen = []
+    track = fit_kinematic(det, config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8),
+                          progress=lambda stage, frac: seen.append((stage, frac)))
     assert track.info["variant"] == variant and np.isfinite(track.root_pos_cam).all()
+    assert seen[0] == ("seed_shape", 0.0) and seen[-1] == ("done", 1.0)
+    assert [f for _, f in seen] == sorted(f for _, f in seen)
     assert ("pose" in track.info["loss"]) == (variant != "S")
     assert ("temporal" in track.info["loss"]) == ("T" in variant)
     assert ("refine" in track.info["loss"]) == ("G" in variant)
@@ -142,3 +146,10 @@ def test_gap_frames_are_bridged(synthetic_clip):
     joints_true = truth["points_cam"][:14, load_skeleton().result_idx]
     err = np.linalg.norm(track.joints_cam - joints_true, axis=-1).mean(axis=1)
     assert err[6:8].max() < 0.08
+
+
+def test_paper_first_difference_temporal_term(synthetic_clip):
+    doc, _ = synthetic_clip
+    det = load_detections(doc).subset(slice(0, 8))
+    track = fit_kinematic(det, KinematicConfig(variant="SO+T", temporal_order=1, max_iter=4, max_iter_seed=8))
+    assert np.isfinite(track.joint_rotvec).all() and track.info["config"]["temporal_order"] == 1
