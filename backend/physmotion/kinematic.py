@@ -606,12 +606,12 @@ def _direct_estimate(data: _Data, shape: np.ndarray, idx: np.ndarray) -> _State:
     skel, T = data.skel, len(idx)
     J = skel.n_joints
     rv = np.zeros((T, J, 3))
-    if data.has_3d:
-        root_R = _procrustes_root(data, shape, idx)
+    root_R, pos = _best_yaw(data, shape, idx)
+    if data.has_3d:  # frames without 3d landmarks keep the 2d-only estimate
+        lifted = data.det.world_valid[idx]
+        root_R = np.where(lifted[:, None, None], _procrustes_root(data, shape, idx), root_R)
         rv = _aim_limbs(data, shape, idx, root_R, rv)
-        pos = _translation(data, shape, idx, root_R, rv)
-    else:
-        root_R, pos = _best_yaw(data, shape, idx)
+        pos = np.where(lifted[:, None], _translation(data, shape, idx, root_R, rv), pos)
     lo, hi = skel.joint_limits[..., 0], skel.joint_limits[..., 1]
     return _State(pos, root_R, np.clip(rv, lo, hi))
 
@@ -635,7 +635,7 @@ def _procrustes_root(data: _Data, shape: np.ndarray, idx: np.ndarray) -> np.ndar
 
 def _frame_from_axes(y: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
     """(T, 3, 3) rotation with columns x, y, z from a y axis and an x hint (T, 3)."""
-    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    y = y / np.maximum(np.linalg.norm(y, axis=-1, keepdims=True), 1e-9)
     x = x_hint - np.sum(x_hint * y, axis=-1, keepdims=True) * y
     x = x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-9)
     return np.stack([x, y, np.cross(x, y)], axis=-1)

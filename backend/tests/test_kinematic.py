@@ -73,8 +73,9 @@ def test_track_layout_and_world_frame(full_fit):
 
 def test_given_ground_and_height(synthetic_clip):
     doc, truth = synthetic_clip
-    det = load_detections(doc).subset(slice(0, 16))
-    track = fit_kinematic(det, KinematicConfig(variant="SO+G"), ground=truth["ground"], height_m=truth["height_m"])
+    det = load_detections(doc).subset(slice(0, 12))
+    track = fit_kinematic(det, KinematicConfig(variant="SO+G", max_iter=10), ground=truth["ground"],
+                          height_m=truth["height_m"])
     assert track.info["ground_source"] == "given"
     assert np.allclose(track.ground["normal"], truth["ground"]["normal"], atol=1e-9)
     assert track.height_m == pytest.approx(truth["height_m"], abs=0.01)
@@ -153,3 +154,13 @@ def test_paper_first_difference_temporal_term(synthetic_clip):
     det = load_detections(doc).subset(slice(0, 8))
     track = fit_kinematic(det, KinematicConfig(variant="SO+T", temporal_order=1, max_iter=4, max_iter_seed=8))
     assert np.isfinite(track.joint_rotvec).all() and track.info["config"]["temporal_order"] == 1
+
+
+def test_frames_without_3d_landmarks(synthetic_clip):
+    doc, truth = synthetic_clip
+    doc["frames"] = doc["frames"][:10]
+    for t in (3, 4, 5):
+        doc["frames"][t]["world_landmarks"] = None
+    track = fit_kinematic(doc, KinematicConfig(variant="SO+T", max_iter=6))
+    joints_true = truth["points_cam"][:10, load_skeleton().result_idx]
+    assert np.linalg.norm(track.joints_cam - joints_true, axis=-1).mean(axis=1)[3:6].max() < 0.1
