@@ -201,13 +201,14 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     h_sigma = 0.002 if height_m is not None else cfg.height_sigma_m
     shape, losses["seed"] = timed("seed_shape", 0.0, _fit_seed_shape, data, seeds, shape0, h0, h_sigma, given)
     state = timed("init", 0.2, _direct_estimate, data, shape, np.arange(det.n_frames))
+    if given is not None:
+        _check_ground(data, shape, state, given)
     if cfg.variant != "S":
         state, losses["pose"] = timed("pose", 0.3, _fit_frames, data, shape, state, None, False)
     use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
     if use_t:
         state, losses["temporal"] = timed("temporal", 0.5, _fit_frames, data, shape, state, None, True)
     plane = given if given is not None else timed("ground", 0.7, _fit_ground, data, shape, state)
-    _check_ground(data, shape, state, plane, given is not None)
     if use_g:
         state, losses["refine"] = timed("refine", 0.8, _fit_frames, data, shape, state, plane, use_t,
                                         cfg.max_iter_refine if use_t else cfg.max_iter)
@@ -775,23 +776,26 @@ def _mean_up(root_R: np.ndarray) -> np.ndarray:
     return up / norm if norm > 1e-6 else np.array([0.0, -1.0, 0.0])
 
 
-def _check_ground(data: _Data, shape: np.ndarray, st: _State, plane, given: bool) -> None:
-    """A plane the body cannot stand on (mostly above the pelvis, or steeper than 60 degrees
-    against the body's mean up direction) is an error, not a result."""
+def _check_ground(data: _Data, shape: np.ndarray, st: _State, plane) -> None:
+    """A given plane the body cannot stand on is an error, not a result: above the pelvis in most
+    frames (normal pointing down, or a ceiling), or never within 0.5 m of the body (a wall, a
+    wrong point). An estimated plane lies under the body's lowest points by construction."""
     n, off = plane
-    what = "the ground file's plane" if given else "the estimated ground plane"
     pelvis_h = st.root_pos @ n + off
     frac_below = float(np.mean(pelvis_h < 0.0))
     if frac_below > 0.5:
-        raise SchemaError(f"ground: {what} is above the person's pelvis in {100 * frac_below:.0f} % of the frames (median "
-                          f"pelvis height {np.median(pelvis_h):.2f} m); the normal must point up, away from the floor, in "
-                          "camera coordinates (OpenCV: y down, so a level camera's floor normal is about [0, -1, 0]) and "
-                          "the point must lie on the floor", field="ground.normal" if given else "ground")
-    tilt = math.degrees(math.acos(np.clip(n @ _mean_up(st.root_R), -1.0, 1.0)))
-    if tilt > 60.0:
-        raise SchemaError(f"ground: {what} is tilted {tilt:.0f} degrees against the person's mean up direction; the body "
-                          "cannot stand on it. Check the normal (camera coordinates, pointing up) or leave the ground out "
-                          "to estimate it", field="ground.normal" if given else "ground")
+        raise SchemaError(f"ground: the ground file's plane is above the person's pelvis in {100 * frac_below:.0f} % of "
+                          f"the frames (median pelvis height {np.median(pelvis_h):.2f} m); the normal must point up, away "
+                          "from the floor, in camera coordinates (OpenCV: y down, so a level camera's floor normal is about "
+                          "[0, -1, 0]) and the point must lie on the floor", field="ground.normal")
+    R, p = _link_frames(data, shape, st)
+    W, radius = _capsule_local(data.skel, data.caps, shape)
+    lowest = np.abs(np.min(_plane_distances(data.caps, W, radius, R, p, n, off), axis=1))
+    if np.mean(lowest > 0.5) > 0.9:
+        raise SchemaError(f"ground: the body never comes within 0.5 m of the ground file's plane (median distance of its "
+                          f"lowest point {np.median(lowest):.2f} m); the body cannot stand on it. Check the normal and point "
+                          "(camera coordinates, metres, normal pointing up) or leave the ground out to estimate it",
+                          field="ground")
 
 
 # --- output -----------------------------------------------------------------------------------

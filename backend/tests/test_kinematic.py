@@ -125,7 +125,8 @@ def test_camera_estimate_and_override(synthetic_clip):
     ({"normal": [0, 0, 0], "point": [0, 1, 4]}, "zero length"),
     ({"normal": [0, -1, 0], "point": [0, -1.5, 4]}, "above the person's pelvis"),  # a ceiling
     ({"normal": [0, 1, 0], "point": [0, 1.5, 4]}, "above the person's pelvis"),  # the floor, normal pointing down
-    ({"normal": [1, 0, 0], "point": [-1, 0, 4]}, "tilted .* degrees"),  # a wall
+    ({"normal": [1, 0, 0], "point": [-1, 0, 4]}, "never comes within 0.5 m"),  # a wall
+    ({"normal": [0, -1, 0], "point": [0, 3, 4]}, "never comes within 0.5 m"),  # a floor far below the feet
     ({"normal": [0, -1, float("nan")], "point": [0, 1, 4]}, "finite"),
 ])
 def test_ground_the_body_cannot_stand_on(synthetic_clip, ground, message):
