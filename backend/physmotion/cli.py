@@ -11,6 +11,8 @@ COMMANDS = {
     "import": ("physmotion.importers", "convert keypoints from other detectors -> detections.json"),
     "reconstruct": ("physmotion.reconstruct", "video or detections -> physically simulated motion (result.json)"),
     "bench": ("physmotion.bench", "synthetic benchmark against motion capture"),
+    "export": ("physmotion.export", "result.json -> BVH, GLB, CSV or JSON of the motion"),
+    "serve": ("physmotion.server", "the HTTP service and the studio (binds 127.0.0.1 by default)"),
 }
 
 
