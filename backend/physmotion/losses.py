@@ -42,6 +42,9 @@ class LossWeights:
     """(5) total variation of joint acceleration, per m/s^2."""
     limit: float = 1.0
     """joint-limit penalty."""
+    terminal: float = 0.0
+    """The window's last frame again (COM position m^2, COM velocity (m/s)^2 x 0.1, root angle rad):
+    the state the next window inherits; a terminal cost as in receding-horizon control."""
 
 
 @dataclass
@@ -109,6 +112,15 @@ def limit_term(joint_quat, limits: np.ndarray, sharpness: float = 5.0, cap: floa
     return float(np.mean(np.sum(np.expm1(np.minimum(sharpness * over, cap)), axis=(-1, -2))))
 
 
+def terminal_term(com, com_ref, com_prev, com_vel_ref, root_quat, root_quat_ref, fps: float) -> float:
+    """Deviation of the last frame: COM position, COM velocity and root orientation."""
+    prev = com[-2] if len(com) > 1 else com_prev
+    vel = (com[-1] - prev) * fps
+    return float(np.sum((com[-1] - com_ref[-1]) ** 2) + 0.1 * np.sum((vel - com_vel_ref[-1]) ** 2)
+                 + quat_angle(root_quat[-1], root_quat_ref[-1]))
+
+
 def total(terms: dict, w: LossWeights) -> float:
     return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
-            + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"])
+            + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"]
+            + w.terminal * terms.get("terminal", 0.0))

@@ -55,6 +55,10 @@ class OptimizeConfig:
     they become control targets: detector noise would otherwise drive the stiff motors."""
     lead_compensation: bool = True
     """Shift targets ahead by the motors' steady-state lag, (1 - a) / a steps with a = motor_gain * 0.2."""
+    balance_kp: float = 0.0
+    """Ankle feedback on the COM error, rad per m (0: pure open-loop targets, as in the paper)."""
+    balance_kd: float = 0.0
+    """Ankle feedback on the COM velocity error, rad per m/s."""
     motor_gain: float = 6.0
     """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
@@ -210,7 +214,7 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     return WindowContext(
         window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
         target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
-        dof_joint=dof_joint, dof_axis=dof_axis,
+        dof_joint=dof_joint, dof_axis=dof_axis, balance=(cfg.balance_kp, cfg.balance_kd),
         com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
         root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,

@@ -21,6 +21,13 @@ from .sim import Sim, SimState
 DIVERGED_LOSS = 1e6
 
 
+def _horizontal(v: np.ndarray) -> np.ndarray:
+    """Unit vector of v projected on the ground plane (world y up)."""
+    h = np.array([v[0], 0.0, v[2]])
+    n = np.linalg.norm(h)
+    return h / n if n > 1e-6 else h
+
+
 @dataclass
 class WindowContext:
     """Frames [start, end) of one window; the rollout records frames start+1 .. end-1."""
@@ -51,6 +58,7 @@ class WindowContext:
     prior_mean: np.ndarray
     prior_std: np.ndarray
     joints_prev: np.ndarray  # (2, R, 3) result joints of the two frames before the first recorded one
+    balance: tuple = (0.0, 0.0)  # (kp rad/m, kd rad/(m/s)) ankle feedback on the COM error; (0, 0): open loop
     c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
 
     @property
@@ -67,11 +75,15 @@ class WindowContext:
         """(N, D) target offsets at every step."""
         return self.basis @ self.control_points(params)
 
-    def targets(self, params: np.ndarray) -> np.ndarray:
-        """(N, J, 4) joint target quaternions for a parameter vector."""
+    def target_rotvecs(self, params: np.ndarray) -> np.ndarray:
+        """(N, J, 3) joint targets as rotation vectors for a parameter vector."""
         rv = self.target_rotvec.copy()
         rv[:, self.dof_joint, self.dof_axis] += self.offsets(params)
-        return rotvec_to_quat(rv)
+        return rv
+
+    def targets(self, params: np.ndarray) -> np.ndarray:
+        """(N, J, 4) joint target quaternions for a parameter vector."""
+        return rotvec_to_quat(self.target_rotvecs(params))
 
 
 @dataclass
@@ -95,6 +107,7 @@ class Evaluator:
         self.sim = Sim(body, scene, dt_s=dt_s, solver_iterations=solver_iterations)
         self.sk = body.skeleton
         self.ctx: WindowContext | None = None
+        self.ankles = [self.sk.joint_names.index("l_ankle"), self.sk.joint_names.index("r_ankle")]
         self.state_id: int | None = None
         self.prior = None
 
@@ -108,10 +121,45 @@ class Evaluator:
         self.sim.set_state(ctx.state)
         self.state_id = self.sim.save()
 
-    def _simulate(self, params: np.ndarray):
-        ctx = self.ctx
-        self.sim.restore(self.state_id)
-        return self.sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain)
+    def _simulate(self, params: np.ndarray, on_frame=None):
+        """Run the window; returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4).
+        Open loop: one call into the simulator. With balance feedback (or `on_frame`, called after
+        each frame), frame by frame: the ankle targets of the next frame lean the body towards the
+        kinematic COM (an ankle strategy; the root itself is never pushed)."""
+        ctx, sim = self.ctx, self.sim
+        sim.restore(self.state_id)
+        kp, kd = ctx.balance
+        if not (kp or kd) and on_frame is None:
+            return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain)
+        rv = ctx.target_rotvecs(params)
+        sub = ctx.substeps
+        F = rv.shape[0] // sub
+        bp, bq, jq = np.empty((F, 3)), np.empty((F, 4)), np.empty((F, rv.shape[1], 4))
+        lean = np.zeros(2)  # (forward, lateral) radians
+        com_prev = ctx.com_prev
+        for f in range(F):
+            seg = rv[f * sub:(f + 1) * sub]
+            if lean.any():
+                seg = seg.copy()
+                seg[:, self.ankles, 0] -= lean[0]
+                seg[:, self.ankles, 2] += lean[1]
+            p_, q_, j_ = sim.rollout(rotvec_to_quat(seg), sub, ctx.gain)
+            bp[f], bq[f], jq[f] = p_[0], q_[0], j_[0]
+            if on_frame is not None:
+                on_frame(f)
+            if kp or kd:
+                com = self._com(bp[f], bq[f], jq[f])
+                e = ctx.com_ref[f] - com
+                de = ctx.com_vel_ref[f] - (com - com_prev) * ctx.fps
+                com_prev = com
+                R = quat_to_matrix(bq[f])
+                fwd, lat = _horizontal(R[:, 2]), _horizontal(R[:, 0])
+                lean = np.clip([kp * e @ fwd + kd * de @ fwd, kp * e @ lat + kd * de @ lat], -0.3, 0.3)
+        return bp, bq, jq
+
+    def _com(self, base_pos, base_quat, joint_quat) -> np.ndarray:
+        R, p = self.sk.fk(self.body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
+        return self.body.com(R, p)
 
     def _terms(self, base_pos, base_quat, joint_quat) -> dict:
         ctx, sk, body = self.ctx, self.sk, self.body
@@ -127,6 +175,9 @@ class Evaluator:
         joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)
         t["tv"] = losses.tv_term(joints, ctx.fps)
         t["limit"] = losses.limit_term(joint_quat, sk.joint_limits)
+        if ctx.weights.terminal:
+            t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
+                                                 ctx.root_quat_ref, ctx.fps)
         return t
 
     def _loss(self, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
@@ -146,18 +197,13 @@ class Evaluator:
 
     def detail(self, params: np.ndarray) -> WindowRecord:
         """The chosen rollout again, with full states and contacts at every recorded frame."""
-        ctx, sim = self.ctx, self.sim
-        sim.restore(self.state_id)
-        targets = ctx.targets(np.asarray(params))
-        F = targets.shape[0] // ctx.substeps
-        bp, bq, jq, states, contacts = [], [], [], [], []
-        for f in range(F):
-            seg = targets[f * ctx.substeps:(f + 1) * ctx.substeps]
-            p_, q_, j_ = sim.rollout(seg, ctx.substeps, ctx.gain)
-            bp.append(p_[0]); bq.append(q_[0]); jq.append(j_[0])
-            states.append(sim.get_state())
-            contacts.append(sim.contacts())
-        bp, bq, jq = np.array(bp), np.array(bq), np.array(jq)
+        states, contacts = [], []
+
+        def on_frame(_f):
+            states.append(self.sim.get_state())
+            contacts.append(self.sim.contacts())
+
+        bp, bq, jq = self._simulate(np.asarray(params), on_frame=on_frame)
         loss, terms = self._loss(bp, bq, jq)
         return WindowRecord(bp, bq, jq, states, contacts, terms, loss)
 
