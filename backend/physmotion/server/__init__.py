@@ -1,0 +1,108 @@
+"""The physmotion HTTP service: projects, jobs, streamed results, scene editing, replay, export.
+
+    create_app(test_config=None) -> Flask
+
+Configuration is layered: DEFAULTS, then `config.py` in the instance folder (the data directory),
+then `test_config`. Every service is attached by its `init_app`; nothing lives at module level.
+`physmotion serve` runs it on 127.0.0.1 (never in debug mode); production: gunicorn with one
+gthread process (deploy/gunicorn.conf.py), the one process that owns the jobs.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from flask import Flask, request, send_from_directory
+
+DEFAULTS = dict(
+    MAX_CONTENT_LENGTH=512 * 2**20,  # bytes of one request (uploads); larger -> 413
+    EXECUTOR="local",  # where rollouts run: local (process pool), inline, ray
+    WORKERS=None,  # rollout workers (default: number of cores)
+    JOB_THREADS=1,  # jobs running at once (over all projects; one per project)
+    START_JOBS=True,  # start the job threads with the app
+    DETECT_MAX_FRAMES=None,  # cap on frames a detect job reads (tests)
+    PROGRESS_INTERVAL_S=0.25,  # at most one progress event this often (the last of a window always)
+    STREAM_KEEPALIVE_S=15.0,  # SSE comment line this often while nothing happens
+    STREAM_MAX_S=300.0,  # a stream ends after this long; the client reconnects with Last-Event-ID
+    CORS_ORIGINS=(),  # origins allowed to call the API from a browser; empty: CORS off
+    STUDIO_DIR=None,  # the built studio (frontend/dist) served at /
+    DEFAULT_SETTINGS={"budget": "fast"},  # optimization settings of a new project
+)
+
+
+def create_app(test_config: dict | None = None) -> Flask:
+    test_config = dict(test_config or {})
+    data_dir = Path(test_config.get("DATA_DIR") or os.environ.get("PHYSMOTION_DATA") or "physmotion-data").resolve()
+    app = Flask(__name__, instance_path=str(data_dir), instance_relative_config=True, static_folder=None)
+    app.config.from_mapping(DEFAULTS, DATA_DIR=str(data_dir), DATABASE=str(data_dir / "physmotion.sqlite3"))
+    app.config.from_pyfile("config.py", silent=True)
+    app.config.from_mapping(test_config)
+    Path(app.config["DATA_DIR"]).mkdir(parents=True, exist_ok=True)
+    app.json.sort_keys = False
+
+    from . import data, db, documents, errors, exports, jobs, jobs_api, openapi, projects, stream
+    errors.init_app(app)
+    db.init_app(app)
+    jobs.init_app(app)
+    for bp in (projects.bp, jobs_api.bp, documents.bp, data.bp, exports.bp, stream.bp, openapi.bp):
+        app.register_blueprint(bp)
+    _cors(app)
+    _studio(app)
+    return app
+
+
+def _cors(app: Flask) -> None:
+    """CORS headers only for the configured origins (off by default)."""
+    allowed = set(app.config["CORS_ORIGINS"] or ())
+
+    @app.after_request
+    def add_cors(resp):
+        origin = request.headers.get("Origin")
+        if origin and origin in allowed:
+            resp.headers["Access-Control-Allow-Origin"] = origin
+            resp.headers["Access-Control-Allow-Headers"] = "Content-Type, If-Match, Last-Event-ID"
+            resp.headers["Access-Control-Allow-Methods"] = "GET, POST, PUT, PATCH, DELETE, OPTIONS"
+            resp.headers["Access-Control-Expose-Headers"] = "ETag"
+            resp.headers["Vary"] = "Origin"
+        resp.headers.setdefault("X-Content-Type-Options", "nosniff")
+        return resp
+
+
+def _studio(app: Flask) -> None:
+    """The built browser studio at / (index.html for unknown non-API paths)."""
+    root = app.config["STUDIO_DIR"]
+    if not root:
+        default = Path(__file__).resolve().parents[3] / "frontend" / "dist"
+        root = str(default) if default.is_dir() else None
+    if not root:
+        return
+
+    @app.get("/")
+    @app.get("/<path:path>")
+    def studio(path: str = "index.html"):
+        full = Path(root) / path
+        return send_from_directory(root, path if full.is_file() else "index.html")
+
+
+# --- `physmotion serve` --------------------------------------------------------------------------
+def add_args(p):
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data", default=None, help="data directory (projects, database; default $PHYSMOTION_DATA or ./physmotion-data)")
+    p.add_argument("--executor", choices=["local", "inline", "ray"], default=None, help="where rollouts run (default local)")
+    p.add_argument("--workers", type=int, default=None, help="rollout workers (default: number of cores)")
+    p.add_argument("--cors", action="append", default=None, metavar="ORIGIN", help="allow this browser origin (repeatable)")
+
+
+def main(args) -> int:
+    cfg = {"DATA_DIR": args.data} if args.data else {}
+    if args.executor:
+        cfg["EXECUTOR"] = args.executor
+    if args.workers is not None:
+        cfg["WORKERS"] = args.workers
+    if args.cors:
+        cfg["CORS_ORIGINS"] = tuple(args.cors)
+    app = create_app(cfg)
+    print(f"physmotion serving http://{args.host}:{args.port}/ (data {app.config['DATA_DIR']})", flush=True)
+    app.run(host=args.host, port=args.port, debug=False, use_reloader=False, threaded=True)
+    return 0

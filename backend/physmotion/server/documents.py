@@ -1,0 +1,127 @@
+"""Scene, body and optimization settings of a project (GET / PUT, each PUT a new version; the
+version check answers 409 when another client stored one in between) and replay: the stored
+controls simulated under the current scene and body, no optimization."""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jsonschema
+from flask import Blueprint, current_app, jsonify, request
+
+from .. import schema
+from ..losses import LossWeights
+from . import db, pipeline, storage
+from .errors import APIError, json_body
+from .jobs import replay_track
+from .projects import get_project
+
+bp = Blueprint("documents", __name__, url_prefix="/api/projects/<pid>")
+KINDS = ("scene", "body", "settings")
+DEFAULTS = {"scene": {}, "body": {"height_m": None, "mass_kg": None}}
+REPLAY_ARRAYS = ("joints_world", "joints_cam", "root_pos_world", "root_quat_world", "com_world")
+
+
+def validate(kind: str, doc: dict) -> None:
+    """Against shared/schemas/<kind>.schema.json, plus what a schema cannot say."""
+    if kind == "scene":
+        schema.validate("scene", doc)
+        return
+    sch = schema.load_shared(f"schemas/{kind}.schema.json")
+    errors = sorted(jsonschema.Draft202012Validator(sch).iter_errors(doc), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        field = ".".join(str(p) for p in e.absolute_path) or "(top level)"
+        raise APIError(422, "invalid", f"{kind}: {field}: {e.message}", field)
+    if kind == "settings":
+        names = {f.name for f in dataclasses.fields(LossWeights)}
+        for k in doc.get("weights", {}):
+            if k not in names:
+                raise APIError(422, "invalid", f"settings: weights.{k}: unknown loss term; expected one of {', '.join(sorted(names))}",
+                               f"weights.{k}")
+        try:
+            pipeline.check_settings(doc)
+        except ValueError as e:
+            raise APIError(422, "invalid", f"settings: {e}", "overlap_frames") from None
+
+
+def current(pid: str, kind: str) -> tuple[int, dict]:
+    version, doc = db.latest_document(db.get_db(), pid, kind)
+    if doc is None:
+        doc = current_app.config["DEFAULT_SETTINGS"] if kind == "settings" else DEFAULTS[kind]
+    return version, doc
+
+
+def _answer(kind: str, version: int, doc: dict):
+    resp = jsonify({"version": version, kind: doc})
+    resp.headers["ETag"] = f'"{version}"'
+    return resp
+
+
+def _expected_version() -> int:
+    raw = request.headers.get("If-Match")
+    if raw is None:
+        raise APIError(428, "version_required", "send the version you edited in an If-Match header (the ETag of the GET, "
+                       "e.g. If-Match: \"3\") so that concurrent edits are not lost")
+    try:
+        return int(raw.strip().strip('"').removeprefix("W/").strip('"'))
+    except ValueError:
+        raise APIError(400, "bad_version", f"If-Match {raw!r} is not a version number; send the ETag of the GET") from None
+
+
+def _get(pid: str, kind: str):
+    get_project(pid)
+    return _answer(kind, *current(pid, kind))
+
+
+def _put(pid: str, kind: str):
+    get_project(pid)
+    expect = _expected_version()
+    doc = json_body()
+    validate(kind, doc)
+    version = db.store_document(db.get_db(), pid, kind, expect, doc)
+    if version is None:
+        have = current(pid, kind)[0]
+        raise APIError(409, "version_conflict", f"the {kind} is at version {have}, not {expect}: another client changed it; "
+                       f"GET it again, re-apply your edit and PUT with If-Match: \"{have}\"")
+    return _answer(kind, version, doc)
+
+
+for _kind in KINDS:
+    bp.add_url_rule(f"/{_kind}", f"get_{_kind}", lambda pid, k=_kind: _get(pid, k), methods=["GET"])
+    bp.add_url_rule(f"/{_kind}", f"put_{_kind}", lambda pid, k=_kind: _put(pid, k), methods=["PUT"])
+
+
+@bp.post("/replay")
+def replay(pid: str):
+    """Simulate the current physics job's controls under the current scene and body."""
+    project = get_project(pid)
+    if not project["physics_job"]:
+        raise APIError(409, "no_physics", "nothing to replay: the project has no finished physics job; start one first")
+    controls_path = storage.job_dir(pid, project["physics_job"]) / "controls.json"
+    det_path = storage.project_dir(pid) / "detections.json"
+    t0 = time.time()
+    runner = current_app.extensions["physmotion.jobs"]
+    rec = runner.cache.get(pid, det_path)
+    t1 = time.time()
+    versions = {k: current(pid, k)[0] for k in KINDS}
+    rec = pipeline.prepared(rec, current(pid, "scene")[1], current(pid, "body")[1])
+    cfg = pipeline.optimize_config(current(pid, "settings")[1])
+    import numpy as np
+    controls = {int(k): np.asarray(v, dtype=float) for k, v in storage.read_json(controls_path).items()}
+    try:
+        track, windows = replay_track(rec, cfg, controls)
+    except ValueError as e:
+        raise APIError(409, "controls_mismatch", str(e)) from None
+    t2 = time.time()
+    doc = {"versions": versions, "physics_job": project["physics_job"], "track": track,
+           "simulate_s": round(t2 - t1, 4), "prepare_s": round(t1 - t0, 4),
+           "loss": {str(w.start): float(w.record.loss) for w in windows}}
+    storage.write_json(storage.project_dir(pid) / "replay.json", doc)
+    base = f"/api/projects/{pid}/tracks/replay"
+    n = len(track["joints_world"])
+    return jsonify({"simulate_s": doc["simulate_s"], "prepare_s": doc["prepare_s"], "wall_s": round(time.time() - t0, 4),
+                    "frames": [track["frames"][0], track["frames"][-1]], "n_frames": n, "versions": versions,
+                    "loss": doc["loss"],
+                    "arrays": {k: storage.array_ref(track[k], f"{base}/{k}.bin") for k in REPLAY_ARRAYS},
+                    "track": f"{base}"})

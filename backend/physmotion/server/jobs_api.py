@@ -1,0 +1,169 @@
+"""Jobs of a project: start (detect, kinematic, physics over all frames or a range), list, get,
+cancel, resume; the finished windows of a physics job (readable while later ones still run)."""
+from __future__ import annotations
+
+import json
+
+from flask import Blueprint, Response, current_app, jsonify
+
+from . import db, storage
+from .errors import APIError, json_body, not_found
+from .jobs import KINDS, window_event
+from .projects import get_project
+
+bp = Blueprint("jobs", __name__, url_prefix="/api/projects/<pid>/jobs")
+WINDOW_ARRAYS = ("joints_world", "base_pos", "base_quat", "joint_quat")
+
+
+def runner():
+    return current_app.extensions["physmotion.jobs"]
+
+
+def get_job(pid: str, jid: str) -> dict:
+    """The job, which must belong to project `pid` (no reaching another project's job)."""
+    get_project(pid)
+    storage.check_id(jid, "job")
+    row = db.get_db().execute("SELECT * FROM jobs WHERE id=? AND project_id=?", (jid, pid)).fetchone()
+    if row is None:
+        raise not_found("job", jid)
+    return db.job_dict(row)
+
+
+def job_json(job: dict) -> dict:
+    pid, jid = job["project_id"], job["id"]
+    out = {k: v for k, v in job.items() if k != "params"}
+    out["frames"] = job["params"].get("frames")
+    if job["kind"] == "physics":
+        out["windows_finished"] = len(storage.list_windows(pid, jid))
+    out["links"] = {"self": f"/api/projects/{pid}/jobs/{jid}", "events": f"/api/projects/{pid}/events?job={jid}",
+                    "windows": f"/api/projects/{pid}/jobs/{jid}/windows"}
+    return out
+
+
+def n_frames(pid: str) -> int:
+    path = storage.project_dir(pid) / "detections.json"
+    if not path.exists():
+        raise APIError(409, "no_detections", "the project has no detections yet; start a detect job first "
+                       "({\"kind\": \"detect\"}) and wait for it to finish")
+    return len(storage.read_json(path)["frames"])
+
+
+def _frames(value, pid: str) -> list[int]:
+    T = n_frames(pid)
+    ok = (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value))
+    if not ok or not (0 <= value[0] <= value[1] < T):
+        raise APIError(422, "out_of_range", f"frames {json.dumps(value)} must be [first, last] with 0 <= first <= last <= {T - 1} "
+                       f"(the project has {T} frames)", "frames")
+    return value
+
+
+@bp.post("")
+def start(pid: str):
+    """{"kind": "detect" | "kinematic" | "physics", "frames": [first, last] (physics only, optional)}"""
+    project = get_project(pid)
+    body = json_body()
+    unknown = set(body) - {"kind", "frames"}
+    if unknown:
+        raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected kind and frames", sorted(unknown)[0])
+    kind = body.get("kind")
+    if kind not in KINDS:
+        raise APIError(422, "invalid", f"kind {kind!r} is not a job kind; expected one of {', '.join(KINDS)}", "kind")
+    conn = db.get_db()
+    params: dict = {}
+    if kind == "detect" and not project["video_file"]:
+        raise APIError(409, "no_video", "the project was created from detections and has no video to detect in")
+    if kind in ("kinematic", "physics"):
+        n_frames(pid)
+        for k in ("scene", "body", "settings"):
+            params[k] = db.latest_document(conn, pid, k)[1]
+        params["versions"] = {k: db.latest_document(conn, pid, k)[0] for k in ("scene", "body", "settings")}
+    if "frames" in body:
+        if kind != "physics":
+            raise APIError(422, "invalid", "frames applies to physics jobs only", "frames")
+        params["frames"] = _frames(body["frames"], pid)
+        if not project["physics_job"]:
+            raise APIError(409, "no_physics", "re-optimizing a frame range needs a finished physics job over all frames; "
+                           "start one without frames first")
+        params["base_job"] = project["physics_job"]
+    jid = runner().submit(conn, pid, kind, params)
+    resp = jsonify(job_json(get_job(pid, jid)))
+    resp.status_code = 202
+    resp.headers["Location"] = f"/api/projects/{pid}/jobs/{jid}"
+    return resp
+
+
+@bp.get("")
+def list_jobs(pid: str):
+    get_project(pid)
+    rows = db.get_db().execute("SELECT * FROM jobs WHERE project_id=? ORDER BY created", (pid,)).fetchall()
+    return jsonify({"jobs": [job_json(db.job_dict(r)) for r in rows]})
+
+
+@bp.get("/<jid>")
+def get(pid: str, jid: str):
+    return jsonify(job_json(get_job(pid, jid)))
+
+
+@bp.post("/<jid>/cancel")
+def cancel(pid: str, jid: str):
+    job = get_job(pid, jid)
+    if job["state"] not in ("queued", "running"):
+        raise APIError(409, "not_active", f"job {jid} is {job['state']}; only queued or running jobs can be cancelled")
+    runner().cancel(db.get_db(), job)
+    resp = jsonify(job_json(get_job(pid, jid)))
+    resp.status_code = 202
+    return resp
+
+
+@bp.post("/<jid>/resume")
+def resume(pid: str, jid: str):
+    job = get_job(pid, jid)
+    if job["state"] not in ("interrupted", "failed", "cancelled"):
+        raise APIError(409, "not_resumable", f"job {jid} is {job['state']}; only interrupted, failed or cancelled jobs "
+                       "can be resumed")
+    active = db.get_db().execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,)).fetchone()
+    runner().resume(db.get_db(), job)
+    resp = jsonify(job_json(get_job(pid, jid)) | {"queued_behind": active["id"] if active else None})
+    resp.status_code = 202
+    return resp
+
+
+@bp.get("/<jid>/windows")
+def windows(pid: str, jid: str):
+    job = get_job(pid, jid)
+    docs = [storage.read_json(p) for p in storage.list_windows(pid, jid)]
+    n = (job["progress"] or {}).get("n_windows")
+    return jsonify({"windows": [window_event(pid, jid, d, n) for d in docs]})
+
+
+def _window_doc(pid: str, jid: str, start: int) -> dict:
+    get_job(pid, jid)
+    path = storage.window_path(pid, jid, start)
+    if not path.exists():
+        raise APIError(404, "not_found", f"window starting at frame {start} of job {jid} has not finished (or does not "
+                       "exist); list the finished ones at .../windows")
+    return storage.read_json(path)
+
+
+@bp.get("/<jid>/windows/<int:start>")
+def window(pid: str, jid: str, start: int):
+    doc = _window_doc(pid, jid, start)
+    return jsonify({k: doc[k] for k in ("index", "start", "end", "keep_end", "frames", "loss_history", "evaluations",
+                                        "wall_s")} | {"loss": doc["record"]["loss"], "terms": doc["record"]["terms"],
+                                                      "contacts": doc["record"]["contacts"][:len(doc["frames"])]})
+
+
+@bp.get("/<jid>/windows/<int:start>/<name>.bin")
+def window_array(pid: str, jid: str, start: int, name: str):
+    if name not in WINDOW_ARRAYS:
+        raise APIError(404, "not_found", f"no window array {name!r}; expected one of {', '.join(WINDOW_ARRAYS)}")
+    doc = _window_doc(pid, jid, start)
+    n = len(doc["frames"])
+    arr = doc["joints_world"] if name == "joints_world" else doc["record"][name][:n]
+    return Response(storage.array_bytes(arr), mimetype="application/octet-stream",
+                    headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, _shape(arr)))})
+
+
+def _shape(arr) -> list[int]:
+    import numpy as np
+    return list(np.asarray(arr).shape)

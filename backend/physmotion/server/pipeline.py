@@ -1,0 +1,148 @@
+"""The bridge between the service and the engine: settings -> OptimizeConfig, one cached
+`Reconstruction` per project (the kinematic stage runs once), finished windows to and from files.
+
+A window file holds everything `Reconstruction.result` needs to rebuild the WindowResult exactly
+(JSON floats round-trip exactly), plus the handover the next window starts from, so a job that was
+killed resumes from its last file as if it had never stopped.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import inspect
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from ..losses import LossWeights
+from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget, optimize_windows
+from ..reconstruct import Reconstruction, make_executor
+from ..rollout import WindowRecord
+from ..rotation import quat_to_matrix
+from ..sim import SimState
+from . import storage
+
+SETTINGS_KEYS = ("window_frames", "overlap_frames", "knot_every_frames", "popsize", "iterations", "sigma0", "seed",
+                 "solver_iterations")
+SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
+
+
+def optimize_config(settings: dict) -> OptimizeConfig:
+    """Settings document (shared/schemas/settings.schema.json) -> OptimizeConfig."""
+    overrides = {k: settings[k] for k in SETTINGS_KEYS if k in settings}
+    if "weights" in settings:
+        overrides["weights"] = dataclasses.replace(LossWeights(), **settings["weights"])
+    return config_for_budget(settings.get("budget", "fast"), **overrides)
+
+
+def check_settings(settings: dict) -> None:
+    """Relations the schema cannot say; raises ValueError naming the field."""
+    w, o = settings.get("window_frames", 16), settings.get("overlap_frames", 6)
+    if o >= w - 1:
+        raise ValueError(f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap")
+
+
+class ReconstructionCache:
+    """One kinematic reconstruction per project, rebuilt when its detections file changes."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._locks: dict[str, threading.Lock] = {}
+        self._items: dict[str, tuple[float, Reconstruction]] = {}
+
+    def get(self, pid: str, detections_path: Path) -> Reconstruction:
+        with self._lock:
+            lock = self._locks.setdefault(pid, threading.Lock())
+        with lock:
+            mtime = detections_path.stat().st_mtime_ns
+            hit = self._items.get(pid)
+            if hit is None or hit[0] != mtime:
+                hit = (mtime, Reconstruction(storage.read_json(detections_path)))
+                self._items[pid] = hit
+            return hit[1]
+
+    def drop(self, pid: str) -> None:
+        with self._lock:
+            self._items.pop(pid, None)
+
+
+def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reconstruction:
+    """A copy of the cached reconstruction with this scene and body (the cache stays untouched:
+    set_body and set_scene replace attributes, they do not mutate shared arrays)."""
+    r = copy.copy(rec)
+    r.timing = dict(rec.timing)
+    body = body or {}
+    if body.get("height_m") is not None or body.get("mass_kg") is not None:
+        r.set_body(body.get("height_m"), body.get("mass_kg"))
+    else:
+        r.set_body(None, None)
+    r.set_scene(scene or None)
+    return r
+
+
+def optimize(rec: Reconstruction, cfg: OptimizeConfig, *, executor: str, workers, on_progress, on_window, cancel,
+             frames=None, warm=None, after: Handover | None = None) -> list[WindowResult]:
+    """Reconstruction.optimize, resumed after `after` when given."""
+    if "after" in inspect.signature(rec.optimize).parameters:
+        return rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
+                            cancel=cancel, frames=frames, warm=warm, after=after)
+    if after is None:
+        return rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
+                            cancel=cancel, frames=frames, warm=warm)
+    ex = make_executor(executor, rec.body, rec.scene, rec.dt_s(cfg), workers, cfg.solver_iterations)
+    rec.n_workers = ex.n_workers
+    try:
+        return optimize_windows(rec.prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
+                                frames=frames, warm=warm, after=after)
+    finally:
+        ex.close()
+
+
+def record_joints(rec: Reconstruction, record: WindowRecord) -> np.ndarray:
+    """(F, R, 3) world positions of the result joints of a window's recorded frames."""
+    body = rec.body
+    sk = body.skeleton
+    R, p = sk.fk(body.shape, np.asarray(record.base_pos), quat_to_matrix(np.asarray(record.base_quat)),
+                 quat_to_matrix(np.asarray(record.joint_quat)))
+    return sk.points(body.shape, R, p)[:, sk.result_idx]
+
+
+def window_doc(rec: Reconstruction, w: WindowResult) -> dict:
+    """Everything to rebuild the WindowResult, and the kept frames' arrays for the browser."""
+    r = w.record
+    n = w.keep_end - w.start
+    return {
+        "index": w.index, "start": w.start, "end": w.end, "keep_end": w.keep_end,
+        "frames": list(range(w.start + 1, w.keep_end + 1)),
+        "loss_history": [float(v) for v in w.loss_history], "evaluations": int(w.evaluations), "wall_s": float(w.wall_s),
+        "x": np.asarray(w.x, dtype=float).tolist(),
+        "record": {"base_pos": np.asarray(r.base_pos).tolist(), "base_quat": np.asarray(r.base_quat).tolist(),
+                   "joint_quat": np.asarray(r.joint_quat).tolist(), "states": [s.to_dict() for s in r.states],
+                   "contacts": _plain(r.contacts), "terms": {k: float(v) for k, v in r.terms.items()}, "loss": float(r.loss)},
+        "joints_world": record_joints(rec, r)[:n].tolist(),
+        "handover": w.handover.to_dict() if w.handover is not None else None,
+    }
+
+
+def window_result(doc: dict) -> WindowResult:
+    """The WindowResult a window file was written from (exact: JSON floats round-trip)."""
+    r = doc["record"]
+    record = WindowRecord(np.asarray(r["base_pos"], dtype=float), np.asarray(r["base_quat"], dtype=float),
+                          np.asarray(r["joint_quat"], dtype=float), [SimState.from_dict(s) for s in r["states"]],
+                          r["contacts"], dict(r["terms"]), float(r["loss"]))
+    return WindowResult(doc["index"], doc["start"], doc["end"], doc["keep_end"], record, list(doc["loss_history"]),
+                        doc["evaluations"], doc["wall_s"], np.asarray(doc["x"], dtype=float),
+                        Handover.from_dict(doc["handover"]) if doc.get("handover") else None)
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
