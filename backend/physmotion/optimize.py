@@ -50,7 +50,7 @@ class OptimizeConfig:
     """Approximate physics rate; the step is 1 / (fps * round(sim_hz / fps)) so frames fall on steps."""
     solver_iterations: int = 10
     """Bullet constraint-solver iterations per step."""
-    target_smoothing_frames: int = 5
+    target_smoothing_frames: int = 0
     """Savitzky-Golay window (frames, odd; 0 = off) applied to the kinematic joint rotations before
     they become control targets: detector noise would otherwise drive the stiff motors."""
     lead_compensation: bool = True

@@ -22,7 +22,8 @@ from .optimize import (BUDGETS, Cancelled, OptimizeConfig, PhysicsProblem, confi
                        optimize_windows, plan_windows, replay_windows, substeps_for, window_context)
 from .result import physics_arrays, self_metrics, track_dict, window_summary, write_json_atomic
 from .rollout import measure_rollout_overhead
-from .sim import resolve_scene
+from .executor import WorkerError
+from .sim import SimulationDiverged, resolve_scene
 
 
 def make_executor(kind: str, body, scene, dt_s: float, workers: int | None, solver_iterations: int):
@@ -231,6 +232,9 @@ def main(args) -> int:
     except (schema.SchemaError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (SimulationDiverged, WorkerError) as e:
+        print(f"error: {e}; nothing written", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\ncancelled; nothing written", file=sys.stderr)
         return 130

@@ -130,3 +130,13 @@ def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
     assert [w.start for w in rest] == [w.start for w in full[1:]]
     assert [w.loss_history for w in rest] == [w.loss_history for w in full[1:]]
     assert np.array_equal(rest[-1].record.base_pos, full[-1].record.base_pos)
+
+
+def test_a_body_flung_away_is_a_clear_error_not_a_result():
+    from physmotion.sim import SimulationDiverged
+    prob = standing_problem(T=9)
+    cfg = config_for_budget("fast", **TINY)
+    s = initial_state(prob, 0)
+    s.base_lin_vel = np.array([0.0, 60.0, 0.0])  # launched 60 m/s upwards: leaves the reference at once
+    with pytest.raises(SimulationDiverged, match="frames 0-7"):
+        _run(prob, cfg, start_state=s)
