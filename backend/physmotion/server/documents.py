@@ -7,6 +7,7 @@ import dataclasses
 import time
 
 import jsonschema
+import numpy as np
 from flask import Blueprint, current_app, jsonify, request
 
 from .. import schema
@@ -107,7 +108,6 @@ def replay(pid: str):
     versions = {k: current(pid, k)[0] for k in KINDS}
     rec = pipeline.prepared(rec, current(pid, "scene")[1], current(pid, "body")[1])
     cfg = pipeline.optimize_config(current(pid, "settings")[1])
-    import numpy as np
     controls = {int(k): np.asarray(v, dtype=float) for k, v in storage.read_json(controls_path).items()}
     try:
         track, windows = replay_track(rec, cfg, controls)

@@ -3,7 +3,6 @@ wrong, the value, what was expected and what to do. Nothing internal (paths, tra
 from __future__ import annotations
 
 import json
-import math
 
 from flask import Flask, current_app, jsonify, request
 from werkzeug.exceptions import HTTPException
@@ -87,7 +86,3 @@ def init_app(app: Flask) -> None:
         app.logger.exception("unhandled error on %s %s", request.method, request.path)
         return error_response(500, "internal", f"the server failed on {request.method} {request.path} "
                               f"({type(e).__name__}); see the server log")
-
-
-def finite(x) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)

@@ -14,9 +14,10 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from flask import Flask
 
-from ..optimize import Cancelled, plan_windows
+from ..optimize import Cancelled, initial_state, plan_windows
 from ..result import physics_arrays, track_dict
 from . import db, pipeline, storage
 
@@ -256,7 +257,6 @@ class JobRunner:
         path = storage.job_dir(pid, base, self.root) / "controls.json"
         if not path.exists():
             return {}
-        import numpy as np
         return {int(k): np.asarray(v, dtype=float) for k, v in storage.read_json(path).items()}
 
 
@@ -275,7 +275,6 @@ def window_event(pid: str, jid: str, doc: dict, n_windows: int) -> dict:
 def replay_track(rec, cfg, controls: dict) -> tuple[dict, list]:
     """Simulate stored controls under rec's scene and body: (track dict as in the result, windows)."""
     windows = rec.replay(cfg, controls)
-    from ..optimize import initial_state
     prob = rec.prob
     arr = physics_arrays(prob, initial_state(prob, windows[0].start), windows)
     track, _, _ = track_dict(rec.body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], prob.T_cam_world,

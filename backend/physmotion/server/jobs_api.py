@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 from flask import Blueprint, Response, current_app, jsonify
 
 from . import db, storage
@@ -160,10 +161,6 @@ def window_array(pid: str, jid: str, start: int, name: str):
     doc = _window_doc(pid, jid, start)
     n = len(doc["frames"])
     arr = doc["joints_world"] if name == "joints_world" else doc["record"][name][:n]
+    shape = np.asarray(arr).shape
     return Response(storage.array_bytes(arr), mimetype="application/octet-stream",
-                    headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, _shape(arr)))})
-
-
-def _shape(arr) -> list[int]:
-    import numpy as np
-    return list(np.asarray(arr).shape)
+                    headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, shape))})

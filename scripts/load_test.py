@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""Load test of the service: CLIENTS concurrent clients read event streams, frames and track
+arrays while a physics job runs; bounded in time; prints p50/p95 latency per kind and the error
+count (exit status 1 when there were errors).
+
+    .venv/bin/python scripts/load_test.py [--clients 20] [--seconds 20] [--url http://127.0.0.1:8000]
+
+Without --url it starts its own server (python -m physmotion.server, local executor) on a free
+loopback port with a temporary data directory, and stops it afterwards.
+"""
+from __future__ import annotations
+
+import argparse
+import random
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import requests
+
+from physmotion.synth import make_clip
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(data_dir: Path, workers: int) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    log = open(data_dir / "server.log", "ab")
+    proc = subprocess.Popen([sys.executable, "-m", "physmotion.server", "--port", str(port), "--data", str(data_dir),
+                             "--executor", "local", "--workers", str(workers)], stdout=log, stderr=log)
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(300):
+        try:
+            if requests.get(url + "/api/health", timeout=1).ok:
+                return proc, url
+        except requests.ConnectionError:
+            time.sleep(0.1)
+    proc.kill()
+    raise SystemExit(f"the server did not start; see {log.name}")
+
+
+def wait(url: str, pid: str, jid: str, states=("done", "failed", "cancelled"), timeout=600.0) -> dict:
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        job = requests.get(f"{url}/api/projects/{pid}/jobs/{jid}", timeout=30).json()
+        if job["state"] in states:
+            return job
+        time.sleep(0.2)
+    raise SystemExit(f"job {jid} did not finish in {timeout} s")
+
+
+def prepare(url: str, frames: int, settings: dict) -> tuple[str, str, int]:
+    """A project with a kinematic track, and a physics job started on it: (project, job, frames)."""
+    det, _ = make_clip("walk", max_frames=frames)
+    pid = requests.post(f"{url}/api/projects", json={"name": "load", "detections": det}, timeout=60).json()["id"]
+    v = requests.get(f"{url}/api/projects/{pid}/settings", timeout=10).json()["version"]
+    requests.put(f"{url}/api/projects/{pid}/settings", json=settings, headers={"If-Match": f'"{v}"'}, timeout=10).raise_for_status()
+    kin = requests.post(f"{url}/api/projects/{pid}/jobs", json={"kind": "kinematic"}, timeout=10).json()["id"]
+    wait(url, pid, kin)
+    jid = requests.post(f"{url}/api/projects/{pid}/jobs", json={"kind": "physics"}, timeout=10).json()["id"]
+    wait(url, pid, jid, states=("running",))
+    return pid, jid, len(det["frames"])
+
+
+def client(url: str, pid: str, jid: str, n_frames: int, t_end: float, seed: int, out: list, errors: list) -> None:
+    """One client: a random mix of stream reads, frames, track arrays and job polls until t_end."""
+    rng = random.Random(seed)
+    s = requests.Session()
+    last_id = 0
+    while time.time() < t_end:
+        kind = rng.choice(["stream", "frame", "frame", "track", "track", "tracks", "job"])
+        t0 = time.time()
+        try:
+            if kind == "stream":
+                headers = {"Last-Event-ID": str(last_id)} if last_id and rng.random() < 0.5 else {}
+                with s.get(f"{url}/api/projects/{pid}/events?job={jid}", stream=True, timeout=30, headers=headers) as r:
+                    r.raise_for_status()
+                    for line in r.iter_lines(decode_unicode=True):
+                        if line.startswith("id:"):
+                            last_id = int(line[3:])
+                            break
+                    if line is None or not line.startswith("id:"):
+                        pass  # the job ended before any new event: the stream closed
+            elif kind == "frame":
+                s.get(f"{url}/api/projects/{pid}/frames/{rng.randrange(n_frames)}", timeout=30).raise_for_status()
+            elif kind == "track":
+                r = s.get(f"{url}/api/projects/{pid}/tracks/kinematic/joints_world.bin", timeout=30)
+                r.raise_for_status()
+                assert len(r.content) == n_frames * 20 * 3 * 4, len(r.content)
+            elif kind == "tracks":
+                s.get(f"{url}/api/projects/{pid}/tracks", timeout=30).raise_for_status()
+            else:
+                s.get(f"{url}/api/projects/{pid}/jobs/{jid}", timeout=30).raise_for_status()
+            out.append((kind, time.time() - t0))
+        except Exception as e:  # counted, reported
+            errors.append(f"{kind}: {type(e).__name__}: {e}")
+
+
+def report(lat: list, errors: list, seconds: float, job: dict) -> None:
+    print(f"{len(lat)} requests in {seconds:.0f} s ({len(lat) / seconds:.0f}/s), {len(errors)} errors; "
+          f"the physics job was {job['state']} at the end, progress {job.get('progress')}")
+    kinds = sorted({k for k, _ in lat})
+    for k in kinds + ["all"]:
+        v = np.array([t for kk, t in lat if k in ("all", kk)]) * 1000
+        print(f"  {k:7s} n={len(v):5d}  p50 {np.percentile(v, 50):7.1f} ms  p95 {np.percentile(v, 95):7.1f} ms  max {v.max():7.1f} ms")
+    for e in errors[:10]:
+        print("  error:", e)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--url", default=None, help="a running server (default: start one)")
+    ap.add_argument("--clients", type=int, default=20)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--frames", type=int, default=60, help="frames of the synthetic clip")
+    ap.add_argument("--workers", type=int, default=1, help="rollout workers of the server this script starts")
+    args = ap.parse_args()
+    settings = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 8, "iterations": 200}
+    proc = None
+    with tempfile.TemporaryDirectory() as tmp:
+        url = args.url
+        if url is None:
+            proc, url = start_server(Path(tmp), args.workers)
+        try:
+            pid, jid, n = prepare(url, args.frames, settings)
+            lat, errors = [], []
+            t_end = time.time() + args.seconds
+            threads = [threading.Thread(target=client, args=(url, pid, jid, n, t_end, i, lat, errors)) for i in range(args.clients)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            job = requests.get(f"{url}/api/projects/{pid}/jobs/{jid}", timeout=30).json()
+            report(lat, errors, args.seconds, job)
+            requests.post(f"{url}/api/projects/{pid}/jobs/{jid}/cancel", timeout=30)
+        finally:
+            if proc is not None:
+                proc.terminate()
+                proc.wait(30)
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
