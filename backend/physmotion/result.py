@@ -41,13 +41,13 @@ def lowest_points(body: Body, R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: float, det_xy=None, det_score=None,
                  det_points=None, T_cam_world=None, camera=None) -> dict:
-    """Plausibility of one track on its own (world frame: ground y = 0).
+    """Plausibility of one track on its own, without ground truth (world frame: ground y = 0).
 
-    foot_skate_pct: frames where a foot is planted in this track (its lowest foot point below 5 cm)
-      and its horizontal displacement over the frame is more than 2 cm... measured against the
-      foot's own planted height, i.e. sliding while on the ground.
-    float_pct / penetration_cm: lowest body point more than 5 cm above / mean depth below y = 0.
-    reproj_px: score-weighted mean 2d distance to the detections.
+    foot_skate_pct: of the frame pairs in which a foot stays low (its lowest point below 5 cm in
+      both frames), the share in which the foot moves more than 2 cm horizontally: sliding on the floor.
+    float_pct: frames whose lowest body point is more than 5 cm above y = 0.
+    penetration_cm: mean depth of the lowest body point below y = 0.
+    accel_mps2: mean joint acceleration. reproj_px: score-weighted mean 2d distance to the detections.
     """
     sk = body.skeleton
     out = {}

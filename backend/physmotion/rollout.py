@@ -9,6 +9,7 @@ Quaternions: x, y, z, w.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,8 +164,7 @@ class Evaluator:
 
     def _terms(self, base_pos, base_quat, joint_quat) -> dict:
         ctx, sk, body = self.ctx, self.sk, self.body
-        from .rotation import quat_to_matrix as q2m
-        R, p = sk.fk(body.shape, base_pos, q2m(base_quat), q2m(joint_quat))
+        R, p = sk.fk(body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
         pts = sk.points(body.shape, R, p)
         com = body.com(R, p)
         t = {}
@@ -214,8 +214,6 @@ class Evaluator:
 def measure_rollout_overhead(body: Body, scene: dict | None, dt_s: float, ctx: WindowContext, solver_iterations: int = 10,
                              n: int = 8) -> dict:
     """Time of a scored rollout ÷ time of its bare stepSimulation calls, side by side in one run."""
-    import time as _time
-
     ev = Evaluator(body, scene, dt_s, solver_iterations)
     try:
         ev.set_context(ctx)
@@ -224,15 +222,15 @@ def measure_rollout_overhead(body: Body, scene: dict | None, dt_s: float, ctx: W
         n_steps = ctx.target_rotvec.shape[0]
         t_roll, t_bare = 0.0, 0.0
         for _ in range(n):
-            a = _time.perf_counter()
+            a = time.perf_counter()
             ev.evaluate(x)
-            t_roll += _time.perf_counter() - a
+            t_roll += time.perf_counter() - a
             ev.sim.restore(ev.state_id)
             ev.sim.set_targets(ctx.targets(x[0])[0], ctx.gain)
-            a = _time.perf_counter()
+            a = time.perf_counter()
             for _ in range(n_steps):
                 ev.sim.step()
-            t_bare += _time.perf_counter() - a
+            t_bare += time.perf_counter() - a
         return {"rollout_overhead": round(t_roll / t_bare, 3), "step_us": round(t_bare / (n * n_steps) * 1e6, 1),
                 "rollout_ms": round(t_roll / n * 1e3, 3)}
     finally:
