@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import re
+import struct
 
 import pytest
 
@@ -80,6 +81,13 @@ def test_create_from_video_and_range_requests(client):
     part = client.get(f"/api/projects/{p['id']}/video", headers={"Range": "bytes=100-199"})
     assert part.status_code == 206 and part.data == SAMPLE_VIDEO.read_bytes()[100:200]
     assert part.headers["Content-Range"] == f"bytes 100-199/{size}"
+    img = client.get(f"/api/projects/{p['id']}/frames/3/image.png?max_side=320")
+    assert img.status_code == 200 and img.data[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", img.data[16:24])
+    assert max(w, h) == 320 and abs(w / h - p["video"]["width"] / p["video"]["height"]) < 0.02
+    n = p["video"]["frame_count"]
+    assert_error(client.get(f"/api/projects/{p['id']}/frames/{n}/image.png"), 404, "out_of_range")
+    assert_error(client.get(f"/api/projects/{p['id']}/frames/0/image.png?max_side=big"), 400, "invalid", "max_side")
 
 
 @pytest.mark.parametrize("content,name", [(b"hello, this is text" * 10, "clip.mp4"), (b"\x00\x00\x00\x18ftypmp42garbage" * 4, "x.mp4"),

@@ -3,10 +3,12 @@ resumption with Last-Event-ID, finished windows as binary arrays, tracks, frames
 edited scene, re-optimizing a frame range, cancel and resume, queueing, export, detection."""
 from __future__ import annotations
 
-import io
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+from physmotion.server.pipeline import ReconstructionCache, _file_key
 
 from server_fixtures import SAMPLE_VIDEO, clip, make_app, parse_sse, wait_job
 
@@ -205,3 +207,18 @@ def test_controls_that_no_longer_fit_the_settings_fail_clearly(client, project):
     events = parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}").get_data(as_text=True))
     assert events[-1]["event"] == "failed" and events[-1]["data"]["error"] == job["error"]
     client.put(f"/api/projects/{pid}/settings", json=v["settings"], headers={"If-Match": f'"{ver + 1}"'})
+
+
+def test_the_kinematic_reconstruction_survives_a_restart_on_disk(app, project):
+    pid, _, _ = project
+    det_path = Path(app.config["DATA_DIR"]) / "projects" / pid / "detections.json"
+    cached = app.extensions["physmotion.jobs"].cache.get(pid, det_path)
+    fresh = ReconstructionCache()  # a new server process has an empty memory cache
+    rec = fresh._load(det_path, _file_key(det_path))
+    assert rec is not None and np.array_equal(rec.prob.root_pos, cached.prob.root_pos)
+    assert fresh._load(det_path, "0:other detections") is None
+    pickled = det_path.with_name(ReconstructionCache.FILE)
+    good = pickled.read_bytes()
+    pickled.write_bytes(good[: len(good) // 2])  # truncated: rebuilt, not an error
+    assert fresh._load(det_path, "any") is None
+    pickled.write_bytes(good)

@@ -3,7 +3,9 @@ arrays as {dtype, shape, href} + little-endian float32 bytes, per-frame data (la
 and reprojected, contacts and forces), metrics and the body."""
 from __future__ import annotations
 
+import struct
 import threading
+import zlib
 from collections import OrderedDict
 from pathlib import Path
 
@@ -103,6 +105,42 @@ def video(pid: str):
     ext = path.suffix.lstrip(".")
     return send_file(path, mimetype=VIDEO_TYPES.get(ext, "application/octet-stream"), conditional=True,
                      download_name=f"video.{ext}", max_age=0)
+
+
+def png_bytes(img: np.ndarray) -> bytes:
+    """(H, W, 3) uint8 RGB -> PNG (zlib level 1: fast)."""
+    h, w, _ = img.shape
+    raw = b"".join(b"\0" + img[y].tobytes() for y in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 1)) + chunk(b"IEND", b""))
+
+
+@bp.get("/frames/<int(signed=True):i>/image.png")
+def frame_image(pid: str, i: int):
+    """One video frame as PNG, the longer side at most ?max_side= pixels (default 1280)."""
+    from ..video import Video, VideoError, scaled_size
+    project = get_project(pid)
+    if not project["video_file"]:
+        raise APIError(404, "no_video", "the project was created from detections and has no video")
+    try:
+        max_side = int(request.args.get("max_side", 1280))
+    except ValueError:
+        raise APIError(400, "invalid", f"max_side {request.args.get('max_side')!r} is not an integer", "max_side") from None
+    if not 16 <= max_side <= 4096:
+        raise APIError(400, "invalid", f"max_side {max_side} must be between 16 and 4096 pixels", "max_side")
+    with Video(storage.project_dir(pid) / project["video_file"]) as v:
+        n = v.info.frame_count
+        if not 0 <= i < n:
+            raise APIError(404, "out_of_range", f"frame {i} is out of range; the video has frames 0 to {n - 1}", "frame")
+        try:
+            img = v.frame(i, size=scaled_size(v.info, max_side))
+        except VideoError as e:
+            raise APIError(422, "undecodable", f"frame {i} cannot be decoded ({e})") from None
+    return Response(png_bytes(img), mimetype="image/png", headers={"Cache-Control": "max-age=3600"})
 
 
 @bp.get("/detections")

@@ -48,6 +48,7 @@ OPERATIONS = [
     ("get", P + "/tracks", "The available tracks (kinematic, physics, replay) with array hrefs", None, "200", JSON),
     ("get", P + "/tracks/{name}/{array_name}.bin", "One track array, little-endian float32", None, "200", BIN),
     ("get", P + "/frames/{i}", "One frame: detected and reprojected landmarks, joints, COM, contacts and forces", None, "200", JSON),
+    ("get", P + "/frames/{i}/image.png", "One video frame as PNG (?max_side=, default 1280)", None, "200", "image/png"),
     ("get", P + "/export", "Export the motion: ?format=bvh|glb|csv|json&track=physics|kinematic", None, "200", BIN),
 ]
 ERROR = {"type": "object", "required": ["error"], "properties": {"error": {

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import inspect
+import pickle
 import threading
 from pathlib import Path
 
@@ -44,27 +46,53 @@ def check_settings(settings: dict) -> None:
 
 
 class ReconstructionCache:
-    """One kinematic reconstruction per project, rebuilt when its detections file changes."""
+    """One kinematic reconstruction per project, rebuilt when its detections file changes. Kept in
+    memory and in `reconstruction.pickle` beside the detections (written by this server only), so
+    a restarted server does not redo the kinematic stage; a pickle that does not load (another
+    version of the engine) or belongs to other detections is rebuilt."""
+
+    FILE = "reconstruction.pickle"
 
     def __init__(self):
         self._lock = threading.Lock()
         self._locks: dict[str, threading.Lock] = {}
-        self._items: dict[str, tuple[float, Reconstruction]] = {}
+        self._items: dict[str, tuple[str, Reconstruction]] = {}
 
     def get(self, pid: str, detections_path: Path) -> Reconstruction:
         with self._lock:
             lock = self._locks.setdefault(pid, threading.Lock())
         with lock:
-            mtime = detections_path.stat().st_mtime_ns
+            key = _file_key(detections_path)
             hit = self._items.get(pid)
-            if hit is None or hit[0] != mtime:
-                hit = (mtime, Reconstruction(storage.read_json(detections_path)))
+            if hit is None or hit[0] != key:
+                hit = (key, self._load(detections_path, key) or self._build(detections_path, key))
                 self._items[pid] = hit
             return hit[1]
+
+    def _load(self, detections_path: Path, key: str) -> Reconstruction | None:
+        path = detections_path.with_name(self.FILE)
+        try:
+            with open(path, "rb") as f:
+                stored_key, rec = pickle.load(f)
+        except Exception:  # missing, truncated or from another engine version: rebuild
+            return None
+        return rec if stored_key == key and isinstance(rec, Reconstruction) else None
+
+    def _build(self, detections_path: Path, key: str) -> Reconstruction:
+        rec = Reconstruction(storage.read_json(detections_path))
+        blob = pickle.dumps((key, rec), protocol=pickle.HIGHEST_PROTOCOL)
+        storage.write_bytes_atomic(detections_path.with_name(self.FILE), [blob])
+        return rec
 
     def drop(self, pid: str) -> None:
         with self._lock:
             self._items.pop(pid, None)
+
+
+def _file_key(path: Path) -> str:
+    """Identity of a detections file: size and content hash."""
+    data = path.read_bytes()
+    return f"{len(data)}:{hashlib.sha256(data).hexdigest()}"
 
 
 def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reconstruction:
