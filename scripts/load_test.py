@@ -5,12 +5,14 @@ count (exit status 1 when there were errors).
 
     .venv/bin/python scripts/load_test.py [--clients 20] [--seconds 20] [--url http://127.0.0.1:8000]
 
-Without --url it starts its own server (python -m physmotion.server, local executor) on a free
-loopback port with a temporary data directory, and stops it afterwards.
+Without --url it starts its own server (python -m physmotion.server, or gunicorn with
+--gunicorn; local executor) on a free loopback port with a temporary data directory, and stops
+it afterwards.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import socket
 import subprocess
@@ -32,17 +34,25 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, workers: int) -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: Path, workers: int, gunicorn: bool) -> tuple[subprocess.Popen, str]:
+    """`python -m physmotion.server`, or gunicorn with deploy/gunicorn.conf.py (one gthread process)."""
     port = free_port()
     log = open(data_dir / "server.log", "ab")
-    proc = subprocess.Popen([sys.executable, "-m", "physmotion.server", "--port", str(port), "--data", str(data_dir),
-                             "--executor", "local", "--workers", str(workers)], stdout=log, stderr=log)
+    (data_dir / "config.py").write_text(f"EXECUTOR = 'local'\nWORKERS = {workers}\n")
+    if gunicorn:
+        conf = Path(__file__).resolve().parents[1] / "deploy" / "gunicorn.conf.py"
+        cmd = [str(Path(sys.executable).with_name("gunicorn")), "-c", str(conf), "physmotion.server:create_app()"]
+        env = {**os.environ, "PHYSMOTION_DATA": str(data_dir), "PHYSMOTION_BIND": f"127.0.0.1:{port}"}
+    else:
+        cmd = [sys.executable, "-m", "physmotion.server", "--port", str(port), "--data", str(data_dir)]
+        env = dict(os.environ)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=log, env=env)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):
         try:
-            if requests.get(url + "/api/health", timeout=1).ok:
+            if requests.get(url + "/api/health", timeout=5).ok:
                 return proc, url
-        except requests.ConnectionError:
+        except requests.RequestException:
             time.sleep(0.1)
     proc.kill()
     raise SystemExit(f"the server did not start; see {log.name}")
@@ -123,13 +133,14 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--frames", type=int, default=60, help="frames of the synthetic clip")
     ap.add_argument("--workers", type=int, default=1, help="rollout workers of the server this script starts")
+    ap.add_argument("--gunicorn", action="store_true", help="start the server under gunicorn (deploy/gunicorn.conf.py)")
     args = ap.parse_args()
     settings = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 8, "iterations": 200}
     proc = None
     with tempfile.TemporaryDirectory() as tmp:
         url = args.url
         if url is None:
-            proc, url = start_server(Path(tmp), args.workers)
+            proc, url = start_server(Path(tmp), args.workers, args.gunicorn)
         try:
             pid, jid, n = prepare(url, args.frames, settings)
             lat, errors = [], []
