@@ -266,3 +266,26 @@ def test_openapi_document_matches_the_routes(app, client):
 
 def test_health(client):
     assert client.get("/api/health").json["status"] == "ok"
+
+
+def test_serve_binds_loopback_by_default():
+    from physmotion.cli import build_parser
+    args = build_parser("serve").parse_args(["serve"])
+    assert args.host == "127.0.0.1" and args.port == 8000
+
+
+def test_the_built_studio_is_served(tmp_path):
+    studio = tmp_path / "dist"
+    (studio / "assets").mkdir(parents=True)
+    (studio / "index.html").write_text("<!doctype html><title>studio</title>")
+    (studio / "assets" / "app.js").write_text("console.log(1)")
+    (tmp_path / "secret.txt").write_text("do not serve")
+    app = make_app(tmp_path / "data", START_JOBS=False, STUDIO_DIR=str(studio))
+    c = app.test_client()
+    assert b"studio" in c.get("/").data
+    assert c.get("/assets/app.js").data == b"console.log(1)"
+    assert b"studio" in c.get("/project/abc").data  # client-side routes get the app
+    assert b"do not serve" not in c.get("/../secret.txt").data
+    assert b"do not serve" not in c.get("/%2e%2e/secret.txt").data
+    assert_error(c.get("/api/nothing"), 404, "not_found")
+    app.extensions["physmotion.jobs"].stop()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from flask import Flask, request, send_from_directory
+from flask import Flask, abort, request, send_from_directory
 
 DEFAULTS = dict(
     MAX_CONTENT_LENGTH=512 * 2**20,  # bytes of one request (uploads); larger -> 413
@@ -80,6 +80,8 @@ def _studio(app: Flask) -> None:
     @app.get("/")
     @app.get("/<path:path>")
     def studio(path: str = "index.html"):
+        if path == "api" or path.startswith("api/"):
+            abort(404)  # unknown API routes stay JSON 404s
         full = Path(root) / path
         return send_from_directory(root, path if full.is_file() else "index.html")
 
