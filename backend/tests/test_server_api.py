@@ -213,6 +213,18 @@ def test_nan_in_a_document_is_refused(client, pid):
     assert_error(r, 400, "malformed_json")
 
 
+def test_known_ground(client, pid):
+    assert client.get(f"/api/projects/{pid}/ground").json == {"version": 0, "ground": {}}
+    err = assert_error(put(client, pid, "ground", {"normal": [0, 0, 0], "point": [0, 1.5, 4]}, 0), 422, "invalid", "ground.normal")
+    assert "zero length" in err["message"]
+    assert_error(put(client, pid, "ground", {"normal": [0, -1], "point": [0, 1.5, 4]}, 0), 422, "invalid")
+    assert_error(put(client, pid, "ground", {"normal": [0, -1, 0]}, 0), 422, "invalid")
+    assert client.get(f"/api/projects/{pid}/ground").json["version"] == 0
+    ground = {"normal": [0, -0.98, -0.2], "point": [0, 1.5, 4]}
+    assert put(client, pid, "ground", ground, 0).json == {"version": 1, "ground": ground}
+    assert put(client, pid, "ground", {}, 1).json["version"] == 2  # back to estimated
+
+
 def test_body_and_settings(client, pid):
     assert client.get(f"/api/projects/{pid}/body").json == {"version": 0, "body": {"height_m": None, "mass_kg": None}}
     assert put(client, pid, "body", {"height_m": 1.8, "mass_kg": 80}, 0).json["version"] == 1

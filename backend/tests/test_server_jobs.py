@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from physmotion.server.pipeline import ReconstructionCache, _file_key
+from physmotion.server.pipeline import ReconstructionCache, cache_key
 
 from server_fixtures import SAMPLE_VIDEO, clip, make_app, parse_sse, wait_job
 
@@ -214,7 +214,7 @@ def test_the_kinematic_reconstruction_survives_a_restart_on_disk(app, project):
     det_path = Path(app.config["DATA_DIR"]) / "projects" / pid / "detections.json"
     cached = app.extensions["physmotion.jobs"].cache.get(pid, det_path)
     fresh = ReconstructionCache()  # a new server process has an empty memory cache
-    rec = fresh._load(det_path, _file_key(det_path))
+    rec = fresh._load(det_path, cache_key(det_path, None))
     assert rec is not None and np.array_equal(rec.prob.root_pos, cached.prob.root_pos)
     assert fresh._load(det_path, "0:other detections") is None
     pickled = det_path.with_name(ReconstructionCache.FILE)
@@ -222,3 +222,16 @@ def test_the_kinematic_reconstruction_survives_a_restart_on_disk(app, project):
     pickled.write_bytes(good[: len(good) // 2])  # truncated: rebuilt, not an error
     assert fresh._load(det_path, "any") is None
     pickled.write_bytes(good)
+
+
+def test_a_known_ground_reaches_the_kinematic_stage(client):
+    from physmotion.synth import make_clip
+    det, gt = make_clip("walk", max_frames=14)
+    pid = client.post("/api/projects", json={"detections": det}).json["id"]
+    ground = {"normal": [float(v) for v in gt["ground"]["normal"]], "point": [float(v) for v in gt["ground"]["point"]]}
+    assert client.put(f"/api/projects/{pid}/ground", json=ground, headers={"If-Match": '"0"'}).status_code == 200
+    jid = client.post(f"/api/projects/{pid}/jobs", json={"kind": "kinematic"}).json["id"]
+    assert wait_job(client, pid, jid)["state"] == "done"
+    got = client.get(f"/api/projects/{pid}/result").json["ground"]
+    n = np.asarray(ground["normal"]) / np.linalg.norm(ground["normal"])
+    assert np.allclose(got["normal"], n, atol=1e-4)

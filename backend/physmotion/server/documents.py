@@ -18,8 +18,8 @@ from .jobs import replay_track
 from .projects import get_project
 
 bp = Blueprint("documents", __name__, url_prefix="/api/projects/<pid>")
-KINDS = ("scene", "body", "settings")
-DEFAULTS = {"scene": {}, "body": {"height_m": None, "mass_kg": None}}
+KINDS = ("scene", "body", "settings", "ground")
+DEFAULTS = {"scene": {}, "body": {"height_m": None, "mass_kg": None}, "ground": {}}
 REPLAY_ARRAYS = ("joints_world", "joints_cam", "root_pos_world", "root_quat_world", "com_world")
 
 
@@ -27,6 +27,9 @@ def validate(kind: str, doc: dict) -> None:
     """Against shared/schemas/<kind>.schema.json, plus what a schema cannot say."""
     if kind == "scene":
         schema.validate("scene", doc)
+        return
+    if kind == "ground":
+        validate_ground(doc)
         return
     sch = schema.load_shared(f"schemas/{kind}.schema.json")
     errors = sorted(jsonschema.Draft202012Validator(sch).iter_errors(doc), key=lambda e: list(e.absolute_path))
@@ -44,6 +47,17 @@ def validate(kind: str, doc: dict) -> None:
             pipeline.check_settings(doc)
         except ValueError as e:
             raise APIError(422, "invalid", f"settings: {e}", "overlap_frames") from None
+
+
+def validate_ground(doc: dict) -> None:
+    """A known ground plane (physmotion.ground/1, camera coordinates), or {} for estimated."""
+    if not doc:
+        return
+    schema.validate("ground", doc)
+    n = np.asarray(doc["normal"], dtype=float)
+    if not np.linalg.norm(n) > 1e-9:
+        raise APIError(422, "invalid", f"ground.normal {n.tolist()} has zero length; give the floor's up direction in "
+                       "camera coordinates, e.g. [0, -1, 0] for a level camera, or {} to estimate the ground", "ground.normal")
 
 
 def current(pid: str, kind: str) -> tuple[int, dict]:
@@ -95,7 +109,7 @@ for _kind in KINDS:
 
 @bp.post("/replay")
 def replay(pid: str):
-    """Simulate the current physics job's controls under the current scene and body."""
+    """Simulate the current physics job's controls under the current scene, body and ground."""
     project = get_project(pid)
     if not project["physics_job"]:
         raise APIError(409, "no_physics", "nothing to replay: the project has no finished physics job; start one first")
@@ -103,7 +117,7 @@ def replay(pid: str):
     det_path = storage.project_dir(pid) / "detections.json"
     t0 = time.time()
     runner = current_app.extensions["physmotion.jobs"]
-    rec = runner.cache.get(pid, det_path)
+    rec = runner.cache.get(pid, det_path, current(pid, "ground")[1] or None)
     t1 = time.time()
     versions = {k: current(pid, k)[0] for k in KINDS}
     rec = pipeline.prepared(rec, current(pid, "scene")[1], current(pid, "body")[1])

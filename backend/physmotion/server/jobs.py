@@ -202,10 +202,15 @@ class JobRunner:
         p = job["params"]
         return p.get("scene"), p.get("body"), p.get("settings") or {}
 
+    def _reconstruction(self, job: dict):
+        """The project's cached kinematic reconstruction for the job's detections and ground."""
+        pid = job["project_id"]
+        return self.cache.get(pid, self._detections_path(pid), job["params"].get("ground") or None)
+
     def _kinematic(self, conn, job: dict, cancel: threading.Event) -> dict:
         pid = job["project_id"]
         scene, body, settings = self._snapshot(job)
-        rec = pipeline.prepared(self.cache.get(pid, self._detections_path(pid)), scene, body)
+        rec = pipeline.prepared(self._reconstruction(job), scene, body)
         result = rec.result(pipeline.optimize_config(settings), [], budget=settings.get("budget", "fast"))
         storage.write_json(storage.project_dir(pid, self.root) / "kinematic.json", result)
         return {"frames": len(result["tracks"]["kinematic"]["joints_world"])}
@@ -214,7 +219,7 @@ class JobRunner:
         pid, jid = job["project_id"], job["id"]
         scene, body, settings = self._snapshot(job)
         cfg = pipeline.optimize_config(settings)
-        rec = pipeline.prepared(self.cache.get(pid, self._detections_path(pid)), scene, body)
+        rec = pipeline.prepared(self._reconstruction(job), scene, body)
         plan = plan_windows(rec.prob.T, cfg)
         index = {s: i for i, (s, _, _) in enumerate(plan)}
         frames = job["params"].get("frames")

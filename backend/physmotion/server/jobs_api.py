@@ -13,6 +13,7 @@ from .jobs import KINDS, window_event
 from .projects import get_project
 
 bp = Blueprint("jobs", __name__, url_prefix="/api/projects/<pid>/jobs")
+DOCUMENTS = ("scene", "body", "settings", "ground")  # snapshot into each kinematic / physics job
 WINDOW_ARRAYS = ("joints_world", "base_pos", "base_quat", "joint_quat")
 
 
@@ -75,9 +76,9 @@ def start(pid: str):
         raise APIError(409, "no_video", "the project was created from detections and has no video to detect in")
     if kind in ("kinematic", "physics"):
         n_frames(pid)
-        for k in ("scene", "body", "settings"):
+        for k in DOCUMENTS:
             params[k] = db.latest_document(conn, pid, k)[1]
-        params["versions"] = {k: db.latest_document(conn, pid, k)[0] for k in ("scene", "body", "settings")}
+        params["versions"] = {k: db.latest_document(conn, pid, k)[0] for k in DOCUMENTS}
     if "frames" in body:
         if kind != "physics":
             raise APIError(422, "invalid", "frames applies to physics jobs only", "frames")

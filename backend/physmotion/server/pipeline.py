@@ -11,6 +11,7 @@ import copy
 import dataclasses
 import hashlib
 import inspect
+import json
 import pickle
 import threading
 from pathlib import Path
@@ -58,14 +59,15 @@ class ReconstructionCache:
         self._locks: dict[str, threading.Lock] = {}
         self._items: dict[str, tuple[str, Reconstruction]] = {}
 
-    def get(self, pid: str, detections_path: Path) -> Reconstruction:
+    def get(self, pid: str, detections_path: Path, ground: dict | None = None) -> Reconstruction:
+        """The project's reconstruction of these detections (and this known ground, if any)."""
         with self._lock:
             lock = self._locks.setdefault(pid, threading.Lock())
         with lock:
-            key = _file_key(detections_path)
+            key = cache_key(detections_path, ground)
             hit = self._items.get(pid)
             if hit is None or hit[0] != key:
-                hit = (key, self._load(detections_path, key) or self._build(detections_path, key))
+                hit = (key, self._load(detections_path, key) or self._build(detections_path, key, ground))
                 self._items[pid] = hit
             return hit[1]
 
@@ -78,8 +80,8 @@ class ReconstructionCache:
             return None
         return rec if stored_key == key and isinstance(rec, Reconstruction) else None
 
-    def _build(self, detections_path: Path, key: str) -> Reconstruction:
-        rec = Reconstruction(storage.read_json(detections_path))
+    def _build(self, detections_path: Path, key: str, ground: dict | None) -> Reconstruction:
+        rec = Reconstruction(storage.read_json(detections_path), ground=ground or None)
         blob = pickle.dumps((key, rec), protocol=pickle.HIGHEST_PROTOCOL)
         storage.write_bytes_atomic(detections_path.with_name(self.FILE), [blob])
         return rec
@@ -89,10 +91,10 @@ class ReconstructionCache:
             self._items.pop(pid, None)
 
 
-def _file_key(path: Path) -> str:
-    """Identity of a detections file: size and content hash."""
-    data = path.read_bytes()
-    return f"{len(data)}:{hashlib.sha256(data).hexdigest()}"
+def cache_key(detections_path: Path, ground: dict | None) -> str:
+    """Identity of a reconstruction's inputs: the detections file's size and hash, and the ground."""
+    data = detections_path.read_bytes()
+    return f"{len(data)}:{hashlib.sha256(data).hexdigest()}|{json.dumps(ground or None, sort_keys=True)}"
 
 
 def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reconstruction:

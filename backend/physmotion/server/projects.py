@@ -45,7 +45,7 @@ def project_json(row: dict) -> dict:
     conn = db.get_db()
     pid = row["id"]
     d = storage.project_dir(pid)
-    versions = {k: db.latest_document(conn, pid, k)[0] for k in ("scene", "body", "settings")}
+    versions = {k: db.latest_document(conn, pid, k)[0] for k in ("scene", "body", "settings", "ground")}
     return {"id": pid, "name": row["name"], "created": row["created"], "updated": row["updated"], "source": row["source"],
             "video": json.loads(row["video_info"]) if row["video_info"] else None,
             "has_detections": (d / "detections.json").exists(), "has_kinematic": (d / "kinematic.json").exists(),
