@@ -216,6 +216,8 @@ class JobRunner:
         return {"frames": len(result["tracks"]["kinematic"]["joints_world"])}
 
     def _physics(self, conn, job: dict, cancel: threading.Event) -> dict:
+        """Optimize all windows (or those of a frame range), each persisted as it finishes;
+        a resumed job starts after its last window file."""
         pid, jid = job["project_id"], job["id"]
         scene, body, settings = self._snapshot(job)
         cfg = pipeline.optimize_config(settings)
@@ -224,11 +226,9 @@ class JobRunner:
         index = {s: i for i, (s, _, _) in enumerate(plan)}
         frames = job["params"].get("frames")
         done = [pipeline.window_result(storage.read_json(p)) for p in storage.list_windows(pid, jid, self.root)]
-        base = self._base_controls(pid, job) if frames else {}
-        replayed = rec.replay(cfg, base) if frames else []
-        first = next((s for s, _, k in plan if frames and k > frames[0] and s < frames[1]), None)
-        before = [w for w in replayed if first is not None and w.start < first]
-        after = done[-1].handover if done else (before[-1].handover if before else None)
+        base, after = self._range_start(rec, cfg, plan, job) if frames else ({}, None)
+        if done:
+            after = done[-1].handover
 
         def on_window(w) -> None:
             w.index = index[w.start]
@@ -236,23 +236,38 @@ class JobRunner:
             storage.write_json(storage.window_path(pid, jid, w.start, self.root), doc)
             self._emit(conn, pid, jid, "window", window_event(pid, jid, doc, len(plan)))
 
-        warm = {s: base[s] for s in base} if frames else None
         new = pipeline.optimize(rec, cfg, executor=self.config["EXECUTOR"], workers=self.config["WORKERS"],
                                 on_progress=self._progress(conn, job), on_window=on_window, cancel=cancel,
-                                frames=tuple(frames) if frames else None, warm=warm, after=after)
+                                frames=tuple(frames) if frames else None, warm=dict(base) if frames else None, after=after)
         optimized = done + new
-        if frames:
-            controls = {**base, **{w.start: w.x for w in optimized}}
-            mine = {w.start: w for w in optimized}
-            windows = [mine.get(w.start, w) for w in rec.replay(cfg, controls)]
-        else:
-            windows = optimized
+        windows = self._merge(rec, cfg, base, optimized) if frames else optimized
+        self._store_physics(conn, job, rec, cfg, windows, settings)
+        return {"windows": len(windows), "windows_optimized": len(optimized)}
+
+    def _range_start(self, rec, cfg, plan, job: dict):
+        """(stored controls, handover before the range): the stored controls replayed under the
+        job's scene and body up to the first window of the range."""
+        frames = job["params"]["frames"]
+        base = self._base_controls(job["project_id"], job)
+        first = next((s for s, _, k in plan if k > frames[0] and s < frames[1]), None)
+        before = [w for w in rec.replay(cfg, base) if first is not None and w.start < first]
+        return base, (before[-1].handover if before else None)
+
+    @staticmethod
+    def _merge(rec, cfg, base: dict, optimized: list) -> list:
+        """All windows with the range's new controls and the stored ones elsewhere, replayed so
+        that the windows after the range start from the range's new end state."""
+        controls = {**base, **{w.start: w.x for w in optimized}}
+        mine = {w.start: w for w in optimized}
+        return [mine.get(w.start, w) for w in rec.replay(cfg, controls)]
+
+    def _store_physics(self, conn, job: dict, rec, cfg, windows: list, settings: dict) -> None:
+        pid, jid = job["project_id"], job["id"]
         result = rec.result(cfg, windows, budget=settings.get("budget", "fast"), executor=self.config["EXECUTOR"])
         d = storage.job_dir(pid, jid, self.root)
         storage.write_json(d / "controls.json", {str(w.start): [float(v) for v in w.x] for w in windows})
         storage.write_json(d / "result.json", result)
         conn.execute("UPDATE projects SET physics_job=?, updated=? WHERE id=?", (jid, db.now(), pid))
-        return {"windows": len(windows), "windows_optimized": len(optimized)}
 
     def _base_controls(self, pid: str, job: dict) -> dict:
         """Stored controls {window start: params} of the job this range job re-optimizes."""
