@@ -324,6 +324,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     the window that handed over `after`: resuming a job); returns them as they are finished.
     `warm` maps a window start frame to stored parameters to warm-start from."""
     windows = plan_windows(prob.T, cfg)
+    index = {w[0]: i for i, w in enumerate(windows)}  # a window's index (and CMA-ES seed) in the whole plan
     prob.control_base = control_base(prob, cfg)
     if frames is not None:
         windows = [w for w in windows if w[2] > frames[0] and w[0] < frames[1]]
@@ -333,7 +334,8 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     results = []
     t_start = time.time()
     evals_total = 0
-    for k, (s, e, keep) in enumerate(windows):
+    for i, (s, e, keep) in enumerate(windows):
+        k = index[s]
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
         ctx.c0 = _seam_offset(ctx, prev)
@@ -344,19 +346,19 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
         history, evals = [best_f], 1
         for it in range(cfg.iterations):
             if cancel is not None and cancel.is_set():
-                raise Cancelled(f"cancelled in window {k + 1} of {len(windows)}")
+                raise Cancelled(f"cancelled in window {k + 1} of {len(index)}")
             X = np.asarray(es.ask())
             L = executor.evaluate(X)
             es.tell(list(X), L.tolist())
             evals += len(X)
-            i = int(np.argmin(L))
-            if L[i] < best_f:
-                best_f, best_x = float(L[i]), X[i].copy()
+            b = int(np.argmin(L))
+            if L[b] < best_f:
+                best_f, best_x = float(L[b]), X[b].copy()
             history.append(best_f)
             if on_progress:
                 elapsed = time.time() - t_start
-                done = k + (it + 1) / cfg.iterations
-                on_progress({"window": k, "n_windows": len(windows), "iteration": it + 1, "iterations": cfg.iterations,
+                done = i + (it + 1) / cfg.iterations  # windows of this run done so far
+                on_progress({"window": k, "n_windows": len(index), "iteration": it + 1, "iterations": cfg.iterations,
                              "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
                              "eta_s": elapsed / done * (len(windows) - done)})
         rec = executor.detail(best_x)

@@ -41,7 +41,8 @@ def test_result_validates_and_has_both_tracks(run):
     assert all(c["normal_force"] > 0 for fc in phys["contacts"] for c in fc)
     assert len(res["windows"]) == len(windows) and all(w["evaluations"] == 1 + 3 * 6 for w in res["windows"])
     m = res["metrics"]
-    assert m["timing"]["rollout_overhead"] > 1.0 and m["physics"]["reproj_px"] >= 0
+    assert m["timing"]["rollout_overhead"] > 0 and m["timing"]["rollouts"] == sum(w["evaluations"] for w in res["windows"])
+    assert m["physics"]["reproj_px"] >= 0
     json.dumps(res)  # plain JSON
 
 

@@ -126,10 +126,8 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
     later = [n for n in after if n not in before]
     first_later = [json.loads(after[n])["loss_history"][0] == json.loads(clean[n])["loss_history"][0] for n in later[:1]]
     assert all(first_later)  # resumed from exactly the uninterrupted state
-    if any(_without_timing(after[n]) != _without_timing(clean[n]) for n in later):
-        pytest.xfail("the engine seeds CMA-ES by the window's position among the windows it was asked to optimize "
-                     "(optimize.py: cma_options(cfg, k)); a resumed job restarts k at 0, so its later windows sample "
-                     "differently. Seeding by the window's index in plan_windows makes resume exact.")
+    for n in later:  # CMA-ES is seeded by the window's index in the whole plan: resume is exact
+        assert _without_timing(after[n]) == _without_timing(clean[n]), f"resumed window {n} differs"
     assert resumed["tracks"]["physics"] == straight["tracks"]["physics"]
     strip = lambda ws: [{k: v for k, v in w.items() if k != "wall_s"} for w in ws]  # noqa: E731
     assert strip(resumed["windows"]) == strip(straight["windows"])
