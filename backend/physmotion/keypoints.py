@@ -5,16 +5,14 @@ Keypoints are (K, 3) arrays [x_px, y_px, score] in a layout's order; score 0 mea
 """
 from __future__ import annotations
 
-import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .schema import check_finite, validate
+from .schema import check_finite, validate, write_json_atomic
 from .skeleton import load_skeleton
 
 SCHEMA = "physmotion.detections/1"
@@ -180,17 +178,5 @@ def write_detections(path: str | os.PathLike, doc: dict) -> Path:
     check_finite(doc)
     validate("detections", doc)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, separators=(",", ":"))
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a detections file is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_json_atomic(path, doc)
     return path

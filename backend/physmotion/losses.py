@@ -15,7 +15,7 @@ the window (so weights do not depend on window length). Quaternions: x, y, z, w.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -14,13 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from . import schema
+from .schema import write_json_atomic
 from .body import build_body
 from .observations import load_detections
 from .executor import InlineExecutor, LocalExecutor, default_workers
 from .kinematic import KinematicConfig, fit_kinematic
-from .optimize import (BUDGETS, Cancelled, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
+from .optimize import (BUDGETS, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
                        optimize_windows, plan_windows, replay_windows, substeps_for, window_context)
-from .result import physics_arrays, self_metrics, track_dict, window_summary, write_json_atomic
+from .result import physics_arrays, self_metrics, track_dict, window_summary
 from .rollout import measure_rollout_overhead
 from .executor import WorkerError
 from .sim import SimulationDiverged, resolve_scene

@@ -5,10 +5,6 @@ Quaternions: x, y, z, w.
 """
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -116,18 +112,3 @@ def window_summary(w) -> dict:
             "loss_history": [round(float(x), 6) for x in w.loss_history], "evaluations": int(w.evaluations),
             "wall_s": round(float(w.wall_s), 3), "params": [round(float(v), 7) for v in w.x],
             "end_state": w.record.states[w.keep_end - w.start - 1].to_dict()}
-
-
-def write_json_atomic(path: str | os.PathLike, doc: dict) -> None:
-    """Write to a temporary file beside the target, then rename: never a half-written result."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, separators=(",", ":"))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

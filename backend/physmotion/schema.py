@@ -8,6 +8,7 @@ import functools
 import json
 import math
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -110,3 +111,30 @@ def read_json(path: str | os.PathLike, kind: str) -> dict:
     except SchemaError as e:
         raise SchemaError(f"{p}: {e}", field=e.field) from None
     return doc
+
+
+def write_atomic(path: str | os.PathLike, chunks) -> int:
+    """Write byte chunks to a temporary file beside `path`, fsync, then rename: readers see the old
+    file or the whole new one, never half of it (a crash or kill -9 leaves no partial file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    size = 0
+    try:
+        with os.fdopen(fd, "wb") as f:
+            for chunk in ([chunks] if isinstance(chunks, (bytes, bytearray)) else chunks):
+                f.write(chunk)
+                size += len(chunk)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; these are ordinary files
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return size
+
+
+def write_json_atomic(path: str | os.PathLike, doc) -> None:
+    write_atomic(path, json.dumps(doc, separators=(",", ":")).encode())

@@ -15,14 +15,13 @@ import json
 import os
 import re
 import shutil
-import tempfile
 import uuid
 from pathlib import Path
 
 import numpy as np
 from flask import current_app
 
-from ..result import write_json_atomic
+from ..schema import write_atomic, write_json_atomic
 from .errors import APIError, not_found
 
 ID_RE = re.compile(r"^[0-9a-f]{32}$")
@@ -81,20 +80,7 @@ def write_json(path: Path, doc: dict) -> None:
 
 def write_bytes_atomic(path: Path, data_iter) -> int:
     """Stream chunks into a temporary file beside `path`, then rename; returns the size."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    size = 0
-    try:
-        with os.fdopen(fd, "wb") as f:
-            for chunk in data_iter:
-                f.write(chunk)
-                size += len(chunk)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return size
+    return write_atomic(path, data_iter)
 
 
 def remove_project(pid: str) -> None:
