@@ -14,6 +14,7 @@ replacements per call, then `WorkerError`. Errors raised by the rollout itself a
 """
 from __future__ import annotations
 
+import logging
 import os
 
 import numpy as np
@@ -21,7 +22,7 @@ import numpy as np
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 import ray  # noqa: E402  (optional install group `cluster`)
-from ray.exceptions import RayActorError, RayTaskError, WorkerCrashedError  # noqa: E402
+from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError, WorkerCrashedError  # noqa: E402
 
 from .body import Body  # noqa: E402
 from .executor import WorkerError  # noqa: E402
@@ -31,6 +32,8 @@ try:  # newer Ray: an actor that is temporarily unreachable
     from ray.exceptions import ActorUnavailableError as _Unavailable  # noqa: E402
 except ImportError:  # pragma: no cover
     _Unavailable = RayActorError
+
+log = logging.getLogger(__name__)
 
 LOST = (RayActorError, WorkerCrashedError, _Unavailable)
 
@@ -71,13 +74,20 @@ def connect(n_cpus: int | None = None, address: str | None = None) -> bool:
 
 class RayExecutor:
     def __init__(self, body: Body, scene: dict | None, dt_s: float, n_workers: int | None = None,
-                 solver_iterations: int = 10, address: str | None = None, max_retries: int = 3):
+                 solver_iterations: int = 10, address: str | None = None, max_retries: int = 3,
+                 start_timeout_s: float = 120.0):
         from .executor import default_workers
 
-        self.n_workers = n_workers or default_workers()
         self.max_retries = max_retries
+        self.start_timeout_s = start_timeout_s
         self.restarts = 0  # actors replaced so far (for tests and logs)
-        self._started_ray = connect(self.n_workers, address)
+        n = n_workers or default_workers()
+        self._started_ray = connect(n, address)
+        cpus = int(ray.cluster_resources().get("CPU", n))
+        if 1 <= cpus < n:  # never wait for actors the cluster has no CPU for (results do not depend on N)
+            log.warning("Ray cluster has %d CPUs: using %d rollout actors instead of %d", cpus, cpus, n)
+            n = cpus
+        self.n_workers = n
         self._cls = ray.remote(num_cpus=1, max_restarts=0)(_RolloutActor)
         self._args = (body, scene, dt_s, solver_iterations)
         self._ctx_ref = None
@@ -85,7 +95,11 @@ class RayExecutor:
         self._after_submit = None  # test hook: called once tasks of a batch are in flight
         self.actors = [self._cls.remote(*self._args) for _ in range(self.n_workers)]
         try:
-            self.pids = ray.get([a.ready.remote() for a in self.actors])  # worker process ids
+            self.pids = ray.get([a.ready.remote() for a in self.actors], timeout=start_timeout_s)  # process ids
+        except GetTimeoutError:
+            self.close()
+            raise WorkerError(f"Ray rollout actors did not start within {start_timeout_s:.0f} s "
+                              f"(cluster resources: {ray.cluster_resources() if ray.is_initialized() else '?'})") from None
         except Exception:
             self.close()
             raise
@@ -97,7 +111,10 @@ class RayExecutor:
         except Exception:
             pass
         a = self._cls.remote(*self._args)
-        self.pids[i] = ray.get(a.ready.remote())
+        try:
+            self.pids[i] = ray.get(a.ready.remote(), timeout=self.start_timeout_s)
+        except GetTimeoutError:
+            raise WorkerError(f"a replacement Ray rollout actor did not start within {self.start_timeout_s:.0f} s") from None
         if self._ctx_ref is not None:
             ray.get(a.set_context.remote(self._ctx_ref))
         self.actors[i] = a
