@@ -91,6 +91,7 @@ def main(argv=None) -> int:
     prob = standing_problem(T=a.frames)
     cfg = config_for_budget("fast", iterations=a.iterations, popsize=a.popsize)
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     started = cluster.connect(max(a.workers))  # one Ray for all Ray runs
     ray_start = time.perf_counter() - t0
@@ -116,7 +117,8 @@ def main(argv=None) -> int:
           f"clip {a.frames} frames ({video_s:.1f} s), windows of {cfg.window_frames} frames, "
           f"popsize {cfg.popsize} × {cfg.iterations} generations, best of {a.repeats}.")
     print(f"Same loss histories in every configuration: {'yes' if same else 'NO'}. "
-          f"Ray start-up (once): {ray_start:.1f} s.\n")
+          f"Ray start-up (once): {ray_start:.1f} s. "
+          f"Load average (1 min) before / after: {load0:.2f} / {os.getloadavg()[0]:.2f}.\n")
     print("| executor | workers | rollouts/s | batch ms | wall s / video s | start s | Ray / local rollouts/s | Ray overhead per batch |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for n in a.workers:

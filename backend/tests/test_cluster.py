@@ -157,3 +157,41 @@ def test_bounded_retries_give_a_clear_error(problem, cluster, monkeypatch):
             _run(prob, cfg, executor=ex)
     finally:
         ray.shutdown()
+
+
+def test_a_reconstruction_through_the_cluster_with_a_killed_worker(cluster, monkeypatch):
+    """The whole pipeline (detections -> result file) with `executor="ray"`, a worker process
+    killed mid-batch: same windows as in-process, and the result validates."""
+    from physmotion import reconstruct, schema
+    from physmotion.synth import make_clip
+
+    det, _ = make_clip("walk", max_frames=14)
+    rec = reconstruct.Reconstruction(det)
+    cfg = config_for_budget("fast", window_frames=8, overlap_frames=3, popsize=6, iterations=3)
+    ref = rec.optimize(cfg, workers=0)
+
+    made = []
+    original = reconstruct.make_executor
+
+    def make(*a, **kw):
+        ex = original(*a, **kw)
+        made.append(ex)
+        calls = []
+
+        def chaos(ex):
+            calls.append(1)
+            if len(calls) == 2:
+                os.kill(ex.pids[0], signal.SIGKILL)
+        ex._after_submit = chaos
+        return ex
+
+    monkeypatch.setattr(reconstruct, "make_executor", make)
+    monkeypatch.setenv("RAY_ADDRESS", cluster)
+    try:
+        windows = rec.optimize(cfg, executor="ray", workers=2)
+    finally:
+        ray.shutdown()
+    assert isinstance(made[0], RayExecutor) and made[0].restarts >= 1
+    _same(ref, windows)
+    res = rec.result(cfg, windows, budget="fast", executor="ray")
+    schema.validate("result", res)
