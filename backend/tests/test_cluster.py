@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ray = pytest.importorskip("ray")
+import ray  # noqa: E402  (cluster extra; a missing install must fail, not skip)
 
 from physmotion.cluster import RayExecutor  # noqa: E402
 from physmotion.executor import LocalExecutor, WorkerError  # noqa: E402

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-requests = pytest.importorskip("requests")
+import requests  # noqa: E402  (test extra; a missing install must fail, not skip)
 
 from server_fixtures import ServerProcess, clip, parse_sse, write_instance_config  # noqa: E402
 
