@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import schema
-from .schema import write_json_atomic
+from .schema import to_plain, write_json_atomic
 from .body import build_body
 from .observations import load_detections
 from .executor import InlineExecutor, LocalExecutor, default_workers
@@ -158,15 +158,7 @@ def reconstruct(detections, budget: str = "fast", workers: int | None = None, gr
 
 
 def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return np.round(x, 6).tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    return x
+    return to_plain(x, decimals=6)
 
 
 # --- CLI -------------------------------------------------------------------------------------

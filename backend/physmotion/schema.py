@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 from referencing import Registry, Resource
 
 
@@ -111,6 +112,20 @@ def read_json(path: str | os.PathLike, kind: str) -> dict:
     except SchemaError as e:
         raise SchemaError(f"{p}: {e}", field=e.field) from None
     return doc
+
+
+def to_plain(x, decimals: int | None = None):
+    """numpy arrays and scalars (nested in dicts, lists, tuples) -> plain JSON values, arrays
+    rounded to `decimals` when given."""
+    if isinstance(x, dict):
+        return {str(k): to_plain(v, decimals) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_plain(v, decimals) for v in x]
+    if isinstance(x, np.ndarray):
+        return (np.round(x, decimals) if decimals is not None else x).tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return x
 
 
 def write_atomic(path: str | os.PathLike, chunks) -> int:

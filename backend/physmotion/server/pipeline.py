@@ -23,6 +23,7 @@ from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget
 from ..reconstruct import Reconstruction, make_executor
 from ..rollout import WindowRecord
 from ..rotation import quat_to_matrix
+from ..schema import to_plain
 from ..sim import SimState
 from . import storage
 
@@ -167,12 +168,4 @@ def window_result(doc: dict) -> WindowResult:
 
 
 def _plain(x):
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    return x
+    return to_plain(x)
