@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .schema import SchemaError, check_finite, validate
+from .keypoints import camera_prior
 from .skeleton import load_skeleton
 
 MAX_GAP_FRAMES = 8
@@ -83,8 +84,9 @@ def estimate_camera(image_size, fx: float | None = None) -> dict:
     if fx is not None and not (isinstance(fx, (int, float)) and math.isfinite(fx) and fx > 0):
         raise SchemaError(f"camera.fx: focal length {fx!r} is not a positive number of pixels; pass e.g. "
                           f"{math.hypot(W, H):.0f} (the default prior) or leave it out", field="camera.fx")
-    f = float(fx) if fx is not None else math.hypot(W, H)
-    return {"fx": f, "fy": f, "cx": W / 2.0, "cy": H / 2.0, "estimated": fx is None}
+    if fx is None:
+        return camera_prior(W, H)  # the detector's prior: one definition (keypoints.py)
+    return {"fx": float(fx), "fy": float(fx), "cx": W / 2.0, "cy": H / 2.0, "estimated": False}
 
 
 def load_detections(doc_or_path, max_gap: int = MAX_GAP_FRAMES, gap_weight: float = GAP_WEIGHT) -> Detections:

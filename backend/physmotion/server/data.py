@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from flask import Blueprint, Response, current_app, jsonify, request, send_file
 
+from ..losses import project
 from . import storage
 from .errors import APIError
 from .projects import get_project
@@ -195,10 +196,7 @@ def track_array(pid: str, name: str, array_name: str):
 
 
 def _project_2d(p_cam: np.ndarray, camera: dict) -> list:
-    z = np.maximum(p_cam[:, 2], 1e-6)
-    u = camera["fx"] * p_cam[:, 0] / z + camera["cx"]
-    v = camera["fy"] * p_cam[:, 1] / z + camera["cy"]
-    return np.round(np.stack([u, v], -1), 3).tolist()
+    return np.round(project(p_cam, np.eye(4), camera), 3).tolist()
 
 
 @bp.get("/frames/<int(signed=True):i>")
