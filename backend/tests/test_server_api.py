@@ -301,3 +301,29 @@ def test_the_built_studio_is_served(tmp_path):
     assert b"do not serve" not in c.get("/%2e%2e/secret.txt").data
     assert_error(c.get("/api/nothing"), 404, "not_found")
     app.extensions["physmotion.jobs"].stop()
+
+
+# --- what the studio needs --------------------------------------------------------------------------
+def test_create_from_the_built_in_sample(client):
+    r = client.post("/api/projects", json={"sample": "pose2sim"})
+    assert r.status_code == 201, r.json
+    p = r.json
+    assert p["source"] == "video" and p["video"]["frame_count"] > 10 and p["name"].startswith("Pose2Sim")
+    assert client.get(f"/api/projects/{p['id']}/video").data == SAMPLE_VIDEO.read_bytes()
+    assert client.post("/api/projects", json={"sample": "pose2sim", "name": "mine"}).json["name"] == "mine"
+    assert_error(client.post("/api/projects", json={"sample": "../etc/passwd"}), 422, "invalid", "sample")
+    assert_error(client.post("/api/projects", json={"sample": "pose2sim", "detections": {}}), 422, "invalid", "sample")
+    assert len(client.get("/api/projects").json["projects"]) == 2
+
+
+def test_physics_job_lists_its_window_plan_and_result_summary_leaves_out_arrays(client, pid):
+    from physmotion.optimize import plan_windows
+    from physmotion.server import pipeline
+    from server_fixtures import TINY
+    r = client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics"})
+    assert r.status_code == 202, r.json
+    plan = r.json["plan"]
+    expected = plan_windows(14, pipeline.optimize_config(TINY))
+    assert [(w["start"], w["end"], w["keep_end"]) for w in plan] == expected
+    assert [w["window"] for w in plan] == list(range(len(expected)))
+    assert "plan" not in client.post(f"/api/projects/{pid}/jobs", json={"kind": "kinematic"}).json

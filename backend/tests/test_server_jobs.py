@@ -103,6 +103,11 @@ def test_tracks_frames_metrics_body(client, project):
     assert client.get(f"/api/projects/{pid}/body_description").json["links"][0]["name"] == "pelvis"
     kin = client.get(f"/api/projects/{pid}/result?source=kinematic").json
     assert "physics" not in kin["tracks"]
+    summary = client.get(f"/api/projects/{pid}/result?summary=1").json  # what the studio reads
+    assert summary["camera"] == result["camera"] and summary["windows"] == result["windows"]
+    phys = summary["tracks"]["physics"]
+    assert set(phys) == {"frames", "contacts", "n_frames"} and phys["n_frames"] == len(result["tracks"]["physics"]["joints_world"])
+    assert phys["contacts"] == result["tracks"]["physics"]["contacts"]
 
 
 @pytest.mark.parametrize("fmt,magic", [("bvh", b"HIERARCHY"), ("glb", b"glTF"), ("csv", b"frame,time_s"), ("json", b"{")])

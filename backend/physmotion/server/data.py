@@ -155,7 +155,13 @@ def detections(pid: str):
 
 @bp.get("/result")
 def result(pid: str):
-    return jsonify(load_result(pid, request.args.get("source"))["doc"])
+    """The result; ?summary=1 leaves out the per-frame arrays of the tracks (fetch them as .bin
+    from P/tracks) but keeps each track's frames and contacts."""
+    doc = load_result(pid, request.args.get("source"))["doc"]
+    if request.args.get("summary") in ("1", "true"):
+        doc = {**doc, "tracks": {name: {k: v for k, v in t.items() if k in ("frames", "contacts")} | {"n_frames": len(t["joints_world"])}
+                                 for name, t in doc["tracks"].items()}}
+    return jsonify(doc)
 
 
 @bp.get("/metrics")

@@ -7,7 +7,7 @@ import json
 import numpy as np
 from flask import Blueprint, Response, current_app, jsonify
 
-from . import db, storage
+from . import data, db, pipeline, storage
 from .errors import APIError, json_body, not_found
 from .jobs import KINDS, window_event
 from .projects import get_project
@@ -37,9 +37,24 @@ def job_json(job: dict) -> dict:
     out["frames"] = job["params"].get("frames")
     if job["kind"] == "physics":
         out["windows_finished"] = len(storage.list_windows(pid, jid))
+        out["plan"] = _plan(pid, job)
     out["links"] = {"self": f"/api/projects/{pid}/jobs/{jid}", "events": f"/api/projects/{pid}/events?job={jid}",
                     "windows": f"/api/projects/{pid}/jobs/{jid}/windows"}
     return out
+
+
+def _plan(pid: str, job: dict) -> list[dict] | None:
+    """The job's windows (start, end, keep_end) as the engine plans them, for the studio's timeline."""
+    from ..optimize import plan_windows
+    path = storage.project_dir(pid) / "detections.json"
+    if not path.exists():
+        return None
+    try:
+        cfg = pipeline.optimize_config(job["params"].get("settings") or {})
+        plan = plan_windows(len(data.cache().get(path)["doc"]["frames"]), cfg)
+    except (ValueError, TypeError):
+        return None
+    return [{"window": k, "start": s, "end": e, "keep_end": keep} for k, (s, e, keep) in enumerate(plan)]
 
 
 def n_frames(pid: str) -> int:

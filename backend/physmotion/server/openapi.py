@@ -16,14 +16,15 @@ OPERATIONS = [
     ("get", "/api/openapi.json", "This document", None, "200", JSON),
     ("get", "/api/health", "Liveness and versions", None, "200", JSON),
     ("post", "/api/projects", "Create a project from a video (multipart field `video`, type checked by content, size limited: 413) "
-     "or from detections (multipart field `detections`, or JSON {name, detections})", "multipart/form-data", "201", JSON),
+     "or from detections (multipart field `detections`, or JSON {name, detections}), or from a built-in sample "
+     "(JSON {sample: pose2sim, name?})", "multipart/form-data", "201", JSON),
     ("get", "/api/projects", "List projects", None, "200", JSON),
     ("get", P, "Get a project", None, "200", JSON),
     ("patch", P, "Rename a project: {name}", JSON, "200", JSON),
     ("delete", P, "Delete a project and its files (409 while a job is queued or running)", None, "204", None),
     ("post", P + "/jobs", "Start a job: {kind: detect|kinematic|physics, frames?: [first, last]}", JSON, "202", JSON),
     ("get", P + "/jobs", "List the project's jobs", None, "200", JSON),
-    ("get", J, "Get a job (state, progress, error)", None, "200", JSON),
+    ("get", J, "Get a job (state, progress, error; physics: the window plan)", None, "200", JSON),
     ("post", J + "/cancel", "Cancel a queued or running job", None, "202", JSON),
     ("post", J + "/resume", "Resume an interrupted, failed or cancelled job after its last finished window", None, "202", JSON),
     ("get", J + "/windows", "Finished windows of a physics job, with array hrefs", None, "200", JSON),
@@ -45,7 +46,8 @@ OPERATIONS = [
     ("post", P + "/replay", "Simulate the stored controls under the current scene and body (no optimization)", None, "200", JSON),
     ("get", P + "/video", "The uploaded video (supports Range requests)", None, "200", "video/mp4"),
     ("get", P + "/detections", "The detections (physmotion.detections/1)", None, "200", JSON),
-    ("get", P + "/result", "The result (physmotion.result/1); ?source=physics|kinematic", None, "200", JSON),
+    ("get", P + "/result", "The result (physmotion.result/1); ?source=physics|kinematic; ?summary=1 without the tracks' "
+     "per-frame arrays (frames and contacts kept)", None, "200", JSON),
     ("get", P + "/metrics", "The result's metrics", None, "200", JSON),
     ("get", P + "/body_description", "The simulated body of the result (links, capsules, masses)", None, "200", JSON),
     ("get", P + "/tracks", "The available tracks (kinematic, physics, replay) with array hrefs", None, "200", JSON),

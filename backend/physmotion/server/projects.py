@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
+from types import SimpleNamespace
 
 from flask import Blueprint, current_app, jsonify, request
 
@@ -20,6 +22,9 @@ SIGNATURES = (
     (0, b"RIFF", "avi"),
 )
 NAME_MAX = 200
+SAMPLE_DIR = Path(__file__).resolve().parents[2] / "data" / "samples"
+# built-in samples a project can be made from with JSON {"sample": name} (backend/data/samples/README.md)
+SAMPLES = {"pose2sim": ("pose2sim_single_person_cam01.mp4", "Pose2Sim sample (single person, camera 1)")}
 
 
 def sniff_video(head: bytes) -> str | None:
@@ -117,7 +122,7 @@ def create():
     """multipart: `video` (a video file) or `detections` (a JSON file), optional `name`;
     or JSON {"name", "detections": {...}}."""
     pid = storage.new_id()
-    video_file = info = detections = None
+    video_file = info = detections = upload = None
     if request.mimetype == "multipart/form-data":
         name_in = request.form.get("name")
         if "video" in request.files:
@@ -131,14 +136,25 @@ def create():
             raise APIError(400, "missing_file", "send the file in a multipart field named `video` or `detections`", "video")
     else:
         body = json_body()
-        unknown = set(body) - {"name", "detections"}
+        unknown = set(body) - {"name", "detections", "sample"}
         if unknown:
-            raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected name and detections", sorted(unknown)[0])
-        if "detections" not in body:
-            raise APIError(422, "invalid", "JSON body needs `detections` (physmotion.detections/1); "
-                           "upload a video as multipart field `video`", "detections")
-        name_in, default_name = body.get("name"), "detections"
-        detections = _check_detections(body["detections"])
+            raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected name and detections, or sample",
+                           sorted(unknown)[0])
+        if "sample" in body:
+            if "detections" in body:
+                raise APIError(422, "invalid", "send either `sample` or `detections`, not both", "sample")
+            if body["sample"] not in SAMPLES:
+                raise APIError(422, "invalid", f"sample {str(body['sample'])[:40]!r} is not a built-in sample; expected one of "
+                               f"{', '.join(SAMPLES)}", "sample")
+            file_name, default_name = SAMPLES[body["sample"]]
+            upload = SimpleNamespace(stream=open(SAMPLE_DIR / file_name, "rb"), filename=file_name)
+        elif "detections" not in body:
+            raise APIError(422, "invalid", "JSON body needs `detections` (physmotion.detections/1) or `sample` "
+                           f"({', '.join(SAMPLES)}); upload a video as multipart field `video`", "detections")
+        name_in = body.get("name")
+        if "detections" in body:
+            default_name = "detections"
+            detections = _check_detections(body["detections"])
     name = _name(name_in, default_name.rsplit("/", 1)[-1][:NAME_MAX])
     try:
         if detections is None:
@@ -148,6 +164,9 @@ def create():
     except BaseException:
         shutil.rmtree(storage.project_dir(pid), ignore_errors=True)
         raise
+    finally:
+        if isinstance(upload, SimpleNamespace):
+            upload.stream.close()
     conn = db.get_db()
     t = db.now()
     conn.execute("INSERT INTO projects (id, name, created, updated, source, video_file, video_info) VALUES (?,?,?,?,?,?,?)",
