@@ -1,0 +1,53 @@
+// The result's metrics for both tracks side by side (rows = metric names).
+import { h } from './dom';
+import type { Studio } from './state';
+
+const LABELS: Record<string, [string, string]> = {
+  foot_skate_pct: ['foot skate', '%'], float_pct: ['float', '%'], penetration_cm: ['penetration', 'cm'],
+  accel_mps2: ['joint acceleration', 'm/s²'], reproj_px: ['2d error', 'px'], mpjpe_g_mm: ['MPJPE-G', 'mm'], mpjpe_mm: ['MPJPE', 'mm'],
+  mpjpe_pa_mm: ['MPJPE-PA', 'mm'], vel_err_mps: ['velocity error', 'm/s'], jitter: ['jitter', '×GT'],
+};
+
+export class MetricsPanel {
+  readonly el: HTMLElement;
+  private table: HTMLTableElement;
+  private timing: HTMLElement;
+  private off: () => void;
+
+  constructor(private s: Studio) {
+    this.table = h('table', { class: 'metrics', testid: 'metrics' }) as HTMLTableElement;
+    this.timing = h('div', { class: 'note dim' }, '');
+    this.el = h('section', { class: 'metrics-panel' }, h('div', { class: 'sec-head' }, h('h3', {}, 'Metrics')), this.table, this.timing);
+    this.off = s.on('result', () => this.render());
+    this.render();
+  }
+
+  render() {
+    const m = this.s.metrics ?? {};
+    const tracks = ['kinematic', 'physics'];
+    const names = [...new Set(tracks.flatMap((t) => Object.keys((m as any)[t] ?? {})))];
+    const head = h('tr', {}, h('th', {}, 'metric'), ...tracks.map((t) => h('th', { scope: 'col' }, t)));
+    const rows = names.map((n) => {
+      const [label, unit] = LABELS[n] ?? [n.replace(/_/g, ' '), ''];
+      const vals = tracks.map((t) => (m as any)[t]?.[n]);
+      const better = n === 'reproj_px' || n.endsWith('_pct') || n.endsWith('_cm') || n.endsWith('_mm') || n.includes('err') || n.includes('accel') ? 'low' : null;
+      return h('tr', { 'data-metric': n }, h('th', { scope: 'row' }, label, unit ? h('span', { class: 'dim' }, ` ${unit}`) : ''),
+        ...vals.map((v, i) => {
+          const other = vals[1 - i];
+          const best = better && typeof v === 'number' && typeof other === 'number' && v < other;
+          return h('td', { class: `mono${best ? ' best' : ''}` }, typeof v === 'number' ? fmt(v) : '–');
+        }));
+    });
+    this.table.replaceChildren(h('thead', {}, head), h('tbody', {}, ...(rows.length ? rows
+      : [h('tr', {}, h('td', { colspan: '3', class: 'dim' }, 'no result yet'))])));
+    const t = (m as any).timing;
+    this.timing.textContent = t ? `physics ${t.physics_s ?? '?'} s · kinematic ${t.kinematic_s ?? '?'} s · ${t.rollouts ?? '?'} rollouts · ${t.wall_s_per_video_s ?? '?'} s per video second` : '';
+  }
+
+  dispose() { this.off(); }
+}
+
+function fmt(v: number) {
+  const a = Math.abs(v);
+  return a >= 100 ? v.toFixed(0) : a >= 10 ? v.toFixed(1) : v.toFixed(2);
+}

@@ -1,0 +1,311 @@
+// Run and stream: loads what the project has, starts jobs (detect on a new video; Reconstruct =
+// kinematic then physics; Optimize a range), follows the project's event stream (reconnecting
+// with Last-Event-ID) and draws each finished window the moment it arrives.
+import { h, errorBox } from './dom';
+import { getJson, postJson, errorText, ApiError } from './api';
+import { StreamClient, StreamStatus } from './sse';
+import type { Job, Studio } from './state';
+import { TrackData, fillWindow, loadTrack } from './tracks';
+import { windowStates, etaText } from './timeline-math';
+import { LINK_NAMES, RESULT_JOINTS } from './skeleton';
+import { invertRigid } from './projection';
+
+const Q = LINK_NAMES.length - 1; // joint rotations per frame (every non-root link)
+
+export class RunController {
+  readonly el: HTMLElement;
+  private progress: HTMLElement;
+  private cancelBtn: HTMLButtonElement;
+  private reconstructBtn: HTMLButtonElement;
+  private conn: HTMLElement;
+  readonly err = errorBox();
+  stream: StreamClient | null = null;
+  private terminalAtLoad = new Set<string>();
+  private jobs = new Map<string, Job>();
+  private pendingPhysics: { frames?: [number, number] } | null = null;
+  private doneWindows = new Set<number>();
+  private filling = new Map<number, Promise<void>>();
+  private loadedPhysicsJob: string | null = null;
+  private disposed = false;
+
+  constructor(private s: Studio) {
+    this.progress = h('span', { class: 'run-progress mono', testid: 'run-progress' }, '');
+    this.cancelBtn = h('button', { testid: 'cancel', class: 'ghost', disabled: true, onclick: () => this.cancel() }, 'Cancel') as HTMLButtonElement;
+    this.reconstructBtn = h('button', { testid: 'reconstruct', class: 'primary', onclick: () => this.runPhysics() }, 'Reconstruct') as HTMLButtonElement;
+    this.conn = h('span', { class: 'conn dim', title: 'event stream' }, '');
+    this.el = h('div', { class: 'run-bar' }, this.reconstructBtn, this.cancelBtn, this.progress, this.conn, this.err.el);
+  }
+
+  // --- loading -----------------------------------------------------------------------------------
+  async load() {
+    const s = this.s;
+    const { jobs } = await getJson<{ jobs: Job[] }>(`/api/projects/${s.projectId}/jobs`);
+    s.jobs = jobs;
+    for (const j of jobs) {
+      this.jobs.set(j.id, j);
+      if (['done', 'failed', 'cancelled', 'interrupted'].includes(j.state)) this.terminalAtLoad.add(j.id);
+    }
+    const p = s.project;
+    if (p.has_detections) await this.loadDetections();
+    if (p.has_kinematic || p.physics_job) await this.loadResult();
+    // the latest physics job is the one the timeline shows
+    const phys = jobs.filter((j) => j.kind === 'physics').pop() ?? null;
+    if (phys) {
+      this.setJob(phys);
+      if (phys.state === 'running' || phys.state === 'queued' || (phys.state !== 'done' && !p.physics_job)) await this.loadFinishedWindows(phys);
+      else if (phys.plan) phys.plan.forEach((w) => this.doneWindows.add(w.window));
+      if (phys.state === 'failed') this.err.show(`The physics job failed: ${phys.error}`);
+    }
+    const detect = jobs.filter((j) => j.kind === 'detect').pop();
+    if (p.video && !p.has_detections && (!detect || detect.state === 'cancelled' || detect.state === 'interrupted')) {
+      this.start({ kind: 'detect' }).catch(() => undefined);
+    } else if (detect?.state === 'failed' && !p.has_detections) {
+      this.err.show(`Detection on the server failed: ${detect.error}`);
+    }
+    this.updateProgress();
+    this.openStream();
+  }
+
+  async loadDetections() {
+    const s = this.s;
+    const det = await getJson<any>(`/api/projects/${s.projectId}/detections`);
+    const T = det.frames.length, K = det.frames[0]?.keypoints.length ?? 0;
+    const a = new Float32Array(s.nFrames * K * 3);
+    for (let f = 0; f < Math.min(T, s.nFrames); f++) {
+      const kp = det.frames[f].keypoints;
+      for (let k = 0; k < K; k++) { a[(f * K + k) * 3] = kp[k][0]; a[(f * K + k) * 3 + 1] = kp[k][1]; a[(f * K + k) * 3 + 2] = kp[k][2]; }
+    }
+    s.detLayout = det.layout;
+    s.detK = K;
+    s.detections = a;
+    if (!s.camera && det.camera) s.camera = det.camera;
+    s.emit('detections');
+  }
+
+  /** The result's summary (camera, extrinsics, windows, contacts), the body and the tracks' arrays. */
+  async loadResult() {
+    const s = this.s, pid = s.projectId;
+    const r = await getJson<any>(`/api/projects/${pid}/result?summary=1`);
+    s.camera = r.camera;
+    s.T_world_cam = r.T_world_cam ?? null;
+    s.T_cam_world = r.T_world_cam ? invert(r.T_world_cam) : null;
+    s.groundCam = r.ground ?? null;
+    s.jointNames = r.joint_names ?? RESULT_JOINTS;
+    s.metrics = r.metrics ?? null;
+    const J = s.jointNames.length;
+    s.body = await getJson(`/api/projects/${pid}/body_description`);
+    const kin = await loadTrack(pid, 'kinematic', s.nFrames, J, Q);
+    if (kin) s.tracks.kinematic = kin;
+    const pc = r.tracks?.physics;
+    if (pc) {
+      const phys = await loadTrack(pid, 'physics', s.nFrames, J, Q, pc.contacts, pc.frames?.[0] ?? 0);
+      if (phys) { s.tracks.physics = phys; s.physicsSource = 'physics'; this.loadedPhysicsJob = s.project.physics_job; }
+    }
+    if (Array.isArray(r.windows) && pc) {
+      s.windowLoss = r.windows.map((w: any, k: number) => ({ window: k, start: w.start, loss: w.loss?.total ?? NaN }));
+    }
+    s.emit('result');
+    s.emit('body');
+    s.emit('tracks');
+  }
+
+  private async loadFinishedWindows(job: Job) {
+    const { windows } = await getJson<{ windows: any[] }>(`/api/projects/${this.s.projectId}/jobs/${job.id}/windows`);
+    await Promise.all(windows.map((w) => this.onWindow(job.id, w)));
+  }
+
+  // --- jobs ----------------------------------------------------------------------------------------
+  private async start(body: { kind: string; frames?: [number, number] }): Promise<Job> {
+    const job = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs`, body);
+    this.jobs.set(job.id, job);
+    if (job.kind === 'physics') this.setJob(job);
+    this.updateProgress();
+    return job;
+  }
+
+  /** Reconstruct (all frames) or Optimize a range: detections, kinematic stage, then physics. */
+  async runPhysics(frames?: [number, number]) {
+    const s = this.s;
+    this.err.show(null);
+    try {
+      if (!s.project.has_detections) {
+        this.pendingPhysics = { frames };
+        const active = [...this.jobs.values()].find((j) => j.kind === 'detect' && (j.state === 'queued' || j.state === 'running'));
+        if (!active) await this.start({ kind: 'detect' });
+        this.updateProgress();
+        return;
+      }
+      const kinActive = [...this.jobs.values()].some((j) => j.kind === 'kinematic' && (j.state === 'queued' || j.state === 'running'));
+      if (!s.project.has_kinematic && !kinActive) await this.start({ kind: 'kinematic' });
+      await this.start(frames ? { kind: 'physics', frames } : { kind: 'physics' });
+    } catch (e) {
+      this.err.show(errorText(e));
+    }
+  }
+
+  async cancel() {
+    const active = [...this.jobs.values()].filter((j) => j.state === 'queued' || j.state === 'running');
+    this.pendingPhysics = null;
+    for (const j of active) {
+      try { await postJson(`/api/projects/${this.s.projectId}/jobs/${j.id}/cancel`); } catch (e) {
+        if (!(e instanceof ApiError && e.status === 409)) this.err.show(errorText(e));
+      }
+    }
+  }
+
+  private setJob(job: Job) {
+    const s = this.s;
+    const isNew = s.job?.id !== job.id;
+    s.job = job;
+    if (isNew) {
+      this.doneWindows = new Set();
+      this.filling = new Map();
+      if (job.state !== 'done' && !(job.frames && s.tracks.physics)) {
+        // a new whole-clip run: its windows fill a fresh physics track
+        if (!job.frames) {
+          const t = new TrackData(s.nFrames, (s.jointNames.length || RESULT_JOINTS.length), Q);
+          s.tracks.physics = t;
+          s.physicsSource = 'physics';
+          s.windowLoss = [];
+          s.emit('tracks');
+        }
+      }
+      if (job.frames && job.plan) {
+        // windows outside the range keep their results
+        for (const w of job.plan) if (w.keep_end <= job.frames[0] || w.start >= job.frames[1]) this.doneWindows.add(w.window);
+      }
+    }
+    this.updateWindows();
+  }
+
+  private updateWindows() {
+    const s = this.s, job = s.job;
+    if (!job?.plan) { s.windows = []; s.emit('windows'); return; }
+    const running = job.state === 'running' ? (job.progress?.window ?? null) : null;
+    const done = job.state === 'done' ? new Set(job.plan.map((w) => w.window)) : this.doneWindows;
+    s.windows = windowStates(job.plan, done, running, job.state === 'running');
+    s.emit('windows');
+  }
+
+  // --- the stream ----------------------------------------------------------------------------------
+  private openStream() {
+    this.stream = new StreamClient(`/api/projects/${this.s.projectId}/events`.replace(/^/, basePrefix()), {
+      onEvent: (type, data, id) => this.onEvent(type, data, id),
+      onStatus: (st: StreamStatus, e) => {
+        this.conn.textContent = st === 'open' ? '' : st === 'reconnecting' ? 'reconnecting…' : st === 'connecting' ? 'connecting…' : '';
+        this.conn.title = e ? `event stream: ${e.message}` : 'event stream';
+      },
+    }).start();
+  }
+
+  private onEvent(type: string, d: any, _id: number) {
+    if (this.disposed) return;
+    const jid: string = d.job_id;
+    if (!jid || this.terminalAtLoad.has(jid)) return; // history of jobs already loaded
+    let job = this.jobs.get(jid);
+    if (!job) { job = { id: jid, kind: d.kind ?? '?', state: 'queued' }; this.jobs.set(jid, job); this.refreshJob(jid); }
+    if (d.kind && job.kind === '?') job.kind = d.kind;
+    if (d.state) job.state = d.state;
+    if (type === 'progress') {
+      job.progress = d;
+      if (job.kind === 'physics' && this.s.job?.id === jid) this.updateWindows();
+    } else if (type === 'window') {
+      this.onWindow(jid, d);
+    } else if (type === 'done') {
+      this.onDone(job);
+    } else if (type === 'failed') {
+      this.err.show(`The ${job.kind} job failed: ${d.error ?? 'unknown error'}`);
+      this.pendingPhysics = null;
+    } else if (type === 'cancelled') {
+      this.pendingPhysics = null;
+    }
+    if (this.s.job?.id === jid) this.updateWindows();
+    this.updateProgress();
+  }
+
+  private async refreshJob(jid: string) {
+    try {
+      const j = await getJson<Job>(`/api/projects/${this.s.projectId}/jobs/${jid}`);
+      const mine = this.jobs.get(jid);
+      if (mine) Object.assign(mine, { kind: j.kind, plan: j.plan, frames: j.frames });
+      if (j.kind === 'physics' && (!this.s.job || this.s.job.id !== jid)) this.setJob(mine ?? j);
+      this.updateWindows();
+      this.updateProgress();
+    } catch { /* shown by the next event */ }
+  }
+
+  private onWindow(jid: string, w: any) {
+    const s = this.s;
+    if (s.job?.id !== jid) return;
+    if (this.doneWindows.has(w.window) && !s.job.frames) return;
+    this.doneWindows.add(w.window);
+    s.windowLoss = s.windowLoss.filter((x) => x.window !== w.window).concat([{ window: w.window, start: w.start, loss: w.loss }])
+      .sort((a, b) => a.window - b.window);
+    this.updateWindows();
+    const t = s.tracks.physics;
+    if (!t) return;
+    const p = fillWindow(t, w).then(() => { s.physicsSource = 'physics'; s.emit('tracks'); })
+      .catch((e) => this.err.show(`window ${w.window + 1} could not be loaded: ${errorText(e)}`));
+    this.filling.set(w.window, p);
+    return p;
+  }
+
+  private async onDone(job: Job) {
+    const s = this.s, pid = s.projectId;
+    try {
+      if (job.kind === 'detect') {
+        s.project.has_detections = true;
+        await this.loadDetections();
+        if (this.pendingPhysics) { const p = this.pendingPhysics; this.pendingPhysics = null; await this.runPhysics(p.frames); }
+      } else if (job.kind === 'kinematic') {
+        s.project.has_kinematic = true;
+        await this.loadResult();
+      } else if (job.kind === 'physics') {
+        s.project = await getJson(`/api/projects/${pid}`);
+        if (this.loadedPhysicsJob !== s.project.physics_job) {
+          await Promise.all(this.filling.values());
+          await this.loadResult();
+        }
+      }
+    } catch (e) {
+      this.err.show(errorText(e));
+    }
+    this.updateWindows();
+    this.updateProgress();
+  }
+
+  private updateProgress() {
+    const active = [...this.jobs.values()].filter((j) => j.state === 'queued' || j.state === 'running');
+    this.cancelBtn.disabled = active.length === 0;
+    this.reconstructBtn.disabled = active.length > 0;
+    this.reconstructBtn.textContent = this.s.project?.physics_job ? 'Reconstruct again' : 'Reconstruct';
+    const run = active.find((j) => j.state === 'running') ?? active[0];
+    let text = '';
+    if (run) {
+      const p = run.progress;
+      if (run.state === 'queued') text = `${run.kind}: queued`;
+      else if (run.kind === 'physics' && p && p.n_windows) {
+        const best = p.best_loss != null ? Number(p.best_loss).toPrecision(4) : '–';
+        text = `window ${(p.window ?? 0) + 1} / ${p.n_windows} · iteration ${p.iteration ?? 0} / ${p.iterations ?? '?'} · best loss ${best} · ${etaText(p.eta_s)}`;
+      } else if (run.kind === 'physics') text = 'physics: starting…';
+      else if (run.kind === 'detect') text = p?.frames_total ? `detecting landmarks on the server · frame ${p.frames_done} / ${p.frames_total}` : 'detecting landmarks on the server…';
+      else if (run.kind === 'kinematic') text = 'kinematic stage: camera, body shape, pose, ground…';
+      if (this.pendingPhysics) text += ' · then reconstruct';
+    } else {
+      const last = [...this.jobs.values()].pop();
+      text = last ? `${last.kind} ${last.state}` : this.s.project?.has_detections ? 'ready to reconstruct' : '';
+    }
+    if (this.progress.textContent !== text) this.progress.textContent = text;
+    this.s.jobs = [...this.jobs.values()];
+    this.s.emit('job');
+  }
+
+  dispose() { this.disposed = true; this.stream?.stop(); }
+}
+
+function basePrefix(): string {
+  const u = new URL('.', document.baseURI);
+  return u.pathname.replace(/\/$/, '');
+}
+
+function invert(T: number[][]): number[][] { return invertRigid(T); }

@@ -1,0 +1,84 @@
+// The workspace's state: one object, change notifications by topic. Panels read it and listen;
+// only controllers (run, editor, timeline) write it.
+import type { Intrinsics } from './projection';
+import type { TrackData, TrackName } from './tracks';
+import type { LoopRange, WindowInfo } from './timeline-math';
+import type { Scene } from './generated/scene';
+import type { BodySize } from './generated/body';
+
+export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
+  | 'job' | 'browser' | 'playing' | 'layout';
+
+export interface BodyLink { name: string; parent: string | null; offset: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
+export interface BodyDescription { height_m: number; mass_kg: number; links: BodyLink[] }
+
+export interface Job { id: string; kind: string; state: string; progress?: any; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; error?: string | null }
+
+export class Studio {
+  projectId = '';
+  project: any = null;
+  name = '';
+  nFrames = 0;
+  fps = 30;
+  imageSize: [number, number] = [0, 0];
+  hasVideo = false;
+  camera: Intrinsics | null = null;
+  T_world_cam: number[][] | null = null;
+  T_cam_world: number[][] | null = null;
+  groundCam: { normal: number[]; point: number[] } | null = null;
+
+  frame = 0;
+  playing = false;
+  speed = 1;
+  loop: LoopRange | null = null;
+
+  detLayout: string | null = null;
+  detections: Float32Array | null = null; // T*K*3 (x px, y px, score)
+  detK = 0;
+  browserLandmarks: (Array<[number, number, number]> | null)[] = [];
+
+  jointNames: string[] = [];
+  tracks: Partial<Record<TrackName, TrackData>> = {};
+  /** which track the 3d body and the "physics" overlay show: physics, or replay after a replay */
+  physicsSource: 'physics' | 'replay' = 'physics';
+  body: BodyDescription | null = null;
+  metrics: Record<string, Record<string, number>> | null = null;
+  windowLoss: { window: number; start: number; loss: number }[] = [];
+
+  scene: Scene = {};
+  sceneVersion = 0;
+  bodySize: BodySize = { height_m: null, mass_kg: null };
+  bodyVersion = 0;
+
+  windows: WindowInfo[] = [];
+  job: Job | null = null; // the physics job shown on the timeline
+  jobs: Job[] = [];
+
+  browserStatus = '';
+  browserDisagreement: { meanPx: number; medianPx: number; n: number } | null = null;
+  toggles = { detected: true, kinematic: true, physics: true, skeleton: true };
+
+  overlayFrame = -1;
+  videoFrame = -1;
+  rendered3dFrame = -1;
+  frameTimes: number[] = [];
+
+  private listeners = new Map<Topic, Set<() => void>>();
+
+  on(topic: Topic, f: () => void): () => void {
+    let s = this.listeners.get(topic);
+    if (!s) this.listeners.set(topic, (s = new Set()));
+    s.add(f);
+    return () => s!.delete(f);
+  }
+
+  emit(topic: Topic): void {
+    this.listeners.get(topic)?.forEach((f) => f());
+  }
+
+  physicsTrack(): TrackData | undefined {
+    return this.physicsSource === 'replay' && this.tracks.replay ? this.tracks.replay : this.tracks.physics;
+  }
+
+  dispose() { this.listeners.clear(); }
+}

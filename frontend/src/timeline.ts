@@ -1,0 +1,162 @@
+// Timeline: play/pause, frame step, speed, the scrub area (video, overlay and 3d follow), the loop
+// range, window segments with their state, the frame counter and time; the keyboard shortcuts.
+import { h, isTyping } from './dom';
+import type { Studio } from './state';
+import { clampFrame, formatTime, frameAtX, nextFrame, setLoop, frameTime } from './timeline-math';
+
+export interface Seeker { seek(f: number): void; play(): void; pause(): void; setSpeed(x: number): void }
+
+export class Timeline {
+  readonly el: HTMLElement;
+  private scrub: HTMLElement;
+  private head: HTMLElement;
+  private loopEl: HTMLElement;
+  private bar: HTMLElement;
+  private counter: HTMLElement;
+  private time: HTMLElement;
+  private playBtn: HTMLButtonElement;
+  private loopText: HTMLElement;
+  private off: (() => void)[] = [];
+  private pendingX: number | null = null;
+  private raf = 0;
+
+  constructor(private s: Studio, private player: Seeker) {
+    const btn = (testid: string, label: string, title: string, f: () => void) =>
+      h('button', { class: 'icon', testid, title, 'aria-label': title, onclick: f }, label) as HTMLButtonElement;
+    this.playBtn = btn('play', '▶', 'Play / pause (Space)', () => this.togglePlay());
+    const speed = h('select', { testid: 'speed', title: 'Playback speed' },
+      ...[0.25, 0.5, 1, 2].map((x) => h('option', { value: String(x), selected: x === 1 }, `${x}×`))) as HTMLSelectElement;
+    speed.addEventListener('change', () => { s.speed = Number(speed.value); player.setSpeed(s.speed); });
+    this.counter = h('span', { class: 'counter mono', testid: 'frame-counter' }, '0 / 0');
+    this.time = h('span', { class: 'time mono', testid: 'time-display' }, '0:00.000');
+    this.loopText = h('span', { class: 'loop-text dim' }, '');
+    const controls = h('div', { class: 'tl-controls' },
+      btn('step-back', '⏮', 'One frame back (← or ,)', () => this.step(-1)), this.playBtn,
+      btn('step-forward', '⏭', 'One frame forward (→ or .)', () => this.step(1)), speed,
+      h('span', { class: 'sep' }), this.counter, this.time, this.loopText,
+      h('span', { class: 'grow' }),
+      h('span', { class: 'hint dim' }, 'Space play · ←/→ frame · Shift ×10 · Home/End · [ ] loop'));
+    this.loopEl = h('div', { class: 'tl-loop', hidden: true });
+    this.head = h('div', { class: 'tl-head' });
+    this.scrub = h('div', { class: 'tl-scrub', testid: 'timeline', role: 'slider', 'aria-label': 'Frame',
+      'aria-valuemin': '0', tabindex: '-1' }, this.loopEl, this.head);
+    this.bar = h('div', { class: 'window-bar', testid: 'window-bar' });
+    this.el = h('div', { class: 'timeline' }, controls, h('div', { class: 'tl-track' }, this.scrub, this.bar));
+
+    this.scrub.addEventListener('pointerdown', (e) => {
+      this.scrub.setPointerCapture(e.pointerId);
+      if (s.playing) this.player.pause();
+      this.scrubTo(e.clientX, true);
+      const move = (ev: PointerEvent) => this.scrubTo(ev.clientX, false);
+      const up = () => {
+        this.scrub.removeEventListener('pointermove', move);
+        this.scrub.removeEventListener('pointerup', up);
+        this.scrub.removeEventListener('pointercancel', up);
+        if (this.pendingX != null) this.flushScrub();
+      };
+      this.scrub.addEventListener('pointermove', move);
+      this.scrub.addEventListener('pointerup', up);
+      this.scrub.addEventListener('pointercancel', up);
+    });
+    const onKey = (e: KeyboardEvent) => this.key(e);
+    document.addEventListener('keydown', onKey);
+    this.off.push(() => document.removeEventListener('keydown', onKey),
+      s.on('frame', () => this.update()), s.on('windows', () => this.renderWindows()), s.on('loop', () => this.update()),
+      s.on('playing', () => { this.playBtn.textContent = s.playing ? '⏸' : '▶'; this.playBtn.classList.toggle('on', s.playing); }));
+    this.update();
+    this.renderWindows();
+  }
+
+  private scrubTo(clientX: number, now: boolean) {
+    const r = this.scrub.getBoundingClientRect();
+    this.pendingX = clientX - r.left;
+    if (now) this.flushScrub();
+    else if (!this.raf) this.raf = requestAnimationFrame(() => { this.raf = 0; this.flushScrub(); });
+  }
+
+  private flushScrub() {
+    if (this.pendingX == null) return;
+    const w = this.scrub.getBoundingClientRect().width;
+    const f = frameAtX(this.pendingX, w, this.s.nFrames);
+    this.pendingX = null;
+    if (f !== this.s.frame) this.player.seek(f);
+  }
+
+  togglePlay() { if (this.s.playing) this.player.pause(); else this.player.play(); }
+
+  step(n: number) {
+    const s = this.s;
+    if (s.playing) this.player.pause();
+    this.player.seek(clampFrame(s.frame + n, s.nFrames));
+  }
+
+  private key(e: KeyboardEvent) {
+    if (isTyping(e) || e.ctrlKey || e.metaKey || e.altKey) return;
+    const s = this.s;
+    switch (e.key) {
+      case ' ': this.togglePlay(); break;
+      case 'ArrowLeft': this.step(e.shiftKey ? -10 : -1); break;
+      case 'ArrowRight': this.step(e.shiftKey ? 10 : 1); break;
+      case ',': this.step(-1); break;
+      case '.': this.step(1); break;
+      case 'Home': this.step(-s.nFrames); break;
+      case 'End': this.step(s.nFrames); break;
+      case '[': s.loop = setLoop(s.loop, 'start', s.frame, s.nFrames); s.emit('loop'); break;
+      case ']': s.loop = setLoop(s.loop, 'end', s.frame, s.nFrames); s.emit('loop'); break;
+      case 'Escape': if (s.loop) { s.loop = null; s.emit('loop'); } else return; break;
+      default: return;
+    }
+    e.preventDefault();
+  }
+
+  /** The next frame of playback without a video (detections-only projects). */
+  advance(f: number) { return nextFrame(f, 1, this.s.nFrames, this.s.loop); }
+
+  update() {
+    const s = this.s, N = s.nFrames;
+    const txt = `${s.frame} / ${N}`;
+    if (this.counter.textContent !== txt) this.counter.textContent = txt;
+    const t = formatTime(frameTime(s.frame, s.fps));
+    if (this.time.textContent !== t) this.time.textContent = t;
+    const pct = N > 1 ? (s.frame / (N - 1)) * 100 : 0;
+    this.head.style.left = `${pct}%`;
+    this.scrub.setAttribute('aria-valuenow', String(s.frame));
+    this.scrub.setAttribute('aria-valuemax', String(Math.max(0, N - 1)));
+    if (s.loop && N > 1) {
+      this.loopEl.hidden = false;
+      this.loopEl.style.left = `${(s.loop.start / (N - 1)) * 100}%`;
+      this.loopEl.style.width = `${((s.loop.end - s.loop.start) / (N - 1)) * 100}%`;
+      this.loopText.textContent = `loop ${s.loop.start}–${s.loop.end}`;
+    } else {
+      this.loopEl.hidden = true;
+      this.loopText.textContent = '';
+    }
+  }
+
+  private renderWindows() {
+    const s = this.s, N = s.nFrames;
+    const segs = this.bar.children;
+    // keep the elements (no layout jumps while windows stream in): update in place
+    while (segs.length > s.windows.length) this.bar.lastChild!.remove();
+    s.windows.forEach((w, k) => {
+      let el = segs[k] as HTMLElement | undefined;
+      if (!el) {
+        el = h('div', { class: 'window-seg', testid: 'window-seg' });
+        el.addEventListener('click', () => this.player.seek(Number(el!.dataset.start)));
+        this.bar.append(el);
+      }
+      const a = w.start, b = w.keep_end ?? w.end - 1;
+      el.dataset.window = String(w.window);
+      el.dataset.state = w.state;
+      el.dataset.start = String(a);
+      el.title = `window ${w.window + 1}: frames ${a}–${b} · ${w.state}`;
+      el.style.left = `${N > 1 ? (a / (N - 1)) * 100 : 0}%`;
+      el.style.width = `${N > 1 ? (Math.max(1, b - a) / (N - 1)) * 100 : 100}%`;
+    });
+  }
+
+  dispose() {
+    this.off.forEach((f) => f());
+    cancelAnimationFrame(this.raf);
+  }
+}
