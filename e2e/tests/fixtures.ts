@@ -1,0 +1,49 @@
+// Shared fixtures: baseURL = the server of the global setup; `prepared` = a project of the sample
+// video with server-side detections, the kinematic stage and a small physics run, made once per
+// run through the API (and remembered in the data directory) for the tests that review a result.
+import fs from 'node:fs';
+import path from 'node:path';
+import { test as base, expect, type Page } from '@playwright/test';
+import { api, putDoc, runJob, uploadSample, TEST_SETTINGS } from '../server.mjs';
+
+export const URL_ = () => {
+  const u = process.env.STUDIO_URL;
+  if (!u) throw new Error('STUDIO_URL is not set: the global setup did not run');
+  return u;
+};
+
+type Prepared = { pid: string; nFrames: number };
+
+async function prepare(): Promise<Prepared> {
+  const url = URL_();
+  const memo = process.env.E2E_DATA ? path.join(process.env.E2E_DATA, 'e2e-prepared.json') : null;
+  if (memo && fs.existsSync(memo)) {
+    const p = JSON.parse(fs.readFileSync(memo, 'utf8')) as Prepared;
+    try { await api(url, 'GET', `/api/projects/${p.pid}`); return p; } catch { /* deleted: make it again */ }
+  }
+  const proj = await uploadSample(url, 'e2e prepared sample');
+  const pid = proj.id as string;
+  await putDoc(url, pid, 'settings', TEST_SETTINGS);
+  await runJob(url, pid, 'detect');
+  await runJob(url, pid, 'kinematic');
+  await runJob(url, pid, 'physics');
+  const det = (await api(url, 'GET', `/api/projects/${pid}/detections`)).json;
+  const p = { pid, nFrames: det.frames.length };
+  if (memo) fs.writeFileSync(memo, JSON.stringify(p));
+  return p;
+}
+
+export const test = base.extend<{}, { prepared: Prepared }>({
+  baseURL: async ({}, use) => { await use(URL_()); },
+  prepared: [async ({}, use) => { await use(await prepare()); }, { scope: 'worker', timeout: 600_000 }],
+});
+
+export { expect };
+
+/** window.__studio is there and describes project `pid`. */
+export async function waitStudio(page: Page, pid?: string) {
+  await page.waitForFunction((id) => {
+    const s = (window as any).__studio;
+    return !!s && (!id || s.projectId === id) && s.nFrames > 0;
+  }, pid ?? null, { timeout: 60_000 });
+}
