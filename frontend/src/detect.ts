@@ -65,12 +65,19 @@ export class BrowserDetector {
         this.video.addEventListener('error', () => rej(new Error('the video cannot be decoded by this browser')), { once: true });
       });
       const [W, H] = this.s.imageSize;
+      // the model sees 256 px; a smaller copy of the frame saves most of the upload time
+      const k = Math.min(1, 640 / Math.max(W, H));
+      const small = document.createElement('canvas');
+      small.width = Math.round(W * k);
+      small.height = Math.round(H * k);
+      const sctx = small.getContext('2d')!;
       const t0 = performance.now();
       for (let f = 0; f < this.s.nFrames && !this.stopped; f++) {
         await this.seek(f);
         if (this.stopped) return;
         last = null;
-        await this.pose.send({ image: this.video });
+        sctx.drawImage(this.video, 0, 0, small.width, small.height);
+        await this.pose.send({ image: small });
         const lm = last?.poseLandmarks as { x: number; y: number; visibility?: number }[] | undefined;
         this.s.browserLandmarks[f] = lm ? lm.map((p) => [p.x * W, p.y * H, p.visibility ?? 1] as [number, number, number]) : null;
         this.done = f + 1;

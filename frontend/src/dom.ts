@@ -17,12 +17,15 @@ export function h<K extends keyof HTMLElementTagNameMap>(tag: K, attrs: Record<s
 
 /** An error message in plain words, role=alert, placed next to what caused it. */
 export function errorBox(): { el: HTMLElement; show(msg: string | null): void } {
-  const el = h('div', { class: 'error', role: 'alert', testid: 'error', hidden: true });
+  // the testid is set only while a message is shown, so that tests find the error that is there
+  const el = h('div', { class: 'error', role: 'alert', hidden: true });
   return {
     el,
     show(msg) {
       el.textContent = msg ?? '';
       el.hidden = !msg;
+      if (msg) el.setAttribute('data-testid', 'error');
+      else el.removeAttribute('data-testid');
     },
   };
 }

@@ -41,7 +41,9 @@ export class MetricsPanel {
     this.table.replaceChildren(h('thead', {}, head), h('tbody', {}, ...(rows.length ? rows
       : [h('tr', {}, h('td', { colspan: '3', class: 'dim' }, 'no result yet'))])));
     const t = (m as any).timing;
-    this.timing.textContent = t ? `physics ${t.physics_s ?? '?'} s · kinematic ${t.kinematic_s ?? '?'} s · ${t.rollouts ?? '?'} rollouts · ${t.wall_s_per_video_s ?? '?'} s per video second` : '';
+    const parts = t ? [t.kinematic_s != null && `kinematic ${t.kinematic_s} s`, t.physics_s != null && `physics ${t.physics_s} s`,
+      t.rollouts != null && `${t.rollouts} rollouts`, t.wall_s_per_video_s != null && `${t.wall_s_per_video_s} s per video second`].filter(Boolean) : [];
+    this.timing.textContent = parts.join(' · ');
   }
 
   dispose() { this.off(); }

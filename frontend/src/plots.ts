@@ -48,9 +48,10 @@ export class Plots {
     };
     const empty = () => new Array(T).fill(null);
     make(base('Foot height · contacts', [
-      { label: 'left foot', stroke: C.left, width: 1.5 }, { label: 'right foot', stroke: C.right, width: 1.5 },
+      { label: 'left', stroke: C.left, width: 1.5 }, { label: 'right', stroke: C.right, width: 1.5 },
+      { label: 'left (kin.)', stroke: C.left, width: 1, dash: [3, 3] }, { label: 'right (kin.)', stroke: C.right, width: 1, dash: [3, 3] },
       { label: 'contact', stroke: C.contact, fill: C.contact, width: 0, paths: uPlot.paths.stepped!({ align: 1 }), scale: 'c' },
-    ], 'm'), [x, empty(), empty(), empty()]);
+    ], 'm'), [x, empty(), empty(), empty(), empty(), empty()]);
     this.charts[0].u.setScale('c', { min: 0, max: 1 });
     make(base('Joint speed', [{ label: 'kinematic', stroke: C.kin, width: 1.2 }, { label: 'physics', stroke: C.phys, width: 1.2 }], 'm/s'),
       [x, empty(), empty()]);
@@ -71,12 +72,12 @@ export class Plots {
   }
 
   private resize() {
-    const w = this.el.clientWidth;
+    const w = this.el.clientWidth - 20;
     const n = this.charts.length;
-    const cols = w > 1100 ? 4 : w > 560 ? 2 : 1;
+    const cols = w > 820 ? 4 : w > 420 ? 2 : 1;
     const cw = Math.floor((w - (cols - 1) * 8) / cols);
     const rows = Math.ceil(n / cols);
-    const hgt = Math.max(90, Math.floor((this.el.clientHeight - rows * 8) / rows) - 50);
+    const hgt = Math.max(60, Math.floor((this.el.clientHeight - 12 - (rows - 1) * 8) / rows) - 44);
     for (const c of this.charts) c.u.setSize({ width: Math.max(160, cw), height: hgt });
     this.cursor();
   }
@@ -96,11 +97,10 @@ export class Plots {
       }
       return out;
     };
-    const ft = phys && phys.count ? phys : kin;
     const contact: (number | null)[] = new Array(T).fill(null);
     if (phys) for (let f = 0; f < T; f++) if (phys.have[f]) contact[f] = phys.contacts[f]?.length ? 1 : 0;
     const x = this.charts[0].u.data[0];
-    this.charts[0].u.setData([x, foot(ft, la, lt), foot(ft, ra, rt), contact] as any);
+    this.charts[0].u.setData([x, foot(phys, la, lt), foot(phys, ra, rt), foot(kin, la, lt), foot(kin, ra, rt), contact] as any);
     this.charts[1].u.setData([x, speed(kin, T, s.fps), speed(phys, T, s.fps)] as any);
     this.charts[2].u.setData([x, this.err2d(kin), this.err2d(phys)] as any);
     const wl = s.windowLoss.filter((w) => Number.isFinite(w.loss));

@@ -116,8 +116,12 @@ export class RunController {
 
   // --- jobs ----------------------------------------------------------------------------------------
   private async start(body: { kind: string; frames?: [number, number] }): Promise<Job> {
-    const job = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs`, body);
-    this.jobs.set(job.id, job);
+    let job = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs`, body);
+    const seen = this.jobs.get(job.id);
+    if (seen) { // its events came before this answer: they are newer than the answer's state
+      Object.assign(seen, { kind: job.kind, plan: job.plan, frames: job.frames });
+      job = seen;
+    } else this.jobs.set(job.id, job);
     if (job.kind === 'physics') this.setJob(job);
     this.updateProgress();
     return job;
@@ -293,7 +297,11 @@ export class RunController {
       if (this.pendingPhysics) text += ' · then reconstruct';
     } else {
       const last = [...this.jobs.values()].pop();
-      text = last ? `${last.kind} ${last.state}` : this.s.project?.has_detections ? 'ready to reconstruct' : '';
+      const p = this.s.project;
+      if (last && last.state !== 'done') text = `${last.kind} ${last.state}`;
+      else if (p?.physics_job) text = 'physics reconstruction done';
+      else if (p?.has_kinematic) text = 'kinematic estimate ready · optimize the physics';
+      else if (p?.has_detections) text = 'landmarks detected · ready to reconstruct';
     }
     if (this.progress.textContent !== text) this.progress.textContent = text;
     this.s.jobs = [...this.jobs.values()];

@@ -4,6 +4,14 @@ import { h, isTyping } from './dom';
 import type { Studio } from './state';
 import { clampFrame, formatTime, frameAtX, nextFrame, setLoop, frameTime } from './timeline-math';
 
+const svg = (d: string) => `<svg width="14" height="14" viewBox="0 0 14 14" aria-hidden="true"><path fill="currentColor" d="${d}"/></svg>`;
+const ICONS = {
+  play: svg('M3 1.5v11l9-5.5z'),
+  pause: svg('M3 1.5h3v11H3zM8 1.5h3v11H8z'),
+  back: svg('M2 2h2v10H2zM12 2v10L5 7z'),
+  fwd: svg('M10 2h2v10h-2zM2 2v10l7-5z'),
+};
+
 export interface Seeker { seek(f: number): void; play(): void; pause(): void; setSpeed(x: number): void }
 
 export class Timeline {
@@ -21,9 +29,12 @@ export class Timeline {
   private raf = 0;
 
   constructor(private s: Studio, private player: Seeker) {
-    const btn = (testid: string, label: string, title: string, f: () => void) =>
-      h('button', { class: 'icon', testid, title, 'aria-label': title, onclick: f }, label) as HTMLButtonElement;
-    this.playBtn = btn('play', '▶', 'Play / pause (Space)', () => this.togglePlay());
+    const btn = (testid: string, label: string, title: string, f: () => void) => {
+      const b = h('button', { class: 'icon', testid, title, 'aria-label': title, onclick: f }) as HTMLButtonElement;
+      b.innerHTML = label;
+      return b;
+    };
+    this.playBtn = btn('play', ICONS.play, 'Play / pause (Space)', () => this.togglePlay());
     const speed = h('select', { testid: 'speed', title: 'Playback speed' },
       ...[0.25, 0.5, 1, 2].map((x) => h('option', { value: String(x), selected: x === 1 }, `${x}×`))) as HTMLSelectElement;
     speed.addEventListener('change', () => { s.speed = Number(speed.value); player.setSpeed(s.speed); });
@@ -31,8 +42,8 @@ export class Timeline {
     this.time = h('span', { class: 'time mono', testid: 'time-display' }, '0:00.000');
     this.loopText = h('span', { class: 'loop-text dim' }, '');
     const controls = h('div', { class: 'tl-controls' },
-      btn('step-back', '⏮', 'One frame back (← or ,)', () => this.step(-1)), this.playBtn,
-      btn('step-forward', '⏭', 'One frame forward (→ or .)', () => this.step(1)), speed,
+      btn('step-back', ICONS.back, 'One frame back (← or ,)', () => this.step(-1)), this.playBtn,
+      btn('step-forward', ICONS.fwd, 'One frame forward (→ or .)', () => this.step(1)), speed,
       h('span', { class: 'sep' }), this.counter, this.time, this.loopText,
       h('span', { class: 'grow' }),
       h('span', { class: 'hint dim' }, 'Space play · ←/→ frame · Shift ×10 · Home/End · [ ] loop'));
@@ -62,7 +73,7 @@ export class Timeline {
     document.addEventListener('keydown', onKey);
     this.off.push(() => document.removeEventListener('keydown', onKey),
       s.on('frame', () => this.update()), s.on('windows', () => this.renderWindows()), s.on('loop', () => this.update()),
-      s.on('playing', () => { this.playBtn.textContent = s.playing ? '⏸' : '▶'; this.playBtn.classList.toggle('on', s.playing); }));
+      s.on('playing', () => { this.playBtn.innerHTML = s.playing ? ICONS.pause : ICONS.play; this.playBtn.classList.toggle('on', s.playing); }));
     this.update();
     this.renderWindows();
   }
