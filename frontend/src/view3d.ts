@@ -153,6 +153,7 @@ export class View3D {
   onGizmoChange: ((target: 'ground' | number, obj: THREE.Object3D, done: boolean) => void) | null = null;
   private gizmoTarget: 'ground' | number | null = null;
   private selected = -1;
+  readonly software: boolean;
 
   constructor(private s: Studio) {
     this.canvas = h('canvas', { testid: 'view3d', class: 'view3d' }) as HTMLCanvasElement;
@@ -168,7 +169,9 @@ export class View3D {
         h('span', { class: 'swatch ghost', style: { background: '#8c9eff' } }), 'kinematic ',
         h('span', { class: 'swatch', style: { background: '#ff7a59' } }), 'contacts ',
         h('span', { class: 'swatch', style: { background: '#f2c14e' } }), 'COM'));
-    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: true, powerPreference: 'high-performance' });
+    // software WebGL (SwiftShader: headless, no GPU) pays dearly for MSAA: no antialiasing there
+    this.software = isSoftwareGL();
+    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: !this.software, powerPreference: 'high-performance' });
     this.renderer.setPixelRatio(Math.min(2, window.devicePixelRatio || 1));
     this.scene.background = new THREE.Color(0x15171c);
     this.scene.add(new THREE.HemisphereLight(0xdfe6ff, 0x30302a, 1.6));
@@ -180,20 +183,23 @@ export class View3D {
     (grid.material as THREE.Material).transparent = true;
     (grid.material as THREE.Material).opacity = 0.9;
     this.groundPlane = new THREE.Mesh(new THREE.PlaneGeometry(20, 20).rotateX(-Math.PI / 2),
-      new THREE.MeshStandardMaterial({ color: 0x1d2027, roughness: 1, transparent: true, opacity: 0.6, depthWrite: false }));
+      new THREE.MeshBasicMaterial({ color: 0x1a1d23, polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1 }));
     this.groundPlane.position.y = -0.001;
     this.ground.add(this.groundPlane, grid);
     this.ground.rotation.order = 'ZYX';
     this.scene.add(this.ground, this.obstacles);
 
     this.contactDots = new THREE.InstancedMesh(new THREE.SphereGeometry(0.025, 10, 8),
-      new THREE.MeshBasicMaterial({ color: 0xff7a59 }), MAX_CONTACTS);
+      new THREE.MeshBasicMaterial({ color: 0xff7a59, depthTest: false, transparent: true }), MAX_CONTACTS);
+    this.contactDots.renderOrder = 5;
     this.contactDots.count = 0;
     this.contactDots.frustumCulled = false;
     this.scene.add(this.contactDots);
     for (let i = 0; i < MAX_CONTACTS; i++) {
       const a = new THREE.ArrowHelper(UP, new THREE.Vector3(), 0.3, 0xff7a59, 0.06, 0.035);
       a.visible = false;
+      a.renderOrder = 5; // drawn over the body: contacts are under the feet
+      a.traverse((o: any) => { if (o.material) { o.material.depthTest = false; o.material.transparent = true; } });
       this.arrows.push(a);
       this.scene.add(a);
     }
@@ -504,6 +510,18 @@ export class View3D {
     [this.physMat, this.kinMat, this.boxGeo, this.boxMat, this.boxSelMat].forEach((x) => x.dispose());
     this.renderer.dispose();
   }
+}
+
+function isSoftwareGL(): boolean {
+  try {
+    const c = document.createElement('canvas');
+    const gl = (c.getContext('webgl2') ?? c.getContext('webgl')) as WebGLRenderingContext | null;
+    if (!gl) return false;
+    const ext = gl.getExtension('WEBGL_debug_renderer_info');
+    const name = String(ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER));
+    gl.getExtension('WEBGL_lose_context')?.loseContext();
+    return /swiftshader|llvmpipe|software/i.test(name);
+  } catch { return false; }
 }
 
 function hasCom(t: TrackData, f: number) {
