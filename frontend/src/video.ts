@@ -137,6 +137,11 @@ export class VideoPanel {
     ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
     s.overlayFrame = f;
     if (f < 0 || f >= s.nFrames) return;
+    if (!s.hasVideo) { // the image's outline stands in for the missing video
+      ctx.strokeStyle = '#2a2f3a';
+      ctx.lineWidth = 1;
+      ctx.strokeRect(this.lb.offsetX + 0.5, this.lb.offsetY + 0.5, this.lb.width - 1, this.lb.height - 1);
+    }
     const dpr = Math.min(2, window.devicePixelRatio || 1);
     const r = 3.5 * dpr, lw = 2 * dpr;
     let note = '';
