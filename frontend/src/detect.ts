@@ -48,17 +48,24 @@ export class BrowserDetector {
     this.s.emit('browser');
   }
 
-  async start() {
+  running = false;
+
+  /** Detect until the server's detections arrive (`all`: every frame, then compare with them). */
+  async start(all = false) {
+    if (this.running) return;
+    this.running = true;
+    this.stopped = false;
     try {
       const Pose = await loadPoseScript();
       if (this.stopped) return;
       const base = mediapipeBase();
-      this.pose = new Pose({ locateFile: (file: string) => base + file });
-      this.pose.setOptions({ modelComplexity: 1, smoothLandmarks: true, enableSegmentation: false,
-        minDetectionConfidence: 0.5, minTrackingConfidence: 0.5, selfieMode: false });
-      let last: any = null;
-      this.pose.onResults((r: any) => { last = r; });
-      await this.pose.initialize();
+      if (!this.pose) {
+        this.pose = new Pose({ locateFile: (file: string) => base + file });
+        this.pose.setOptions({ modelComplexity: 1, smoothLandmarks: true, enableSegmentation: false,
+          minDetectionConfidence: 0.5, minTrackingConfidence: 0.5, selfieMode: false });
+        this.pose.onResults((r: any) => { this.last = r; });
+        await this.pose.initialize();
+      }
       await new Promise<void>((res, rej) => {
         if (this.video.readyState >= 1) { res(); return; }
         this.video.addEventListener('loadedmetadata', () => res(), { once: true });
@@ -72,26 +79,38 @@ export class BrowserDetector {
       small.height = Math.round(H * k);
       const sctx = small.getContext('2d')!;
       const t0 = performance.now();
-      for (let f = 0; f < this.s.nFrames && !this.stopped; f++) {
+      const f0 = all ? 0 : this.done;
+      for (let f = f0; f < this.s.nFrames && !this.stopped; f++) {
+        // the server's detections (the same model) have arrived: the preview is no longer needed,
+        // and the detector would only take the main thread from playback and scrubbing
+        if (!all && this.s.detections) {
+          this.status(`browser detection: ${f} frames, stopped (the server's detections are here)`);
+          return;
+        }
         await this.seek(f);
         if (this.stopped) return;
-        last = null;
+        this.last = null;
         sctx.drawImage(this.video, 0, 0, small.width, small.height);
         await this.pose.send({ image: small });
-        const lm = last?.poseLandmarks as { x: number; y: number; visibility?: number }[] | undefined;
+        const lm = this.last?.poseLandmarks as { x: number; y: number; visibility?: number }[] | undefined;
         this.s.browserLandmarks[f] = lm ? lm.map((p) => [p.x * W, p.y * H, p.visibility ?? 1] as [number, number, number]) : null;
-        this.done = f + 1;
+        this.done = Math.max(this.done, f + 1);
         if (f % 5 === 0 || f === this.s.nFrames - 1) this.status(`browser detection: frame ${f + 1} / ${this.s.nFrames}`);
         this.scheduleEmit();
       }
-      const ms = (performance.now() - t0) / Math.max(1, this.done);
-      this.status(`browser detection: ${this.done} frames, ${ms.toFixed(0)} ms a frame`);
+      if (this.stopped) return;
+      const ms = (performance.now() - t0) / Math.max(1, this.s.nFrames - f0);
+      this.status(`browser detection: ${this.s.nFrames} frames, ${ms.toFixed(0)} ms a frame`);
       this.compare();
-      const off = this.s.on('detections', () => { this.compare(); off(); });
+      if (!this.s.detections) { const off = this.s.on('detections', () => { this.compare(); off(); }); }
     } catch (e) {
       this.status(`browser detection unavailable: ${e instanceof Error ? e.message : String(e)}`);
+    } finally {
+      this.running = false;
     }
   }
+
+  private last: any = null;
 
   /** Pixel disagreement between the browser's landmarks and the server's detections (same model). */
   compare() {
@@ -132,6 +151,7 @@ export class BrowserDetector {
 
   dispose() {
     this.stopped = true;
+    this.running = false;
     clearTimeout(this.emitTimer);
     try { this.pose?.close(); } catch { /* already closed */ }
     this.video.removeAttribute('src');

@@ -43,7 +43,10 @@ export class VideoPanel {
       toggle('physics', 'physics', COLORS.physics), toggle('skeleton', 'skeleton', '#aab'));
     this.legendNote = h('span', { class: 'legend-note dim' }, '');
     this.detStatus = h('span', { class: 'legend-status dim mono' }, '');
-    legend.append(this.legendNote, h('span', { class: 'grow' }), this.detStatus);
+    this.compareBtn = h('button', { class: 'chip small', testid: 'compare-detectors', hidden: !s.hasVideo,
+      title: 'Run the in-browser detector over every frame and measure how far it is from the server\'s detections (same model)',
+      onclick: () => this.onCompare?.() }, 'compare with the server') as HTMLButtonElement;
+    legend.append(this.legendNote, h('span', { class: 'grow' }), this.detStatus, this.compareBtn);
     const stage = h('div', { class: 'video-stage' }, this.video, this.canvas);
     this.el = h('div', { class: 'panel video-panel' }, stage, legend);
     if (!s.hasVideo) {
@@ -68,6 +71,8 @@ export class VideoPanel {
 
   legendNote: HTMLElement;
   detStatus: HTMLElement;
+  compareBtn: HTMLButtonElement;
+  onCompare: (() => void) | null = null;
 
   private showStatus() {
     const s = this.s, d = s.browserDisagreement;
