@@ -83,7 +83,7 @@ export class BrowserDetector {
       for (let f = f0; f < this.s.nFrames && !this.stopped; f++) {
         // the server's detections (the same model) have arrived: the preview is no longer needed,
         // and the detector would only take the main thread from playback and scrubbing
-        if (!all && this.s.detections) {
+        if (!all && this.s.detections && f > 0) {
           this.status(`browser detection: ${f} frames, stopped (the server's detections are here)`);
           return;
         }

@@ -397,17 +397,18 @@ export class SceneEditor {
     this.err.show(null);
     this.replayBtn.disabled = true;
     this.actionNote.textContent = 'replaying…';
+    const s = this.s;
+    s.loading++; // seek() waits for the replayed track
     try {
       await this.flush();
       const r = await postJson<any>(`/api/projects/${this.s.projectId}/replay`);
-      const s = this.s;
       const t = await loadTrack(s.projectId, 'replay', s.nFrames, s.jointNames.length || 20, LINK_NAMES.length - 1);
       if (t) { s.tracks.replay = t; s.physicsSource = 'replay'; s.emit('tracks'); }
       this.actionNote.textContent = `replayed under scene v${r.versions?.scene ?? '?'} in ${Number(r.wall_s).toFixed(2)} s (no optimization); the physics body shows the replay`;
     } catch (e) {
       this.actionNote.textContent = '';
       this.err.show(`Replay: ${errorText(e)}`);
-    } finally { this.updateButtons(); }
+    } finally { s.loading--; this.updateButtons(); }
   }
 
   private async optimize() {

@@ -83,7 +83,9 @@ export class RunController {
   }
 
   /** The result's summary (camera, extrinsics, windows, contacts), the body and the tracks' arrays. */
-  async loadResult() {
+  async loadResult() { return this.s.track(this.loadResultNow()); }
+
+  private async loadResultNow() {
     const s = this.s, pid = s.projectId;
     const r = await getJson<any>(`/api/projects/${pid}/result?summary=1`);
     s.camera = r.camera;
@@ -248,7 +250,7 @@ export class RunController {
     this.updateWindows();
     const t = s.tracks.physics;
     if (!t) return;
-    const p = fillWindow(t, w).then(() => { s.physicsSource = 'physics'; s.emit('tracks'); })
+    const p = s.track(fillWindow(t, w)).then(() => { s.physicsSource = 'physics'; s.emit('tracks'); })
       .catch((e) => this.err.show(`window ${w.window + 1} could not be loaded: ${errorText(e)}`));
     this.filling.set(w.window, p);
     return p;

@@ -58,6 +58,8 @@ export class Studio {
   browserDisagreement: { meanPx: number; medianPx: number; n: number } | null = null;
   toggles = { detected: true, kinematic: true, physics: true, skeleton: true };
 
+  /** loads in flight (tracks, windows, replays): seek() waits for them */
+  loading = 0;
   overlayFrame = -1;
   videoFrame = -1;
   rendered3dFrame = -1;
@@ -74,6 +76,11 @@ export class Studio {
 
   emit(topic: Topic): void {
     this.listeners.get(topic)?.forEach((f) => f());
+  }
+
+  async track<T>(p: Promise<T>): Promise<T> {
+    this.loading++;
+    try { return await p; } finally { this.loading--; }
   }
 
   physicsTrack(): TrackData | undefined {

@@ -57,7 +57,7 @@ export class VideoPanel {
     this.ro = new ResizeObserver(() => this.resize());
     this.ro.observe(stage);
     this.video.addEventListener('loadedmetadata', () => { this.resize(); });
-    this.video.addEventListener('seeked', () => this.presented(this.video.currentTime));
+    this.video.addEventListener('seeked', () => { this.seekPending = false; this.loopSeeking = false; this.presented(this.video.currentTime); });
     this.off.push(s.on('toggles', () => this.draw(s.overlayFrame >= 0 ? s.overlayFrame : s.frame)),
       s.on('detections', () => { this.edges(); this.redraw(); }),
       s.on('tracks', () => this.redraw()), s.on('browser', () => { this.showStatus(); this.redraw(); }), s.on('result', () => this.redraw()),
@@ -97,31 +97,47 @@ export class VideoPanel {
     this.rvfc = v.requestVideoFrameCallback(cb);
   }
 
-  /** A frame was presented at media time t: the studio's frame follows the video. */
+  /** A frame was presented at media time t: the studio's frame follows the video. While a seek
+   *  is pending, frames decoded on the way (not the target) are not drawn. */
   private presented(t: number) {
     const s = this.s;
     const f = frameAtTime(t, s.fps, s.nFrames);
+    if (s.playing && s.loop && (f > s.loop.end || f < s.loop.start)) {
+      // past the loop's end: back to its start once; frames decoded meanwhile are not shown
+      if (!this.loopSeeking) { this.loopSeeking = true; this.video.currentTime = (s.loop.start + 0.5) / s.fps; }
+      return;
+    }
     s.videoFrame = f;
+    if (this.seekPending && !s.playing) {
+      if (f !== this.seekTarget) return;
+      this.seekPending = false;
+    }
     this.draw(f);
-    if (s.frame !== f && (s.playing || !this.seekPending)) {
+    if (s.frame !== f && s.playing) {
       s.frame = f;
       s.emit('frame');
     }
-    if (this.seekPending && f === this.seekTarget) this.seekPending = false;
   }
 
   seekPending = false;
   seekTarget = -1;
+  private loopSeeking = false;
 
-  /** Show frame f: seek the video to the middle of its display interval. */
+  /** Show frame f: seek the video to the middle of its display interval. The overlay of f is
+   *  drawn at once (scrubbing stays responsive) and again when the video presents f. */
   seek(f: number) {
     const s = this.s;
     if (!s.hasVideo) { s.videoFrame = f; this.draw(f); return; }
-    this.seekPending = true;
-    this.seekTarget = f;
     const t = (f + 0.5) / s.fps;
-    if (Math.abs(this.video.currentTime - t) > 1e-6) this.video.currentTime = t;
-    else this.presented(t);
+    if (!s.playing) this.draw(f);
+    if (Math.abs(this.video.currentTime - t) > 1e-6) {
+      this.seekPending = true;
+      this.seekTarget = f;
+      this.video.currentTime = t;
+    } else {
+      this.seekPending = false;
+      s.videoFrame = f;
+    }
   }
 
   redraw() { this.draw(this.s.overlayFrame >= 0 ? this.s.overlayFrame : this.s.frame); }

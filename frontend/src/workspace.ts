@@ -91,10 +91,6 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
     },
     setSpeed(x: number) { video.video.playbackRate = x; },
   };
-  const offLoop = s.on('frame', () => {
-    if (!s.playing || !s.hasVideo || !s.loop) return;
-    if (s.frame > s.loop.end || s.frame < s.loop.start) video.video.currentTime = seekTime(s.loop.start, s.fps);
-  });
   video.video.addEventListener('ended', () => {
     if (s.playing && s.loop) { video.video.currentTime = seekTime(s.loop.start, s.fps); video.video.play(); }
     else if (s.playing) { s.playing = false; s.emit('playing'); }
@@ -158,9 +154,9 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
     return new Promise((resolve, reject) => {
       const check = () => {
         const videoOk = !s.hasVideo || s.videoFrame === f;
-        if (s.frame === f && s.overlayFrame === f && s.rendered3dFrame === f && videoOk) { resolve(); return; }
-        if (performance.now() - t0 > 10000) {
-          reject(new Error(`seek(${f}) timed out: frame ${s.frame}, video ${s.videoFrame}, overlay ${s.overlayFrame}, 3d ${s.rendered3dFrame}`));
+        if (s.frame === f && s.overlayFrame === f && s.rendered3dFrame === f && videoOk && s.loading === 0) { resolve(); return; }
+        if (performance.now() - t0 > 30000) {
+          reject(new Error(`seek(${f}) timed out: frame ${s.frame}, video ${s.videoFrame}, overlay ${s.overlayFrame}, 3d ${s.rendered3dFrame}, loads ${s.loading}`));
           return;
         }
         requestAnimationFrame(check);
@@ -181,7 +177,6 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
   player.seek(0);
 
   return () => {
-    offLoop();
     offs.forEach((f) => f());
     detector?.dispose();
     run.dispose();
