@@ -122,4 +122,15 @@ export async function putDoc(url, pid, kind, doc) {
 }
 
 /** Small physics settings for tests: a few windows, few samples (seconds, not minutes, on 2 cores). */
-export const TEST_SETTINGS = { budget: 'fast', window_frames: 20, overlap_frames: 4, popsize: 6, iterations: 3 };
+export const TEST_SETTINGS = { budget: 'fast', window_frames: 20, overlap_frames: 4, popsize: 8, iterations: 6 };
+
+/** A track's array as {shape, data: Float32Array} (GET P/tracks, then the .bin href). */
+export async function trackArray(url, pid, track, name) {
+  const { tracks } = (await api(url, 'GET', `/api/projects/${pid}/tracks`)).json;
+  const a = tracks?.[track]?.arrays?.[name];
+  if (!a) throw new Error(`project ${pid} has no ${track}/${name} (tracks: ${Object.keys(tracks || {})})`);
+  const r = await fetch(url + a.href);
+  if (!r.ok) throw new Error(`GET ${a.href} -> ${r.status}`);
+  const buf = await r.arrayBuffer();
+  return { shape: a.shape, frames: tracks[track].frames, data: new Float32Array(buf) };
+}

@@ -4,7 +4,7 @@
 import fs from 'node:fs';
 import path from 'node:path';
 import { test as base, expect, type Page } from '@playwright/test';
-import { api, putDoc, runJob, uploadSample, TEST_SETTINGS } from '../server.mjs';
+import { api, putDoc, runJob, TEST_SETTINGS } from '../server.mjs';
 
 export const URL_ = () => {
   const u = process.env.STUDIO_URL;
@@ -21,7 +21,7 @@ async function prepare(): Promise<Prepared> {
     const p = JSON.parse(fs.readFileSync(memo, 'utf8')) as Prepared;
     try { await api(url, 'GET', `/api/projects/${p.pid}`); return p; } catch { /* deleted: make it again */ }
   }
-  const proj = await uploadSample(url, 'e2e prepared sample');
+  const proj = (await api(url, 'POST', '/api/projects', { sample: 'pose2sim', name: 'e2e prepared sample' })).json;
   const pid = proj.id as string;
   await putDoc(url, pid, 'settings', TEST_SETTINGS);
   await runJob(url, pid, 'detect');
@@ -46,4 +46,26 @@ export async function waitStudio(page: Page, pid?: string) {
     const s = (window as any).__studio;
     return !!s && (!id || s.projectId === id) && s.nFrames > 0;
   }, pid ?? null, { timeout: 60_000 });
+}
+
+/**
+ * Open project `pid`'s workspace and wait until window.__studio describes it. `detector: false`
+ * (the default) blocks the studio's in-browser MediaPipe files, so that the WASM detector (about
+ * 2.5 s a frame in software-rendered headless Chromium on 2 cores) does not take the CPU of tests
+ * that are not about it; the studio then says the browser detection is unavailable.
+ * `loaded`: also wait until the 3d view draws the kinematic (and, if given, the physics) pose.
+ */
+export async function openWorkspace(page: Page, pid: string, opts: { detector?: boolean; loaded?: ('kinematic' | 'physics')[] } = {}) {
+  if (!opts.detector) await page.route('**/mediapipe/**', (r) => r.abort());
+  await page.goto(`/#/p/${pid}`);
+  await expect(page.getByTestId('workspace')).toHaveAttribute('data-project-id', pid);
+  await waitStudio(page, pid);
+  for (const t of opts.loaded ?? []) {
+    await page.waitForFunction((tr) => (window as any).__studio.pose3d(tr) !== null, t, { timeout: 60_000 });
+  }
+}
+
+/** The studio's state through the test hook. */
+export async function studio<T>(page: Page, f: (s: any) => T): Promise<T> {
+  return page.evaluate(`(${f.toString()})(window.__studio)`) as Promise<T>;
 }
