@@ -17,6 +17,7 @@ export class RunController {
   private progress: HTMLElement;
   private cancelBtn: HTMLButtonElement;
   private reconstructBtn: HTMLButtonElement;
+  private resumeBtn: HTMLButtonElement;
   private conn: HTMLElement;
   readonly err = errorBox();
   stream: StreamClient | null = null;
@@ -32,8 +33,10 @@ export class RunController {
     this.progress = h('span', { class: 'run-progress mono', testid: 'run-progress' }, '');
     this.cancelBtn = h('button', { testid: 'cancel', class: 'ghost', disabled: true, onclick: () => this.cancel() }, 'Cancel') as HTMLButtonElement;
     this.reconstructBtn = h('button', { testid: 'reconstruct', class: 'primary', onclick: () => this.runPhysics() }, 'Reconstruct') as HTMLButtonElement;
+    this.resumeBtn = h('button', { testid: 'resume', class: 'ghost', hidden: true, onclick: () => this.resume(),
+      title: 'Continue the physics job after its last finished window' }, 'Resume') as HTMLButtonElement;
     this.conn = h('span', { class: 'conn dim', title: 'event stream' }, '');
-    this.el = h('div', { class: 'run-bar' }, this.reconstructBtn, this.cancelBtn, this.progress, this.conn, this.err.el);
+    this.el = h('div', { class: 'run-bar' }, this.reconstructBtn, this.cancelBtn, this.resumeBtn, this.progress, this.conn, this.err.el);
   }
 
   // --- loading -----------------------------------------------------------------------------------
@@ -159,6 +162,19 @@ export class RunController {
     }
   }
 
+  async resume() {
+    const job = this.s.job;
+    if (!job) return;
+    this.err.show(null);
+    try {
+      const j = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs/${job.id}/resume`);
+      this.terminalAtLoad.delete(job.id);
+      if (j.state && job.state !== 'running') job.state = j.state;
+      this.updateWindows();
+      this.updateProgress();
+    } catch (e) { this.err.show(errorText(e)); }
+  }
+
   private setJob(job: Job) {
     const s = this.s;
     const isNew = s.job?.id !== job.id;
@@ -166,15 +182,14 @@ export class RunController {
     if (isNew) {
       this.doneWindows = new Set();
       this.filling = new Map();
-      if (job.state !== 'done' && !(job.frames && s.tracks.physics)) {
-        // a new whole-clip run: its windows fill a fresh physics track
-        if (!job.frames) {
-          const t = new TrackData(s.nFrames, (s.jointNames.length || RESULT_JOINTS.length), Q);
-          s.tracks.physics = t;
-          s.physicsSource = 'physics';
-          s.windowLoss = [];
-          s.emit('tracks');
-        }
+      const fresh = job.state === 'queued' || job.state === 'running';
+      // a new whole-clip run fills a fresh physics track window by window; a range run, or a
+      // stopped run beside an earlier result, fills the track that is there
+      if ((fresh && !job.frames) || !s.tracks.physics) {
+        s.tracks.physics = new TrackData(s.nFrames, (s.jointNames.length || RESULT_JOINTS.length), Q);
+        s.physicsSource = 'physics';
+        if (fresh) s.windowLoss = [];
+        s.emit('tracks');
       }
       if (job.frames && job.plan) {
         // windows outside the range keep their results
@@ -283,6 +298,8 @@ export class RunController {
   private updateProgress() {
     const active = [...this.jobs.values()].filter((j) => j.state === 'queued' || j.state === 'running');
     this.cancelBtn.disabled = active.length === 0;
+    const sj = this.s.job;
+    this.resumeBtn.hidden = !(sj && ['interrupted', 'cancelled', 'failed'].includes(sj.state) && active.length === 0);
     this.reconstructBtn.disabled = active.length > 0;
     this.reconstructBtn.textContent = this.s.project?.physics_job ? 'Reconstruct again' : 'Reconstruct';
     const run = active.find((j) => j.state === 'running') ?? active[0];

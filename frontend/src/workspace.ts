@@ -142,6 +142,7 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
     seek: (f: number) => seekAll(f),
     get studio() { return s; },
     get renderer() { return view.renderer; },
+    get camera3d() { return view.camera; },
     get stream() { return run.stream; },
   };
   (window as any).__studio = hook;
