@@ -25,7 +25,7 @@ import ray  # noqa: E402  (optional install group `cluster`)
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError, WorkerCrashedError  # noqa: E402
 
 from .body import Body  # noqa: E402
-from .executor import WorkerError  # noqa: E402
+from .executor import MultiEvaluator, WorkerError, split_groups  # noqa: E402
 from .rollout import Evaluator, WindowContext  # noqa: E402
 
 try:  # newer Ray: an actor that is temporarily unreachable
@@ -44,13 +44,25 @@ class _RolloutActor:
     def __init__(self, body, scene, dt_s, solver_iterations):
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         self.ev = Evaluator(body, scene, dt_s, solver_iterations)
+        self.multi = MultiEvaluator(self.ev)
 
     def ready(self):
         return os.getpid()
 
     def set_context(self, ctx):
+        self.multi.current = None
         self.ev.set_context(ctx)
         return True
+
+    def set_contexts(self, table):
+        self.multi.set_contexts(table)
+        return True
+
+    def evaluate_many(self, groups):
+        return self.multi.evaluate(groups)
+
+    def detail_many(self, items):
+        return self.multi.detail(items)
 
     def evaluate(self, X):
         return self.ev.evaluate(np.asarray(X))
@@ -91,6 +103,7 @@ class RayExecutor:
         self._cls = ray.remote(num_cpus=1, max_restarts=0)(_RolloutActor)
         self._args = (body, scene, dt_s, solver_iterations)
         self._ctx_ref = None
+        self._ctxs_ref = None  # the table of several windows' contexts (parallel segments)
         self.pids: list[int] = []
         self._after_submit = None  # test hook: called once tasks of a batch are in flight
         self.actors = [self._cls.remote(*self._args) for _ in range(self.n_workers)]
@@ -117,6 +130,8 @@ class RayExecutor:
             raise WorkerError(f"a replacement Ray rollout actor did not start within {self.start_timeout_s:.0f} s") from None
         if self._ctx_ref is not None:
             ray.get(a.set_context.remote(self._ctx_ref))
+        if self._ctxs_ref is not None:
+            ray.get(a.set_contexts.remote(self._ctxs_ref))
         self.actors[i] = a
         self.restarts += 1
 
@@ -166,6 +181,37 @@ class RayExecutor:
     def detail(self, x: np.ndarray):
         return self._call(0, "detail", np.asarray(x))
 
+    def set_contexts(self, table: dict) -> None:
+        self._ctxs_ref = ray.put(table)
+        refs = [a.set_contexts.remote(self._ctxs_ref) for a in self.actors]
+        for i, r in enumerate(refs):
+            self._call(i, "set_contexts", self._ctxs_ref, r)
+
+    def evaluate_many(self, items) -> list:
+        """Rows of several windows in one batch, split evenly over the actors."""
+        items = [(k, np.asarray(X)) for k, X in items]
+        plan = split_groups(items, self.n_workers)
+        used = [(i, parts, [(key, items[g][1][rows]) for g, key, rows in parts]) for i, parts in enumerate(plan) if parts]
+        refs = [self.actors[i].evaluate_many.remote(arg) for i, _, arg in used]
+        if self._after_submit is not None:
+            self._after_submit(self)
+        out = [np.empty(len(X)) for _, X in items]
+        for (i, parts, arg), r in zip(used, refs):
+            for (g, _, rows), L in zip(parts, self._call(i, "evaluate_many", arg, r)):
+                out[g][rows] = L
+        return out
+
+    def detail_many(self, items) -> list:
+        items = list(items)
+        used = [(i, list(range(i, len(items), self.n_workers))) for i in range(self.n_workers)]
+        used = [(i, idx, [items[j] for j in idx]) for i, idx in used if idx]
+        refs = [self.actors[i].detail_many.remote(arg) for i, _, arg in used]
+        out = [None] * len(items)
+        for (i, idx, arg), r in zip(used, refs):
+            for j, rec in zip(idx, self._call(i, "detail_many", arg, r)):
+                out[j] = rec
+        return out
+
     def close(self) -> None:
         for a in getattr(self, "actors", []):
             try:
@@ -173,7 +219,7 @@ class RayExecutor:
             except Exception:
                 pass
         self.actors = []
-        self._ctx_ref = None
+        self._ctx_ref = self._ctxs_ref = None
         if getattr(self, "_started_ray", False) and ray.is_initialized():
             ray.shutdown()
         self._started_ray = False

@@ -5,6 +5,11 @@
   once; a window's context is broadcast once, then each CMA-ES generation is split into N equal
   chunks. Results do not depend on N (every rollout restores the same saved state).
 - `RayExecutor` (physmotion.cluster): the same protocol on Ray actors.
+
+Protocol: `set_context(ctx)`, `evaluate(X)`, `detail(x)` for one window at a time, and for several
+windows at once (parallel segments, physmotion.segments): `set_contexts({key: ctx})`,
+`evaluate_many([(key, X), ...])` (all rows in one batch, split evenly over the workers) and
+`detail_many([(key, x), ...])`.
 """
 from __future__ import annotations
 
@@ -22,13 +27,74 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+class MultiEvaluator:
+    """Several windows' contexts in one warm `Evaluator` (parallel segments): a table by key, and
+    batches whose rows belong to any of them. Moving to another window's rows re-applies its
+    context (set_state + save: well under a millisecond), so every rollout still starts from
+    exactly its window's saved state, whatever ran before and however a batch was split."""
+
+    def __init__(self, ev: Evaluator):
+        self.ev, self.table, self.current = ev, {}, None
+
+    def set_contexts(self, table: dict) -> None:
+        self.table, self.current = dict(table), None
+
+    def _use(self, key) -> None:
+        if key != self.current:
+            self.ev.set_context(self.table[key])
+            self.current = key
+
+    def evaluate(self, groups) -> list:
+        """[(key, X)] -> [losses] in the same order."""
+        out = []
+        for key, X in groups:
+            self._use(key)
+            out.append(self.ev.evaluate(np.asarray(X)))
+        return out
+
+    def detail(self, items) -> list:
+        out = []
+        for key, x in items:
+            self._use(key)
+            out.append(self.ev.detail(np.asarray(x)))
+        return out
+
+
+def split_groups(items, n_workers: int) -> list:
+    """[(key, X)] -> per worker [(group index, key, row indices)]: all rows of all groups in one
+    batch, cut into n_workers equal contiguous chunks (like `evaluate`'s chunks of one window)."""
+    rows = [(g, r) for g, (_, X) in enumerate(items) for r in range(len(X))]
+    out = []
+    for chunk in np.array_split(np.arange(len(rows)), n_workers):
+        parts: list = []
+        for i in chunk:
+            g, r = rows[i]
+            if parts and parts[-1][0] == g:
+                parts[-1][2].append(r)
+            else:
+                parts.append((g, items[g][0], [r]))
+        out.append(parts)
+    return out
+
+
 class InlineExecutor:
     def __init__(self, body: Body, scene: dict | None, dt_s: float, solver_iterations: int = 10):
         self.ev = Evaluator(body, scene, dt_s, solver_iterations)
+        self.multi = MultiEvaluator(self.ev)
         self.n_workers = 1
 
     def set_context(self, ctx: WindowContext) -> None:
+        self.multi.current = None
         self.ev.set_context(ctx)
+
+    def set_contexts(self, table: dict) -> None:
+        self.multi.set_contexts(table)
+
+    def evaluate_many(self, items) -> list:
+        return self.multi.evaluate([(k, np.asarray(X)) for k, X in items])
+
+    def detail_many(self, items) -> list:
+        return self.multi.detail(items)
 
     def evaluate(self, X: np.ndarray) -> np.ndarray:
         return self.ev.evaluate(np.asarray(X))
@@ -50,6 +116,7 @@ def _worker_main(conn, body, scene, dt_s, solver_iterations):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         ev = Evaluator(body, scene, dt_s, solver_iterations)
+        multi = MultiEvaluator(ev)
         conn.send(("ready", None))
     except Exception:
         conn.send(("error", traceback.format_exc()))
@@ -61,8 +128,16 @@ def _worker_main(conn, body, scene, dt_s, solver_iterations):
             break
         try:
             if cmd == "ctx":
+                multi.current = None
                 ev.set_context(arg)
                 conn.send(("ok", None))
+            elif cmd == "ctxs":
+                multi.set_contexts(arg)
+                conn.send(("ok", None))
+            elif cmd == "many":
+                conn.send(("ok", multi.evaluate(arg)))
+            elif cmd == "details":
+                conn.send(("ok", multi.detail(arg)))
             elif cmd == "eval":
                 conn.send(("ok", ev.evaluate(arg)))
             elif cmd == "detail":
@@ -123,6 +198,38 @@ class LocalExecutor:
     def detail(self, x: np.ndarray):
         self.conns[0].send(("detail", np.asarray(x)))
         return self._recv(self.conns[0])
+
+    def set_contexts(self, table: dict) -> None:
+        for c in self.conns:
+            c.send(("ctxs", table))
+        for c in self.conns:
+            self._recv(c)
+
+    def evaluate_many(self, items) -> list:
+        """Rows of several windows in one batch, split evenly over the workers."""
+        items = [(k, np.asarray(X)) for k, X in items]
+        plan = split_groups(items, self.n_workers)
+        used = [(c, parts) for c, parts in zip(self.conns, plan) if parts]
+        for c, parts in used:
+            c.send(("many", [(key, items[g][1][rows]) for g, key, rows in parts]))
+        out = [np.empty(len(X)) for _, X in items]
+        for c, parts in used:
+            for (g, _, rows), L in zip(parts, self._recv(c)):
+                out[g][rows] = L
+        return out
+
+    def detail_many(self, items) -> list:
+        """Detailed rollouts of several windows, spread over the workers."""
+        items = list(items)
+        used = [(c, list(range(i, len(items), self.n_workers))) for i, c in enumerate(self.conns)]
+        used = [(c, idx) for c, idx in used if idx]
+        for c, idx in used:
+            c.send(("details", [items[i] for i in idx]))
+        out = [None] * len(items)
+        for c, idx in used:
+            for i, rec in zip(idx, self._recv(c)):
+                out[i] = rec
+        return out
 
     def close(self) -> None:
         for c in self.conns:

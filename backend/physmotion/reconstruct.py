@@ -80,14 +80,29 @@ class Reconstruction:
 
     def optimize(self, cfg: OptimizeConfig, *, executor: str = "local", workers: int | None = None, on_progress=None,
                  on_window=None, cancel: threading.Event | None = None, frames: tuple[int, int] | None = None,
-                 start_state=None, warm: dict | None = None) -> list:
-        """CMA-ES over the windows (those overlapping `frames` if given); returns WindowResults."""
+                 start_state=None, warm: dict | None = None, segments: int = 1, segment_overlap: int = 1) -> list:
+        """CMA-ES over the windows (those overlapping `frames` if given); returns WindowResults.
+        segments > 1: the whole clip in that many parallel segments sharing `segment_overlap`
+        windows, joined and replayed continuously (physmotion.segments; the report goes into the
+        result's `segments`)."""
         t1 = time.time()
+        if segments > 1 and (frames is not None or start_state is not None or warm is not None):
+            raise ValueError("parallel segments optimize the whole clip from its start: "
+                             "no frame range, start state or warm start with segments > 1")
         ex = make_executor(executor, self.body, self.scene, self.dt_s(cfg), workers, cfg.solver_iterations)
         self.n_workers = ex.n_workers
+        self.segments = None
         try:
-            windows = optimize_windows(self.prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
-                                       frames=frames, start_state=start_state or initial_state(self.prob, 0), warm=warm)
+            if segments > 1:
+                from .segments import optimize_segments
+                run = optimize_segments(self.prob, ex, cfg, segments, overlap_windows=segment_overlap,
+                                        on_progress=on_progress, on_window=on_window, cancel=cancel)
+                self.segments = run.report
+                windows = run.windows
+            else:
+                windows = optimize_windows(self.prob, ex, cfg, on_progress=on_progress, on_window=on_window,
+                                           cancel=cancel, frames=frames,
+                                           start_state=start_state or initial_state(self.prob, 0), warm=warm)
         finally:
             ex.close()
         self.timing["physics_s"] = round(time.time() - t1, 3)
@@ -130,7 +145,7 @@ class Reconstruction:
         timing.update(wall_s=round(wall, 3), video_s=round(video_s, 3), wall_s_per_video_s=round(wall / video_s, 3),
                       workers=getattr(self, "n_workers", 0))
         metrics["timing"] = timing
-        return {
+        out = {
             "schema": "physmotion.result/1", "fps": det.fps, "image_size": list(det.image_size), "camera": kin.camera,
             "ground": kin.ground, "T_world_cam": np.round(kin.T_world_cam, 6).tolist(),
             "joint_names": list(body.skeleton.result_joints), "link_names": list(body.skeleton.link_names),
@@ -141,19 +156,26 @@ class Reconstruction:
             "windows": [window_summary(w) for w in windows], "metrics": metrics,
             "kinematic_info": _jsonable(kin.info),
         }
+        seg = getattr(self, "segments", None)
+        if windows and seg:  # parallel segments: ranges, seam jumps, replay against the segments' own
+            out["config"]["segments"] = seg["count"]
+            out["segments"] = _jsonable(seg)
+        return out
 
 
 def reconstruct(detections, budget: str = "fast", workers: int | None = None, ground: dict | None = None,
                 scene: dict | None = None, seed: int = 0, on_progress=None, on_window=None,
                 cancel: threading.Event | None = None, executor: str = "local", height_m: float | None = None,
                 mass_kg: float | None = None, fx: float | None = None, optimize: OptimizeConfig | None = None,
-                kinematic: KinematicConfig | None = None, physics: bool = True) -> dict:
-    """Detections (a physmotion.detections/1 dict or path) -> physmotion.result/1 dict."""
+                kinematic: KinematicConfig | None = None, physics: bool = True, segments: int = 1) -> dict:
+    """Detections (a physmotion.detections/1 dict or path) -> physmotion.result/1 dict.
+    segments > 1: parallel segments (physmotion.segments)."""
     rec = Reconstruction(detections, ground=ground, scene=scene, height_m=height_m, mass_kg=mass_kg, fx=fx,
                          kinematic=kinematic)
     cfg = optimize or config_for_budget(budget, seed=seed)
+    seg = {"segments": segments} if segments > 1 else {}
     windows = rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
-                           cancel=cancel) if physics else []
+                           cancel=cancel, **seg) if physics else []
     return rec.result(cfg, windows, budget=budget, executor=executor)
 
 
@@ -174,6 +196,9 @@ def add_args(p):
     p.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: number of cores)")
     p.add_argument("--executor", choices=["local", "ray"], default="local", help="where rollouts run")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--segments", type=int, default=1,
+                   help="cut the clip into S overlapping segments optimized in parallel, joined and replayed "
+                        "continuously; the result reports the state jump at each seam (default 1: off)")
     p.add_argument("--height", type=float, default=None, help="the person's height in metres (default: estimated)")
     p.add_argument("--mass", type=float, default=None, help="body mass in kg (default: BMI 22 at the height)")
     p.add_argument("--fx", type=float, default=None, help="focal length in pixels (default: from the file or estimated)")
@@ -221,7 +246,8 @@ def main(args) -> int:
         on_progress, on_window = _progress_printer()
         result = reconstruct(detections, budget=args.budget, workers=args.workers, ground=ground, scene=scene,
                              seed=args.seed, executor=args.executor, height_m=args.height, mass_kg=args.mass,
-                             fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics)
+                             fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics,
+                             segments=args.segments)
     except (schema.SchemaError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -242,6 +268,13 @@ def print_summary(result: dict, path) -> None:
     for track in ("kinematic", "physics"):
         if track in m:
             print(f"  {track:9s} " + "  ".join(f"{k} {v:.3g}" for k, v in m[track].items()))
+    for sm in (result.get("segments") or {}).get("seams", []):
+        j = sm["jump"]
+        print(f"  seam at frame {sm['frame']}: replay vs segment's own state: root {100 * j['root_pos_m']:.1f} cm, "
+              f"{j['root_orient_deg']:.1f} deg, joints {j['joint_rms_deg']:.1f} deg RMS, COM velocity {j['com_vel_mps']:.2f} m/s")
+    if result.get("segments"):
+        lo = result["segments"]["loss"]
+        print(f"  loss of the continuous replay {lo['replay']:.3f} vs the segments' own {lo['segments']:.3f} (x{lo['ratio']:.2f})")
     t = m["timing"]
     print(f"  wall {t['wall_s']:.1f} s for {t['video_s']:.2f} s of video ({t['wall_s_per_video_s']:.1f} s per second)"
           + (f", {t['rollouts']} rollouts, {t['rollouts_per_s']:.0f}/s, overhead x{t.get('rollout_overhead', float('nan')):.2f}"
