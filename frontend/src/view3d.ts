@@ -509,6 +509,7 @@ export class View3D {
     });
     [this.physMat, this.kinMat, this.boxGeo, this.boxMat, this.boxSelMat].forEach((x) => x.dispose());
     this.renderer.dispose();
+    this.renderer.forceContextLoss(); // browsers cap live WebGL contexts: free this one now
   }
 }
 
