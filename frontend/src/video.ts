@@ -73,6 +73,8 @@ export class VideoPanel {
   detStatus: HTMLElement;
   compareBtn: HTMLButtonElement;
   onCompare: (() => void) | null = null;
+  /** called after the video presented a frame (the 3d view's camera mode draws it behind) */
+  onPresented: (() => void) | null = null;
 
   private showStatus() {
     const s = this.s, d = s.browserDisagreement;
@@ -113,6 +115,7 @@ export class VideoPanel {
       this.seekPending = false;
     }
     this.draw(f);
+    this.onPresented?.();
     if (s.frame !== f && s.playing) {
       s.frame = f;
       s.emit('frame');

@@ -154,15 +154,20 @@ export class View3D {
   private gizmoTarget: 'ground' | number | null = null;
   private selected = -1;
   readonly software: boolean;
+  /** the video frame behind the scene in the camera view */
+  private bg: HTMLCanvasElement;
+  private bgSource: HTMLVideoElement | null = null;
+  private background = new THREE.Color(0x15171c);
 
   constructor(private s: Studio) {
     this.canvas = h('canvas', { testid: 'view3d', class: 'view3d' }) as HTMLCanvasElement;
+    this.bg = h('canvas', { class: 'view3d-bg', hidden: true, 'aria-hidden': 'true' }) as HTMLCanvasElement;
     const btn = (id: string, label: string, title: string) => {
       const b = h('button', { testid: `view-${id}`, class: 'chip', title, onclick: () => this.setView(id as any) }, label) as HTMLButtonElement;
       this.viewBtns[id] = b;
       return b;
     };
-    this.el = h('div', { class: 'panel view3d-panel' }, this.canvas,
+    this.el = h('div', { class: 'panel view3d-panel' }, this.bg, this.canvas,
       h('div', { class: 'view-bar' }, btn('orbit', 'Orbit', 'Free orbit (drag to rotate, wheel to zoom)'),
         btn('camera', 'Through the camera', 'Look through the video camera (lines up with the video)')),
       h('div', { class: 'view-legend dim' }, h('span', { class: 'swatch', style: { background: '#4fc98e' } }), 'physics ',
@@ -171,9 +176,9 @@ export class View3D {
         h('span', { class: 'swatch', style: { background: '#f2c14e' } }), 'COM'));
     // software WebGL (SwiftShader: headless, no GPU) pays dearly for MSAA: no antialiasing there
     this.software = isSoftwareGL();
-    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: !this.software, powerPreference: 'high-performance' });
+    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: !this.software, alpha: true, powerPreference: 'high-performance' });
     this.renderer.setPixelRatio(Math.min(2, window.devicePixelRatio || 1));
-    this.scene.background = new THREE.Color(0x15171c);
+    this.scene.background = this.background;
     this.scene.add(new THREE.HemisphereLight(0xdfe6ff, 0x30302a, 1.6));
     const sun = new THREE.DirectionalLight(0xffffff, 1.6);
     sun.position.set(3, 6, -4);
@@ -248,7 +253,7 @@ export class View3D {
     this.canvas.style.width = `${w}px`;
     this.canvas.style.height = `${hh}px`;
     this.camera.aspect = w / hh;
-    if (this.mode === 'camera') this.applyCameraView();
+    if (this.mode === 'camera') { this.applyCameraView(); this.drawBackground(); }
     this.camera.updateProjectionMatrix();
     this.dirty = true;
   }
@@ -400,7 +405,30 @@ export class View3D {
       this.orbit.update();
     }
     if (this.frustum) this.frustum.visible = mode === 'orbit';
+    // through the camera: the video frame behind a transparent scene, the floor as grid lines only
+    this.scene.background = mode === 'camera' && this.bgSource ? null : this.background;
+    this.groundPlane.visible = !(mode === 'camera' && this.bgSource);
+    this.bg.hidden = !(mode === 'camera' && this.bgSource);
+    this.drawBackground();
     this.dirty = true;
+  }
+
+  /** Show this video behind the scene in the camera view. */
+  setBackgroundVideo(v: HTMLVideoElement | null) { this.bgSource = v; }
+
+  /** Draw the video's current frame behind the scene, letterboxed like the video panel. */
+  drawBackground() {
+    const v = this.bgSource;
+    if (this.mode !== 'camera' || !v || v.readyState < 2) return;
+    const r = this.el.getBoundingClientRect();
+    const w = Math.max(1, Math.round(r.width)), hh = Math.max(1, Math.round(r.height));
+    if (this.bg.width !== w || this.bg.height !== hh) { this.bg.width = w; this.bg.height = hh; }
+    const [W, H] = this.s.imageSize;
+    const k = Math.min(w / W, hh / H);
+    const ctx = this.bg.getContext('2d')!;
+    ctx.fillStyle = '#0b0c0f';
+    ctx.fillRect(0, 0, w, hh);
+    ctx.drawImage(v, (w - W * k) / 2, (hh - H * k) / 2, W * k, H * k);
   }
 
   private saved: { pos: THREE.Vector3; target: THREE.Vector3 } | null = null;

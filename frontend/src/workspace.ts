@@ -44,6 +44,10 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
   const video = new VideoPanel(s);
   const view = new View3D(s);
   const run = new RunController(s);
+  if (s.hasVideo) {
+    view.setBackgroundVideo(video.video);
+    video.onPresented = () => view.drawBackground();
+  }
 
   // --- the player: one frame for video, overlay and 3d ------------------------------------------
   let clockRaf = 0;
