@@ -9,6 +9,7 @@ import { h } from './dom';
 import type { BodyDescription, Studio } from './state';
 import type { TrackData } from './tracks';
 import { resultEdges } from './skeleton';
+import { linkFrames, FkLink } from './fk';
 
 const TRAIL = 120;
 const MAX_CONTACTS = 32;
@@ -17,12 +18,12 @@ const UP = new THREE.Vector3(0, 1, 0);
 class BodyRig {
   readonly root = new THREE.Group();
   private links: THREE.Group[] = [];
-  private parents: number[] = [];
-  private offsets: THREE.Vector3[] = [];
-  private q: THREE.Quaternion[] = [];
-  private p: THREE.Vector3[] = [];
-  private qj = new THREE.Quaternion();
-  private tmp = new THREE.Vector3();
+  private fk: FkLink[] = [];
+  private pos: Float64Array;
+  private quat: Float64Array;
+  private tmp = new Float64Array(4);
+  private p = new THREE.Vector3();
+  private q = new THREE.Quaternion();
   private one = new THREE.Vector3(1, 1, 1);
   private geoms: THREE.BufferGeometry[] = [];
 
@@ -45,34 +46,24 @@ class BodyRig {
         g.add(m);
       }
       this.links.push(g);
-      this.parents.push(l.parent == null ? -1 : index.get(l.parent) ?? -1);
-      this.offsets.push(new THREE.Vector3(...(l.offset as [number, number, number])));
-      this.q.push(new THREE.Quaternion());
-      this.p.push(new THREE.Vector3());
+      this.fk.push({ parent: l.parent == null ? -1 : index.get(l.parent) ?? -1, offset: l.offset as [number, number, number] });
       this.root.add(g);
     });
+    this.pos = new Float64Array(this.links.length * 3);
+    this.quat = new Float64Array(this.links.length * 4);
   }
 
-  /** Forward kinematics of frame f (the same as skeleton.fk in the back end). */
+  /** Forward kinematics of frame f (fk.ts, the same as skeleton.fk in the back end). */
   pose(t: TrackData, f: number): boolean {
-    if (!t.hasPose || !t.have[f]) { this.root.visible = false; return false; }
+    if (!t.hasPose || !t.have[f] || !linkFrames(this.fk, f, t.rootPos, t.rootQuat, t.jointQuat, t.Q, this.pos, this.quat, this.tmp)) {
+      this.root.visible = false;
+      return false;
+    }
     this.root.visible = true;
-    const rp = f * 3, rq = f * 4;
-    const L = this.links.length;
-    for (let i = 0; i < L; i++) {
-      const par = this.parents[i];
-      if (par < 0) {
-        this.p[i].set(t.rootPos[rp], t.rootPos[rp + 1], t.rootPos[rp + 2]);
-        this.q[i].set(t.rootQuat[rq], t.rootQuat[rq + 1], t.rootQuat[rq + 2], t.rootQuat[rq + 3]).normalize();
-      } else {
-        const jo = (f * t.Q + (i - 1)) * 4;
-        this.tmp.copy(this.offsets[i]).applyQuaternion(this.q[par]);
-        this.p[i].copy(this.p[par]).add(this.tmp);
-        this.qj.set(t.jointQuat[jo], t.jointQuat[jo + 1], t.jointQuat[jo + 2], t.jointQuat[jo + 3]);
-        if (this.qj.lengthSq() < 1e-12) this.qj.identity();
-        this.q[i].copy(this.q[par]).multiply(this.qj.normalize());
-      }
-      this.links[i].matrix.compose(this.p[i], this.q[i], this.one);
+    for (let i = 0; i < this.links.length; i++) {
+      this.p.set(this.pos[3 * i], this.pos[3 * i + 1], this.pos[3 * i + 2]);
+      this.q.set(this.quat[4 * i], this.quat[4 * i + 1], this.quat[4 * i + 2], this.quat[4 * i + 3]);
+      this.links[i].matrix.compose(this.p, this.q, this.one);
       this.links[i].matrixWorldNeedsUpdate = true;
     }
     return true;
