@@ -307,6 +307,16 @@ export class SceneEditor {
           });
           return inp;
         }));
+      const turn = () => {
+        const inp = h('input', { type: 'number', step: 5, min: -180, max: 180, value: String(o.rotation_deg?.[1] ?? 0),
+          'aria-label': `${o.name ?? 'box'} turn about the vertical, degrees` }) as HTMLInputElement;
+        inp.addEventListener('change', () => {
+          const v = Number(inp.value);
+          if (!Number.isFinite(v)) { this.err.show('turn must be a number of degrees'); return; }
+          this.edit((sc) => { const r = sc.obstacles![i].rotation_deg ?? [0, 0, 0]; sc.obstacles![i].rotation_deg = [r[0], v, r[2]]; });
+        });
+        return h('div', { class: 'vec' }, h('span', { class: 'dim' }, 'turn °'), inp);
+      };
       const del = h('button', { testid: 'obstacle-delete', class: 'icon small', title: 'Delete this obstacle', 'aria-label': `Delete ${o.name ?? 'box'}` }, '✕');
       del.addEventListener('click', (e) => {
         e.stopPropagation();
@@ -316,7 +326,7 @@ export class SceneEditor {
       const li = h('li', { class: `obstacle-item${this.selected === i ? ' selected' : ''}`, testid: 'obstacle-item', 'data-index': String(i) },
         h('div', { class: 'oi-head' }, h('span', { class: 'oi-name' }, o.name ?? `box ${i + 1}`), h('span', { class: 'grow' }),
           h('button', { class: 'chip small', title: 'Move it with the gizmo', onclick: () => this.select(this.selected === i ? null : i) }, this.selected === i ? 'done' : 'move'), del),
-        vec('center_m', 'centre'), vec('half_extents_m', 'half size'));
+        vec('center_m', 'centre'), vec('half_extents_m', 'half size'), turn());
       return li;
     });
     this.obsList.replaceChildren(...items);

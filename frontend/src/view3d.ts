@@ -138,6 +138,8 @@ export class View3D {
   private v3 = new THREE.Vector3();
   private v3b = new THREE.Vector3();
   private framed = false;
+  /** the simulated floor's normal (scene tilt), the direction of ground contact forces */
+  private groundUp = new THREE.Vector3(0, 1, 0);
   private viewBtns: Record<string, HTMLButtonElement> = {};
   /** joint world positions drawn now, by track (for the test hook) */
   drawn: { physics: TrackData | null; kinematic: TrackData | null; frame: number } = { physics: null, kinematic: null, frame: -1 };
@@ -295,7 +297,7 @@ export class View3D {
       this.m4.makeTranslation(c.point[0], c.point[1], c.point[2]);
       this.contactDots.setMatrixAt(i, this.m4);
       a.position.set(c.point[0], c.point[1], c.point[2]);
-      a.setDirection(UP);
+      a.setDirection(c.other === 'ground' || c.other == null ? this.groundUp : UP);
       a.setLength(Math.max(0.05, Math.min(1.2, (c.normal_force / weight) * 0.8)), 0.05, 0.03);
       a.visible = true;
     }
@@ -453,6 +455,7 @@ export class View3D {
       this.ground.position.set(0, g.height_m ?? 0, 0);
       this.ground.rotation.set((tilt[0] * Math.PI) / 180, 0, (tilt[1] * Math.PI) / 180, 'ZYX');
     }
+    this.groundUp.set(0, 1, 0).applyEuler(this.ground.rotation);
     const obs = this.s.scene.obstacles ?? [];
     while (this.obstacles.children.length > obs.length) this.obstacles.children[this.obstacles.children.length - 1].removeFromParent();
     obs.forEach((o, i) => {
