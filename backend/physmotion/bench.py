@@ -121,6 +121,7 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         if save_dir is not None:
             _write_json(Path(save_dir) / f"{name}.result.json", result)
         rec["config"] = result.get("config")
+        rec["reanchors"] = [w["reanchored"] for w in result.get("windows", []) if w.get("reanchored")]
         camera = result.get("camera") or det["camera"]
         fps = float(result.get("fps") or det["fps"])
         for track in TRACKS:
@@ -268,17 +269,18 @@ def render_markdown(report: dict) -> str:
         for t in TRACKS:
             lines.append(f"| **mean** | {t} | " + " | ".join(_fmt(s["mean"][t][k], _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
         lines.append("| **physics / kinematic** | | " + " | ".join(_fmt(s["physics_over_kinematic"][k], 2) for k in METRIC_KEYS) + " |")
-    lines += ["", "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm | re-anchored at |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in report["clips"]:
         lines.append(f"| {c['clip']} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
                      f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
-                     f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} |")
+                     f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} | "
+                     f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |")
     if s:
         sp = s["speed"]
         lines.append(f"| **all** | | {_fmt(sp['video_s'], 2)} | {_fmt(sp['wall_s'])} | {_fmt(sp['wall_s_per_video_s'])} | "
                      f"{_fmt(sp['rollouts'])} | {_fmt(sp['rollouts_per_wall_s'])} | {_fmt(sp['rollouts_per_video_s'])} | "
-                     f"{_fmt(sp['rollout_overhead'], 2)} | |")
+                     f"{_fmt(sp['rollout_overhead'], 2)} | | {sum(len(c.get('reanchors') or []) for c in report['clips'])} |")
         lines += ["", "| target | value | wanted | |", "|---|---|---|---|"]
         for k, v in s["targets"].items():
             mark = {True: "pass", False: "**FAIL**", None: "–"}[v["pass"]]

@@ -69,6 +69,14 @@ class OptimizeConfig:
     """Degrees of freedom whose targets CMA-ES offsets ("joint:axes", axes of the joint's rotation
     vector: x lateral, y vertical, z forward); the others follow the kinematic track. The trunk, hips,
     knees and ankles carry balance; fewer dimensions let a small budget converge."""
+    reanchor_com_m: float = 0.0
+    """Re-anchoring (0: off): when a window ends with the simulated COM this far (m) from the
+    kinematic COM, or the pelvis `reanchor_root_deg` off, the body has lost track (fallen, spun
+    away) and no later window can bring it back; the next window then starts again from the
+    kinematic state instead. Each re-anchoring is a state jump that the result reports (frame,
+    COM and pelvis errors); the motion between two of them is physically consistent."""
+    reanchor_root_deg: float = 60.0
+    """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
@@ -244,15 +252,17 @@ class Handover:
     state: SimState
     joints_prev: np.ndarray  # (2, R, 3)
     offsets: np.ndarray | None  # (N, D) the window's target offsets per step
+    reanchored: dict | None = None  # set when `state` is the kinematic state, not the simulated one
 
     def to_dict(self) -> dict:
         return {"start": self.start, "state": self.state.to_dict(), "joints_prev": np.asarray(self.joints_prev).tolist(),
-                "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist()}
+                "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist(),
+                "reanchored": self.reanchored}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Handover":
         return cls(int(d["start"]), SimState.from_dict(d["state"]), np.asarray(d["joints_prev"], dtype=float),
-                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float))
+                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float), d.get("reanchored"))
 
 
 def _seam_offset(ctx: WindowContext, prev: Handover | None) -> np.ndarray | None:
@@ -309,11 +319,30 @@ def _start(prob: PhysicsProblem, windows, start_state: SimState | None, after: H
     return Handover(windows[0][0] if windows else 0, state, np.stack([_state_joints(prob, state)] * 2), None)
 
 
-def _handover(prob: PhysicsProblem, ctx: WindowContext, x: np.ndarray, rec: WindowRecord, keep: int,
-              prev: Handover) -> Handover:
+def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: np.ndarray, rec: WindowRecord,
+              keep: int, prev: Handover) -> Handover:
     kept = _record_joints(prob, rec)[: keep - ctx.start]
-    return Handover(ctx.start, rec.states[keep - ctx.start - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:],
-                    ctx.offsets(x))
+    h = Handover(ctx.start, rec.states[keep - ctx.start - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:],
+                 ctx.offsets(x))
+    return _reanchor(prob, cfg, h, keep) if cfg.reanchor_com_m > 0 and keep < prob.T - 1 else h
+
+
+def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:
+    """(COM distance m, pelvis angle deg) of a simulated state from the kinematic frame f."""
+    com = float(np.linalg.norm(_state_com(prob, s) - prob.com[f]))
+    d = abs(float(np.dot(s.base_quat, prob.root_quat[f])))
+    return com, float(np.degrees(2 * np.arccos(min(1.0, d))))
+
+
+def _reanchor(prob: PhysicsProblem, cfg: OptimizeConfig, h: Handover, keep: int) -> Handover:
+    """The handover itself, or, when the body has lost track at frame `keep`, the kinematic state
+    there (the targets stay continuous: offsets are kept)."""
+    com_m, root_deg = tracking_error(prob, h.state, keep)
+    if com_m < cfg.reanchor_com_m and root_deg < cfg.reanchor_root_deg:
+        return h
+    state = initial_state(prob, keep)
+    jumps = {"frame": keep, "com_m": round(com_m, 4), "root_deg": round(root_deg, 2)}
+    return Handover(h.start, state, np.stack([prob.joints[max(0, keep - 1)], _state_joints(prob, state)]), h.offsets, jumps)
 
 
 def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_progress=None, on_window=None,
@@ -366,7 +395,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
             raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
                                      "check the ground plane and the body size, or raise the budget")
         evals_total += evals
-        prev = _handover(prob, ctx, best_x, rec, keep, prev)
+        prev = _handover(prob, cfg, ctx, best_x, rec, keep, prev)
         res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev)
         results.append(res)
         if on_window:
@@ -398,6 +427,6 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
                              f"{ctx.n_params}; re-optimize after changing window or control settings")
         executor.set_context(ctx)
         rec = executor.detail(x)
-        prev = _handover(prob, ctx, x, rec, keep, prev)
+        prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
         results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
     return results

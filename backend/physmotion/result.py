@@ -111,4 +111,5 @@ def window_summary(w) -> dict:
             "loss": {k: round(float(v), 6) for k, v in w.record.terms.items()} | {"total": round(float(w.record.loss), 6)},
             "loss_history": [round(float(x), 6) for x in w.loss_history], "evaluations": int(w.evaluations),
             "wall_s": round(float(w.wall_s), 3), "params": [round(float(v), 7) for v in w.x],
-            "end_state": w.record.states[w.keep_end - w.start - 1].to_dict()}
+            "end_state": w.record.states[w.keep_end - w.start - 1].to_dict(),
+            "reanchored": getattr(w.handover, "reanchored", None)}

@@ -140,3 +140,22 @@ def test_a_body_flung_away_is_a_clear_error_not_a_result():
     s.base_lin_vel = np.array([0.0, 60.0, 0.0])  # launched 60 m/s upwards: leaves the reference at once
     with pytest.raises(SimulationDiverged, match="frames 0-7"):
         _run(prob, cfg, start_state=s)
+
+
+def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
+    """A body that has lost track (here: the handed-over state moved 1 m away) is put back on the
+    kinematic track for the next window, and the jump is reported; one still on track is left alone."""
+    from dataclasses import replace
+
+    from physmotion.optimize import Handover, _reanchor, _state_joints
+
+    prob = standing_problem(T=12)
+    cfg = config_for_budget("fast", reanchor_com_m=0.3)
+    on = initial_state(prob, 5)
+    h = Handover(0, on, np.stack([_state_joints(prob, on)] * 2), None)
+    assert _reanchor(prob, cfg, h, 5) is h
+    lost = replace(on, base_pos=on.base_pos + np.array([1.0, 0.0, 0.0]))
+    h2 = _reanchor(prob, cfg, Handover(0, lost, h.joints_prev, None), 5)
+    assert h2.reanchored["frame"] == 5 and abs(h2.reanchored["com_m"] - 1.0) < 1e-6
+    assert np.allclose(h2.state.base_pos, initial_state(prob, 5).base_pos)
+
