@@ -57,7 +57,19 @@ export class VideoPanel {
     this.ro = new ResizeObserver(() => this.resize());
     this.ro.observe(stage);
     this.video.addEventListener('loadedmetadata', () => { this.resize(); });
-    this.video.addEventListener('seeked', () => { this.seekPending = false; this.loopSeeking = false; this.presented(this.video.currentTime); });
+    this.video.addEventListener('seeked', () => {
+      this.loopSeeking = false;
+      // scrubbing: seeks are coalesced, one in flight; the latest target goes next
+      if (this.queued >= 0 && this.queued !== frameAtTime(this.video.currentTime, s.fps, s.nFrames)) {
+        const f = this.queued;
+        this.queued = -1;
+        this.video.currentTime = (f + 0.5) / s.fps;
+        return;
+      }
+      this.queued = -1;
+      this.seekPending = false;
+      this.presented(this.video.currentTime);
+    });
     this.off.push(s.on('toggles', () => this.draw(s.overlayFrame >= 0 ? s.overlayFrame : s.frame)),
       s.on('detections', () => { this.edges(); this.redraw(); }),
       s.on('tracks', () => this.redraw()), s.on('browser', () => { this.showStatus(); this.redraw(); }), s.on('result', () => this.redraw()),
@@ -124,6 +136,7 @@ export class VideoPanel {
 
   seekPending = false;
   seekTarget = -1;
+  private queued = -1;
   private loopSeeking = false;
 
   /** Show frame f: seek the video to the middle of its display interval. The overlay of f is
@@ -133,9 +146,13 @@ export class VideoPanel {
     if (!s.hasVideo) { s.videoFrame = f; this.draw(f); return; }
     const t = (f + 0.5) / s.fps;
     if (!s.playing) this.draw(f);
-    if (Math.abs(this.video.currentTime - t) > 1e-6) {
+    if (this.video.seeking && this.seekPending) {
+      this.seekTarget = f;
+      this.queued = f; // issued when the seek in flight is done
+    } else if (Math.abs(this.video.currentTime - t) > 1e-6) {
       this.seekPending = true;
       this.seekTarget = f;
+      this.queued = -1;
       this.video.currentTime = t;
     } else {
       this.seekPending = false;
