@@ -172,6 +172,7 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
 
   const offs = [s.on('tracks', updateExport), s.on('result', updateExport)];
   updateExport();
+  player.seek(0); // before the loads: a seek made while they run (a test, the user) is not undone
   try {
     await run.load();
   } catch (e) {
@@ -179,7 +180,6 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
   }
   await editor.load().catch((e) => editor.err.show(errorText(e)));
   detector?.start();
-  player.seek(0);
 
   return () => {
     offs.forEach((f) => f());

@@ -37,6 +37,14 @@ export interface OptimizationSettings {
    */
   solver_iterations?: number;
   /**
+   * re-anchoring: a window that ends with the simulated COM this far (m) from the kinematic one hands the kinematic state to the next window (the jump is reported); 0 switches it off
+   */
+  reanchor_com_m?: number;
+  /**
+   * re-anchoring: pelvis orientation error (deg) that also counts as lost track
+   */
+  reanchor_root_deg?: number;
+  /**
    * CMA-ES seed
    */
   seed?: number;
