@@ -173,12 +173,13 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
   const offs = [s.on('tracks', updateExport), s.on('result', updateExport)];
   updateExport();
   player.seek(0); // before the loads: a seek made while they run (a test, the user) is not undone
+  // the scene first (two small documents): edits made once the tracks show build on it
+  await editor.load().catch((e) => editor.err.show(errorText(e)));
   try {
     await run.load();
   } catch (e) {
     err.show(`The project's data cannot be loaded: ${errorText(e)}`);
   }
-  await editor.load().catch((e) => editor.err.show(errorText(e)));
   detector?.start();
 
   return () => {
