@@ -240,6 +240,11 @@ export class RunController {
     } else if (type === 'cancelled') {
       this.pendingPhysics = null;
     }
+    if ((type === 'cancelled' || type === 'failed' || type === 'interrupted') && job.kind === 'physics' && this.s.job?.id === jid) {
+      // a stopped run that finished no window: show the earlier result again
+      const prev = this.s.project?.physics_job;
+      if (prev && prev !== jid && this.doneWindows.size === 0) this.loadResult().catch((e) => this.err.show(errorText(e)));
+    }
     if (this.s.job?.id === jid) this.updateWindows();
     this.updateProgress();
   }
