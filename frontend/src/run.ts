@@ -56,7 +56,11 @@ export class RunController {
     if (phys) {
       this.setJob(phys);
       if (phys.state === 'running' || phys.state === 'queued' || (phys.state !== 'done' && !p.physics_job)) await this.loadFinishedWindows(phys);
-      else if (phys.plan) phys.plan.forEach((w) => this.doneWindows.add(w.window));
+      else if (phys.state !== 'done') { // stopped beside an earlier result: mark its finished windows, show the result
+        const { windows } = await getJson<{ windows: any[] }>(`/api/projects/${s.projectId}/jobs/${phys.id}/windows`);
+        windows.forEach((w) => this.doneWindows.add(w.window));
+      } else if (phys.plan) phys.plan.forEach((w) => this.doneWindows.add(w.window));
+      this.updateWindows();
       if (phys.state === 'failed') this.err.show(`The physics job failed: ${phys.error}`);
     }
     const detect = jobs.filter((j) => j.kind === 'detect').pop();
