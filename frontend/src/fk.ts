@@ -48,3 +48,17 @@ export function linkFrames(links: FkLink[], f: number, rootPos: ArrayLike<number
   }
   return true;
 }
+
+/** Whole-body centre of mass from link frames (body.com in the back end), into out at o. */
+export function centreOfMass(massKg: ArrayLike<number>, comLocal: ArrayLike<number>, pos: Float64Array, quat: Float64Array,
+  out: Float32Array, o: number): void {
+  let m = 0, x = 0, y = 0, z = 0;
+  const c = [0, 0, 0] as [number, number, number];
+  const p = new Float64Array(3); // three numbers per call, not per frame of a loop that matters
+  for (let i = 0; i < massKg.length; i++) {
+    c[0] = comLocal[3 * i]; c[1] = comLocal[3 * i + 1]; c[2] = comLocal[3 * i + 2];
+    rotAdd(quat, 4 * i, c, pos, 3 * i, p, 0);
+    x += massKg[i] * p[0]; y += massKg[i] * p[1]; z += massKg[i] * p[2]; m += massKg[i];
+  }
+  out[o] = x / m; out[o + 1] = y / m; out[o + 2] = z / m;
+}

@@ -9,6 +9,7 @@ import { TrackData, fillWindow, loadTrack } from './tracks';
 import { windowStates, etaText } from './timeline-math';
 import { LINK_NAMES, RESULT_JOINTS } from './skeleton';
 import { invertRigid } from './projection';
+import { linkFrames, centreOfMass, FkLink } from './fk';
 
 const Q = LINK_NAMES.length - 1; // joint rotations per frame (every non-root link)
 
@@ -274,10 +275,23 @@ export class RunController {
     this.updateWindows();
     const t = s.tracks.physics;
     if (!t) return;
-    const p = s.track(fillWindow(t, w)).then(() => { s.physicsSource = 'physics'; s.emit('tracks'); })
+    const p = s.track(fillWindow(t, w)).then(() => { this.windowCom(t, w.frames); s.physicsSource = 'physics'; s.emit('tracks'); })
       .catch((e) => this.err.show(`window ${w.window + 1} could not be loaded: ${errorText(e)}`));
     this.filling.set(w.window, p);
     return p;
+  }
+
+  /** The COM of a streamed window's frames (its arrays have none) from the body description. */
+  private windowCom(t: TrackData, frames: [number, number]) {
+    const body = this.s.body;
+    if (!body || !t.hasPose) return;
+    const names = body.links.map((l) => l.name);
+    const links: FkLink[] = body.links.map((l) => ({ parent: l.parent ? names.indexOf(l.parent) : -1, offset: l.offset as [number, number, number] }));
+    const mass = body.links.map((l) => l.mass_kg ?? 0), com = body.links.flatMap((l) => l.com ?? [0, 0, 0]);
+    const pos = new Float64Array(links.length * 3), quat = new Float64Array(links.length * 4), tmp = new Float64Array(4);
+    for (let f = frames[0]; f <= frames[1] && f < t.T; f++) {
+      if (linkFrames(links, f, t.rootPos, t.rootQuat, t.jointQuat, t.Q, pos, quat, tmp)) centreOfMass(mass, com, pos, quat, t.com, f * 3);
+    }
   }
 
   private async onDone(job: Job) {

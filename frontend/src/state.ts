@@ -9,7 +9,7 @@ import type { BodySize } from './generated/body';
 export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
   | 'job' | 'browser' | 'playing' | 'layout';
 
-export interface BodyLink { name: string; parent: string | null; offset: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
+export interface BodyLink { name: string; parent: string | null; offset: number[]; mass_kg?: number; com?: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
 export interface BodyDescription { height_m: number; mass_kg: number; links: BodyLink[] }
 
 export interface Job { id: string; kind: string; state: string; progress?: any; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; error?: string | null }

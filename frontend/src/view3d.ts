@@ -283,7 +283,7 @@ export class View3D {
     this.drawn.kinematic = kin && kin.have[f] ? kin : null;
     this.drawn.frame = f;
     this.updateContacts(phys, f);
-    this.updateTrail(phys && phys.have[f] && phys !== s.tracks.replay && hasCom(phys, f) ? phys : kin, f);
+    this.updateTrail(phys && phys.have[f] && hasCom(phys, f) ? phys : kin, f);
   }
 
   private updateContacts(t: TrackData | null, f: number) {
