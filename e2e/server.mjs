@@ -134,3 +134,18 @@ export async function trackArray(url, pid, track, name) {
   const buf = await r.arrayBuffer();
   return { shape: a.shape, frames: tracks[track].frames, data: new Float32Array(buf) };
 }
+
+/**
+ * The built-in sample as a reviewed project: POST {sample: 'pose2sim'}, small physics settings,
+ * then the server's detect, kinematic and physics jobs. Resolves to {pid, nFrames}.
+ */
+export async function prepareSample(url, name = 'sample', settings = TEST_SETTINGS) {
+  const proj = (await api(url, 'POST', '/api/projects', { sample: 'pose2sim', name })).json;
+  const pid = proj.id;
+  await putDoc(url, pid, 'settings', settings);
+  await runJob(url, pid, 'detect');
+  await runJob(url, pid, 'kinematic');
+  await runJob(url, pid, 'physics');
+  const det = (await api(url, 'GET', `/api/projects/${pid}/detections`)).json;
+  return { pid, nFrames: det.frames.length };
+}

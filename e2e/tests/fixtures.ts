@@ -4,7 +4,7 @@
 import fs from 'node:fs';
 import path from 'node:path';
 import { test as base, expect, type Page } from '@playwright/test';
-import { api, putDoc, runJob, TEST_SETTINGS } from '../server.mjs';
+import { api, prepareSample } from '../server.mjs';
 
 export const URL_ = () => {
   const u = process.env.STUDIO_URL;
@@ -21,14 +21,7 @@ async function prepare(): Promise<Prepared> {
     const p = JSON.parse(fs.readFileSync(memo, 'utf8')) as Prepared;
     try { await api(url, 'GET', `/api/projects/${p.pid}`); return p; } catch { /* deleted: make it again */ }
   }
-  const proj = (await api(url, 'POST', '/api/projects', { sample: 'pose2sim', name: 'e2e prepared sample' })).json;
-  const pid = proj.id as string;
-  await putDoc(url, pid, 'settings', TEST_SETTINGS);
-  await runJob(url, pid, 'detect');
-  await runJob(url, pid, 'kinematic');
-  await runJob(url, pid, 'physics');
-  const det = (await api(url, 'GET', `/api/projects/${pid}/detections`)).json;
-  const p = { pid, nFrames: det.frames.length };
+  const p: Prepared = await prepareSample(url, 'e2e prepared sample');
   if (memo) fs.writeFileSync(memo, JSON.stringify(p));
   return p;
 }
@@ -63,6 +56,10 @@ export async function openWorkspace(page: Page, pid: string, opts: { detector?: 
   for (const t of opts.loaded ?? []) {
     await page.waitForFunction((tr) => (window as any).__studio.pose3d(tr) !== null, t, { timeout: 60_000 });
   }
+  // the workspace has finished loading (the scene editor shows the saved scene) and has settled on
+  // frame 0: a seek made before that is undone by the workspace's own last seek(0)
+  await expect(page.getByTestId('ground-height')).not.toHaveValue('', { timeout: 60_000 });
+  await page.waitForFunction(() => { const s = (window as any).__studio; return s.frame === 0 && s.overlayFrame === 0; }, null, { timeout: 30_000 });
 }
 
 /** The studio's state through the test hook. */
