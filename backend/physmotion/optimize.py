@@ -69,13 +69,15 @@ class OptimizeConfig:
     """Degrees of freedom whose targets CMA-ES offsets ("joint:axes", axes of the joint's rotation
     vector: x lateral, y vertical, z forward); the others follow the kinematic track. The trunk, hips,
     knees and ankles carry balance; fewer dimensions let a small budget converge."""
-    reanchor_com_m: float = 0.0
+    reanchor_com_m: float = 0.15
     """Re-anchoring (0: off): when a window ends with the simulated COM this far (m) from the
     kinematic COM, or the pelvis `reanchor_root_deg` off, the body has lost track (fallen, spun
     away) and no later window can bring it back; the next window then starts again from the
     kinematic state instead. Each re-anchoring is a state jump that the result reports (frame,
-    COM and pelvis errors); the motion between two of them is physically consistent."""
-    reanchor_root_deg: float = 60.0
+    COM and pelvis errors); the motion between two of them is physically consistent. Measured on
+    the first 40 frames of the six training clips at `fast` (MPJPE-G of the physics track): off
+    264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; walk and spin never re-anchor."""
+    reanchor_root_deg: float = 30.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""

@@ -199,6 +199,9 @@ def add_args(p):
     p.add_argument("--segments", type=int, default=1,
                    help="cut the clip into S overlapping segments optimized in parallel, joined and replayed "
                         "continuously; the result reports the state jump at each seam (default 1: off)")
+    p.add_argument("--reanchor", type=float, default=None, metavar="M",
+                   help="start a window again from the kinematic state when the body ends the previous one this "
+                        "far (m) from its track, a reported jump (default 0.15; 0: never)")
     p.add_argument("--height", type=float, default=None, help="the person's height in metres (default: estimated)")
     p.add_argument("--mass", type=float, default=None, help="body mass in kg (default: BMI 22 at the height)")
     p.add_argument("--fx", type=float, default=None, help="focal length in pixels (default: from the file or estimated)")
@@ -244,10 +247,11 @@ def main(args) -> int:
         else:
             detections = schema.read_json(src, "detections")
         on_progress, on_window = _progress_printer()
+        reanchor = {} if args.reanchor is None else {"reanchor_com_m": args.reanchor}
         result = reconstruct(detections, budget=args.budget, workers=args.workers, ground=ground, scene=scene,
                              seed=args.seed, executor=args.executor, height_m=args.height, mass_kg=args.mass,
                              fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics,
-                             segments=args.segments)
+                             segments=args.segments, optimize=config_for_budget(args.budget, seed=args.seed, **reanchor))
     except (schema.SchemaError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
