@@ -1,6 +1,7 @@
 // Reviewing a reconstruction (the prepared sample: server detections, kinematic stage, a small
 // physics run): scrubbing keeps video, overlay and 3d on one frame; the keyboard shortcuts;
 // export BVH downloads a file that parses.
+import fs from 'node:fs';
 import { api, trackArray } from '../server.mjs';
 import { test, expect, URL_, openWorkspace, studio } from './fixtures';
 
@@ -144,4 +145,55 @@ test('export BVH: the download happens and parses (HIERARCHY, MOTION, one line a
   // the same file as the API's
   const api_ = await fetch(`${URL_()}/api/projects/${prepared.pid}/export?format=bvh`);
   expect(await api_.text()).toBe(text);
+});
+
+test('transport buttons, the two 3d views, plots, metrics, GLB and CSV exports', async ({ page, prepared }) => {
+  const { pid, nFrames } = prepared;
+  await openWorkspace(page, pid, { loaded: ['kinematic', 'physics'] });
+  const counter = page.getByTestId('frame-counter');
+  await page.getByTestId('step-forward').click();
+  await page.getByTestId('step-forward').click();
+  await expect(counter).toHaveText(`2 / ${nFrames}`);
+  await page.getByTestId('step-back').click();
+  await expect(counter).toHaveText(`1 / ${nFrames}`);
+  await page.getByTestId('speed').selectOption('0.5');
+  await page.getByTestId('play').click();
+  await expect.poll(() => studio(page, (s) => s.frame), { timeout: 10_000 }).toBeGreaterThan(3);
+  await page.getByTestId('play').click();
+  const f = await studio(page, (s) => s.frame);
+  await page.waitForTimeout(300);
+  expect(await studio(page, (s) => s.frame)).toBe(f);
+
+  // through the camera: the three.js camera moves to the video camera (at the camera's origin,
+  // the world's T_world_cam); orbit brings it back
+  const orbit = await studio(page, (s) => s.cameraPose());
+  await page.getByTestId('view-camera').click();
+  await expect.poll(async () => JSON.stringify(await studio(page, (s) => s.cameraPose()))).not.toBe(JSON.stringify(orbit));
+  const cam = await studio(page, (s) => s.cameraPose());
+  const result = (await api(URL_(), 'GET', `/api/projects/${pid}/result?summary=1`)).json;
+  if (result.T_world_cam) {
+    const t = [result.T_world_cam[0][3], result.T_world_cam[1][3], result.T_world_cam[2][3]];
+    expect(Math.hypot(cam.position[0] - t[0], cam.position[1] - t[1], cam.position[2] - t[2]), 'the 3d camera sits at the video camera').toBeLessThan(0.01);
+  }
+  await page.getByTestId('view-orbit').click();
+  await expect.poll(async () => Math.hypot(...(await studio(page, (s) => s.cameraPose())).position.map((v: number, i: number) => v - cam.position[i]))).toBeGreaterThan(0.1);
+
+  // plots (uPlot canvases) and the metrics table, kinematic and physics side by side
+  await expect(page.getByTestId('plots').locator('canvas').first()).toBeVisible();
+  const metrics = page.getByTestId('metrics');
+  await expect(metrics).toContainText('kinematic');
+  await expect(metrics).toContainText('physics');
+  expect(await metrics.locator('tr').count()).toBeGreaterThan(3);
+  const m = (await api(URL_(), 'GET', `/api/projects/${pid}/metrics`)).json;
+  expect(m).toBeTruthy();
+
+  // GLB: a binary glTF; CSV: a header and rows of joints
+  for (const [fmt, check] of [
+    ['glb', (b: Buffer) => { expect(b.subarray(0, 4).toString('latin1')).toBe('glTF'); expect(b.readUInt32LE(8)).toBe(b.length); }],
+    ['csv', (b: Buffer) => { const rows = b.toString('utf8').trim().split(/\r?\n/); expect(rows.length).toBeGreaterThan(nFrames); expect(rows[0]).toMatch(/frame/i); }],
+  ] as const) {
+    const [dl] = await Promise.all([page.waitForEvent('download'), page.getByTestId(`export-${fmt}`).click()]);
+    expect(dl.suggestedFilename()).toMatch(new RegExp(`\\.${fmt}$`));
+    check(fs.readFileSync(await dl.path()));
+  }
 });

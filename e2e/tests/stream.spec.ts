@@ -64,3 +64,27 @@ test('Reconstruct streams the physics windows in one by one, each scrubbable at 
   const tLast = log.find((e, i) => i >= from && e.states.every((s) => s === 'done'))!.t;
   expect(tLast - tFirst).toBeGreaterThan(1000);
 });
+
+test('Optimize only the loop range starts a range job on the server; Cancel stops it', async ({ page, prepared }) => {
+  const { pid } = prepared;
+  await openWorkspace(page, pid, { loaded: ['kinematic', 'physics'] });
+  await page.evaluate(() => (window as any).__studio.seek(20));
+  await page.keyboard.press('[');
+  for (let i = 0; i < 3; i++) await page.keyboard.press('Shift+ArrowRight');
+  await page.keyboard.press(']');
+  const range = page.getByTestId('optimize-range');
+  await expect(range).toBeEnabled();
+  await range.check();
+  const before = (await api(URL_(), 'GET', `/api/projects/${pid}/jobs`)).json.jobs.length;
+  await page.getByTestId('optimize').click();
+  await expect.poll(async () => (await api(URL_(), 'GET', `/api/projects/${pid}/jobs`)).json.jobs.length).toBe(before + 1);
+  const job = (await api(URL_(), 'GET', `/api/projects/${pid}/jobs`)).json.jobs.at(-1);
+  expect(job.kind).toBe('physics');
+  expect(job.frames).toEqual([20, 50]);
+  await expect(page.getByTestId('cancel')).toBeEnabled();
+  await page.getByTestId('cancel').click();
+  await expect.poll(async () => (await api(URL_(), 'GET', `/api/projects/${pid}/jobs/${job.id}`)).json.state, { timeout: 60_000 })
+    .toBe('cancelled');
+  await expect(page.getByTestId('cancel')).toBeDisabled({ timeout: 30_000 });
+  await expect(page.getByTestId('reconstruct')).toBeEnabled();
+});
