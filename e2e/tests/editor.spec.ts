@@ -7,6 +7,7 @@ test.afterEach(async ({ page, prepared }) => {
   // leave the shared project's scene as it was (the default hard floor), once the page is gone
   await page.close();
   await putDoc(URL_(), prepared.pid, 'scene', {});
+  await putDoc(URL_(), prepared.pid, 'body', { height_m: null, mass_kg: null });
 });
 
 /** largest joint distance between two (T, J, 3) tracks over their common frames, metres */
@@ -131,4 +132,28 @@ test('add a box: it is listed, saved to the server, and can be deleted; a chair 
   // the replay takes the obstacles (a PUT scene with boxes is accepted by the simulation)
   await page.getByTestId('replay').click();
   await expect(page.getByText(/replayed under scene v\d+/)).toBeVisible({ timeout: 60_000 });
+});
+
+test('body height and mass are saved to the server; the ground gizmo toggles', async ({ page, prepared }) => {
+  const { pid } = prepared;
+  await openWorkspace(page, pid, { loaded: ['kinematic'] });
+  await expect(page.getByTestId('body-height')).toHaveAttribute('placeholder', /estimated/);
+  await page.getByTestId('body-height').fill('1.8');
+  await page.getByTestId('body-height').press('Enter');
+  await page.getByTestId('body-mass').fill('75');
+  await page.getByTestId('body-mass').press('Enter');
+  await page.getByTestId('body-mass').blur();
+  await expect(page.getByTestId('save-state')).toHaveText('saved');
+  await expect.poll(async () => (await getDoc(URL_(), pid, 'body')).body).toEqual({ height_m: 1.8, mass_kg: 75 });
+  await page.getByTestId('undo').click();
+  await page.getByTestId('undo').click();
+  await expect(page.getByTestId('save-state')).toHaveText('saved');
+  await expect.poll(async () => (await getDoc(URL_(), pid, 'body')).body).toEqual({ height_m: null, mass_kg: null });
+  await expect(page.getByTestId('redo')).toBeEnabled();
+
+  const gizmo = page.getByTestId('ground-gizmo');
+  await gizmo.click();
+  await expect(gizmo).toHaveAttribute('aria-pressed', 'true');
+  await gizmo.click();
+  await expect(gizmo).toHaveAttribute('aria-pressed', 'false');
 });
