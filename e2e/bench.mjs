@@ -1,23 +1,28 @@
 // Measurements of the studio (figures, not pass/fail tests), against the real server in headless
 // Debian Chromium:
-//   scrub    3d-view frame rate while scrubbing a 3000-frame result: a project made from 3000 frames
-//            of synthetic detections (the benchmark's motion capture, e2e/bench/long_detections.py)
-//            with the server's kinematic stage (made once, kept in the data directory); a real
-//            mouse drag across the timeline, then an in-page sweep that seeks every frame in turn;
-//            requestAnimationFrame deltas (window.__studio.frameTimes and our own rAF loop)
+//   scrub    3d-view frame rate while scrubbing a 3000-frame result, from real engine output: the
+//            sample reconstructed by the real server (detect, kinematic stage, a `fast` physics
+//            run: 100 frames), its responses repeated 30 times on the way to the page
+//            (page.route over the real server: project, detections, result summary, tracks and
+//            their .bin arrays) so that the studio gets a 3000-frame project with both tracks,
+//            contacts and COM (--long: instead a real 3000-frame project, synthetic detections
+//            through the server's kinematic stage: e2e/bench/long_detections.py; it needs ~10 GB and
+//            far more than half an hour on 2 cores); a real mouse drag across the timeline, then an
+//            in-page sweep that seeks every frame in turn; requestAnimationFrame deltas
+//            (window.__studio.frameTimes and our own rAF loop)
 //   bundle   the built bundle (frontend/dist): raw and gzip sizes
 //   detect   in-browser MediaPipe (WASM, @mediapipe/pose) vs the server's detect job (mediapipe
 //            0.10.21) on the sample video: landmark disagreement in pixels over every frame,
 //            layouts matched by body point through shared/skeleton.json
 //
-//   node e2e/bench.mjs [scrub] [bundle] [detect] [--data DIR] [--frames 3000] [--json FILE]
+//   node e2e/bench.mjs [scrub] [bundle] [detect] [--data DIR] [--frames 3000] [--long] [--json FILE]
 //   (scripts/bench_studio runs set-up first; default: all three, data e2e/.bench-data)
 import fs from 'node:fs';
 import path from 'node:path';
 import zlib from 'node:zlib';
 import os from 'node:os';
 import { chromium } from 'playwright-core';
-import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, runJob, startServer } from './server.mjs';
+import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, putDoc, runJob, startServer } from './server.mjs';
 import { longProject } from './bench/prepare_long.mjs';
 
 const args = process.argv.slice(2);
@@ -58,13 +63,85 @@ function bundle() {
   log(`  ${`mediapipe/ (${mp.length} files, loaded on use)`.padEnd(36)} ${(sum(mp, 'raw') / 2 ** 20).toFixed(1).padStart(8)} MiB raw ${(sum(mp, 'gzip') / 2 ** 20).toFixed(1).padStart(8)} MiB gzip`);
 }
 
+/** The sample, reconstructed once by the real server at the `fast` budget (kept in the data directory). */
+async function sampleProject(url) {
+  const name = 'bench: the sample, fast reconstruction';
+  let p = (await api(url, 'GET', '/api/projects')).json.projects.find((x) => x.name === name);
+  if (p?.physics_job) return p;
+  if (!p) p = (await api(url, 'POST', '/api/projects', { sample: 'pose2sim', name })).json;
+  await putDoc(url, p.id, 'settings', { budget: 'fast' });
+  const t0 = Date.now();
+  log('scrub: reconstructing the sample once (detect, kinematic, physics at the fast budget) ...');
+  if (!p.has_detections) await runJob(url, p.id, 'detect');
+  if (!p.has_kinematic) await runJob(url, p.id, 'kinematic');
+  await runJob(url, p.id, 'physics', {}, 3600_000);
+  log(`scrub: reconstructed in ${((Date.now() - t0) / 1000).toFixed(0)} s`);
+  return (await api(url, 'GET', `/api/projects/${p.id}`)).json;
+}
+
+/**
+ * Serve project `pid` to `page` as K times as long: every per-frame thing the studio reads is
+ * repeated K times (the project shown without its video: a detections-only project).
+ */
+async function repeatProject(page, url, pid, K) {
+  const P = `/api/projects/${pid}`;
+  const rep = (a) => Array.from({ length: K }, () => a).flat();
+  await page.route((u) => u.pathname.startsWith(P), async (route) => {
+    const u = new URL(route.request().url());
+    const rest = u.pathname.slice(P.length);
+    if (route.request().method() !== 'GET' || !['', '/detections', '/result', '/tracks'].includes(rest) && !/^\/tracks\/\w+\/\w+\.bin$/.test(rest)) {
+      return route.continue();
+    }
+    const resp = await route.fetch();
+    const headers = { ...resp.headers() };
+    delete headers['content-length'];
+    delete headers['etag'];
+    if (rest.endsWith('.bin')) {
+      const buf = await resp.body();
+      const shape = (headers['x-array-shape'] || '').split(',').map(Number);
+      shape[0] *= K;
+      headers['x-array-shape'] = shape.join(',');
+      return route.fulfill({ status: resp.status(), headers, body: Buffer.concat(Array(K).fill(buf)) });
+    }
+    const j = await resp.json();
+    if (rest === '') { j.video = null; j.source = 'detections'; j.links.video = null; }
+    if (rest === '/detections') { j.frames = rep(j.frames); delete j.timestamps_s; }
+    if (rest === '/result') {
+      for (const t of Object.values(j.tracks ?? {})) {
+        if (t.n_frames) t.n_frames *= K;
+        if (Array.isArray(t.frames)) t.frames = Array.from({ length: t.frames.length * K }, (_, i) => i);
+        if (Array.isArray(t.contacts)) t.contacts = rep(t.contacts);
+      }
+    }
+    if (rest === '/tracks') {
+      for (const t of Object.values(j.tracks)) {
+        t.frames = [t.frames[0], t.frames[0] + t.n_frames * K - 1];
+        t.n_frames *= K;
+        for (const a of Object.values(t.arrays)) a.shape[0] *= K;
+      }
+    }
+    return route.fulfill({ status: resp.status(), headers, json: j });
+  });
+}
+
 async function scrub(server, browser) {
-  const p = await longProject(server.url, DATA, FRAMES, log);
   const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
+  let p, how;
+  if (args.includes('--long')) {
+    p = await longProject(server.url, DATA, FRAMES, log);
+    how = 'a real project of synthetic detections, the server\'s kinematic stage';
+  } else {
+    p = await sampleProject(server.url);
+    const K = Math.ceil(FRAMES / p.video.frame_count);
+    await repeatProject(page, server.url, p.id, K);
+    how = `the sample's real reconstruction (${p.video.frame_count} frames, kinematic + physics) repeated ${K}×`;
+  }
+  await page.route('**/mediapipe/**', (r) => r.abort());
   await page.goto(`${server.url}/#/p/${p.id}`);
   await page.waitForFunction((id) => window.__studio?.projectId === id && window.__studio.pose3d('kinematic') !== null, p.id, { timeout: 120_000 });
   const n = await page.evaluate(() => window.__studio.nFrames);
-  log(`scrub: project ${p.id}, ${n} frames (kinematic track; no video: detections-only project), viewport 1440×900`);
+  const tracks = await page.evaluate(() => ['kinematic', 'physics'].filter((t) => window.__studio.pose3d(t) !== null));
+  log(`scrub: project ${p.id}, ${n} frames: ${how}; tracks drawn: ${tracks.join(', ')}; no video (a detections-only view), viewport 1440×900`);
   await page.waitForTimeout(2000);
   const info = await page.evaluate(() => {
     const r = window.__studio.renderer;
@@ -121,6 +198,8 @@ async function scrub(server, browser) {
   out.sweep = { frames: n, wall_s: sweep.ms / 1000, fps_overall: n / (sweep.ms / 1000), new_3d_renders: sweep.renderedNew,
     raf: stats(sw.deltas), studio_frameTimes: stats(sw.studio) };
   out.renderer = info;
+  out.source = how;
+  out.tracks = tracks;
   results.scrub = out;
   const fps = (s) => (1000 / s.mean).toFixed(1);
   log(`scrub: WebGL ${info.renderer}; ${info.calls} draw calls, ${info.triangles} triangles, geometries ${info.memory?.geometries}`);
