@@ -30,8 +30,8 @@ def default_workers() -> int:
 class MultiEvaluator:
     """Several windows' contexts in one warm `Evaluator` (parallel segments): a table by key, and
     batches whose rows belong to any of them. Moving to another window's rows re-applies its
-    context (set_state + save: well under a millisecond), so every rollout still starts from
-    exactly its window's saved state, whatever ran before and however a batch was split."""
+    context (set_state + save: well under a millisecond), so every rollout still starts from its
+    window's saved state."""
 
     def __init__(self, ev: Evaluator):
         self.ev, self.table, self.current = ev, {}, None

@@ -15,15 +15,19 @@ call of the shared executor (`evaluate_many`: the rows of all segments cut into 
 the workers) and hands each segment its losses; the window-end detailed rollouts go out together
 the same way (`detail_many`). A pool therefore gets S x popsize rollouts per batch instead of
 popsize, which is what lets more workers than the popsize be busy. Every rollout restores its
-window's saved state, so results do not depend on how batches are composed or split: same seed,
-same result, for any executor and number of workers, and segment 0's windows are bit-identical
-to the unsegmented run's first windows.
+window's saved state and CMA-ES draws from each segment's own generator (see `_Batcher`): same
+seed, same result; Ray gives the local pool's result for the same number of workers; in one
+process segment 0's windows are bit-identical to the unsegmented run's first windows. Across
+worker counts the losses agree to the last bit, as the unsegmented run's do (a rollout's loss can
+differ in its last bit with what its process simulated before, and CMA-ES may carry that on).
 
 Join. Over the shared windows the two segments' control points are crossfaded (weight of the
 later segment 0 at its first frame, 1 at the seam frame = the end of the shared windows' kept
 part; a control point's position is the centroid of its B-spline basis function). The joined
 controls ({window start: parameters}, the whole plan) are then REPLAYED from frame 0 through
-the seams in one continuous simulation (`optimize.replay_windows`). The physics track is that
+the seams in one continuous simulation (`optimize.replay_windows`, under the same re-anchoring
+policy as an unsegmented run: where the body has lost its track the next window starts again
+from the kinematic state, reported; `reanchor_com_m = 0`: never). The physics track is that
 replay, not stitched pieces. Per seam the report gives the state jump at the seam frame between
 the later segment's own optimized state and the continuous replay (root position m, root
 orientation deg, joint angle RMS deg, COM velocity m/s; COM velocity by the backward difference
@@ -324,6 +328,12 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
     return params
 
 
+def simulated_state(w: WindowResult, f: int):
+    """The simulated state at frame f of a window's record (a handover's state may be a kinematic
+    re-anchor instead; the seams compare what was simulated)."""
+    return w.record.states[f - w.start - 1]
+
+
 def _quat_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.abs(np.sum(np.asarray(a) * np.asarray(b), -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)))
     return np.degrees(2 * np.arccos(np.clip(d, -1.0, 1.0)))
@@ -362,6 +372,10 @@ class _Track:
         fr = self.arr["frames"]
         return self_metrics(prob.body, pts, low, prob.fps, det_xy=prob.det_xy[fr], det_score=prob.det_score[fr],
                             det_points=prob.det_points, T_cam_world=prob.T_cam_world, camera=prob.camera)
+
+
+def _reanchors(wins: list) -> list:
+    return [int(r["frame"]) for r in (getattr(w.handover, "reanchored", None) for w in wins) if r]
 
 
 @dataclass
@@ -416,10 +430,15 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
         s_b = initial_state(prob, b.start)
         seams.append({
             "frame": int(f), "shared_frames": [int(b.start), int(f)], "shared_windows": [int(i) for i in a.shared],
-            "jump": state_jump(prob, own_b.handover.state, rep.handover.state, tb.com_vel(f), replay_track.com_vel(f)),
-            "stitched_jump": state_jump(prob, own_a.handover.state, own_b.handover.state, ta.com_vel(f), tb.com_vel(f)),
-            "start_jump": state_jump(prob, s_b, replay[i_first - 1].handover.state, prob.com_vel[b.start],
+            "jump": state_jump(prob, simulated_state(own_b, f), simulated_state(rep, f), tb.com_vel(f),
+                               replay_track.com_vel(f)),
+            "stitched_jump": state_jump(prob, simulated_state(own_a, f), simulated_state(own_b, f), ta.com_vel(f),
+                                        tb.com_vel(f)),
+            "start_jump": state_jump(prob, s_b, simulated_state(replay[i_first - 1], b.start), prob.com_vel[b.start],
                                      replay_track.com_vel(b.start)),
+            # the replay's body was off its track at the seam and its next window started again from the
+            # kinematic state (re-anchoring, as for one segment): the jump above is measured before that
+            "replay_reanchored": bool(getattr(rep.handover, "reanchored", None)),
         })
     own_loss = sum(float(w.record.loss) for w in stitched)
     replay_loss = sum(float(w.record.loss) for w in replay)
@@ -434,6 +453,9 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
                  "per_window": [{"start": int(w.start), "segments": round(float(o.record.loss), 6),
                                  "replay": round(float(w.record.loss), 6)} for w, o in zip(replay, stitched)]},
         "metrics": {"segments": stitched_track.metrics(), "replay": replay_track.metrics()},
+        # windows after which the body had lost its track and the next window started again from the
+        # kinematic state (optimize.OptimizeConfig.reanchor_com_m; the same policy as one segment)
+        "reanchored": {"replay": _reanchors(replay), "segments": [_reanchors(run) for run in runs]},
         "timing": {"optimize_s": round(t_opt, 3), "replay_s": round(t_replay, 3), "batches": stats["batches"],
                    "rollouts_per_batch": round(stats["rows"] / max(stats["batches"], 1), 2),
                    "rollouts_per_s_in_batches": round(stats["rows"] / max(stats["eval_s"], 1e-9), 2)},

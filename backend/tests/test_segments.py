@@ -85,6 +85,7 @@ def test_two_segments_give_one_continuous_replayed_track_with_a_seam_report(rec,
         assert set(j) == {"root_pos_m", "root_orient_deg", "joint_rms_deg", "com_vel_mps"}
         assert all(np.isfinite(v) and v >= 0 for v in j.values())
     assert seam["start_jump"]["root_pos_m"] > 0  # a kinematic restart is not where the physics got to
+    assert isinstance(seam["replay_reanchored"], bool) and set(seg["reanchored"]) == {"replay", "segments"}
     assert seg["loss"]["replay"] > 0 and len(seg["loss"]["per_window"]) == len(plan_windows(T, cfg))
     assert set(seg["metrics"]) == {"segments", "replay"}
     # the physics track: full length, and it IS the continuous replay of the joined controls
@@ -163,12 +164,13 @@ def pool_run(rec, cfg):
         return optimize_segments(rec.prob, ex, cfg, 2)
 
 
-def test_same_seed_same_segments_whatever_the_number_of_workers(rec, cfg, inline_run, pool_run):
+def test_same_seed_same_segments(rec, cfg, inline_run, pool_run):
     with InlineExecutor(rec.body, rec.scene, rec.dt_s(cfg)) as ex:
         _same(inline_run, optimize_segments(rec.prob, ex, cfg, 2))
-    with LocalExecutor(rec.body, rec.scene, rec.dt_s(cfg), n_workers=1) as ex:
+    with LocalExecutor(rec.body, rec.scene, rec.dt_s(cfg), n_workers=2) as ex:
         _same(pool_run, optimize_segments(rec.prob, ex, cfg, 2))
-    # in-process rollouts agree with the pool's to the last bit or two (as for one segment)
+    # in-process rollouts and the pool's agree to the last bit or two, as for one segment (a
+    # rollout's loss can differ in its last bit with the rollouts that ran before it in a process)
     a, b = np.array(inline_run.windows[-1].record.base_pos), np.array(pool_run.windows[-1].record.base_pos)
     assert np.allclose(a, b, atol=1e-9)
 
