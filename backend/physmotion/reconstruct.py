@@ -278,7 +278,9 @@ def print_summary(result: dict, path) -> None:
               f"{j['root_orient_deg']:.1f} deg, joints {j['joint_rms_deg']:.1f} deg RMS, COM velocity {j['com_vel_mps']:.2f} m/s")
     if result.get("segments"):
         lo = result["segments"]["loss"]
-        print(f"  loss of the continuous replay {lo['replay']:.3f} vs the segments' own {lo['segments']:.3f} (x{lo['ratio']:.2f})")
+        re = (result["segments"].get("reanchored") or {}).get("replay") or []
+        print(f"  loss of the replay of the joined controls {lo['replay']:.3f} vs the segments' own {lo['segments']:.3f} "
+              f"(x{lo['ratio']:.2f})" + (f"; it re-anchored after frame(s) {', '.join(map(str, re))}" if re else ""))
     t = m["timing"]
     print(f"  wall {t['wall_s']:.1f} s for {t['video_s']:.2f} s of video ({t['wall_s_per_video_s']:.1f} s per second)"
           + (f", {t['rollouts']} rollouts, {t['rollouts_per_s']:.0f}/s, overhead x{t.get('rollout_overhead', float('nan')):.2f}"
