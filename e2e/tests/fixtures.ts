@@ -48,9 +48,9 @@ export async function waitStudio(page: Page, pid?: string) {
  * that are not about it; the studio then says the browser detection is unavailable.
  * `loaded`: also wait until the 3d view draws the kinematic (and, if given, the physics) pose.
  */
-export async function openWorkspace(page: Page, pid: string, opts: { detector?: boolean; loaded?: ('kinematic' | 'physics')[] } = {}) {
+export async function openWorkspace(page: Page, pid: string, opts: { detector?: boolean; loaded?: ('kinematic' | 'physics')[]; base?: string } = {}) {
   if (!opts.detector) await page.route('**/mediapipe/**', (r) => r.abort());
-  await page.goto(`/#/p/${pid}`);
+  await page.goto(`${opts.base ?? ''}/#/p/${pid}`);
   await expect(page.getByTestId('workspace')).toHaveAttribute('data-project-id', pid);
   await waitStudio(page, pid);
   for (const t of opts.loaded ?? []) {
