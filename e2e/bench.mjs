@@ -8,7 +8,7 @@
 //            contacts and COM (--long: instead a real 3000-frame project, synthetic detections
 //            through the server's kinematic stage: e2e/bench/long_detections.py; it needs ~10 GB and
 //            far more than half an hour on 2 cores); a real mouse drag across the timeline, then an
-//            in-page sweep that seeks every frame in turn; requestAnimationFrame deltas
+//            in-page sweep that steps one frame per animation frame; requestAnimationFrame deltas
 //            (window.__studio.frameTimes and our own rAF loop)
 //   bundle   the built bundle (frontend/dist): raw and gzip sizes
 //   detect   in-browser MediaPipe (WASM, @mediapipe/pose) vs the server's detect job (mediapipe
@@ -180,20 +180,23 @@ async function scrub(server, browser) {
   const drag = await stop();
   out.drag = { wall_s: (Date.now() - t0) / 1000, distinct_frames: drag.frames, raf: stats(drag.deltas), studio_frameTimes: stats(drag.studio) };
 
-  // 2. an in-page sweep: every rAF seeks the next frame (0 .. N-1), so every displayed frame is a new pose
+  // 2. an in-page sweep: every rAF steps one frame forward (the → key, dispatched in the page so
+  //    that input does not limit the rate), 0 .. N-1: every displayed frame is a new pose
+  await page.keyboard.press('Home');
   await start();
   const sweep = await page.evaluate((N) => new Promise((resolve) => {
-    let f = 0, renderedNew = 0, lastRendered = -1;
+    let k = 0, renderedNew = 0, lastRendered = -1;
     const t0 = performance.now();
     const step = () => {
       const r = window.__studio.studio.rendered3dFrame;
       if (r !== lastRendered) { renderedNew++; lastRendered = r; }
-      if (f >= N) { resolve({ ms: performance.now() - t0, renderedNew }); return; }
-      window.__studio.seek(f++);
+      if (k++ >= N - 1) { resolve({ ms: performance.now() - t0, renderedNew, last: window.__studio.frame }); return; }
+      document.dispatchEvent(new KeyboardEvent('keydown', { key: 'ArrowRight', bubbles: true }));
       requestAnimationFrame(step);
     };
     requestAnimationFrame(step);
   }), n);
+  if (sweep.last !== n - 1) throw new Error(`the sweep ended on frame ${sweep.last}, not ${n - 1}: the → key did not step`);
   const sw = await stop();
   out.sweep = { frames: n, wall_s: sweep.ms / 1000, fps_overall: n / (sweep.ms / 1000), new_3d_renders: sweep.renderedNew,
     raf: stats(sw.deltas), studio_frameTimes: stats(sw.studio) };
@@ -206,7 +209,7 @@ async function scrub(server, browser) {
   log(`scrub: mouse drag 2 × 600 steps in ${out.drag.wall_s.toFixed(1)} s, ${out.drag.distinct_frames} distinct frames shown: ` +
       `rAF mean ${out.drag.raf.mean.toFixed(1)} ms = ${fps(out.drag.raf)} fps, median ${out.drag.raf.median.toFixed(1)} ms, p95 ${out.drag.raf.p95.toFixed(1)} ms, max ${out.drag.raf.max.toFixed(0)} ms ` +
       `(__studio.frameTimes, last ${out.drag.studio_frameTimes.n}: ${fps(out.drag.studio_frameTimes)} fps)`);
-  log(`scrub: sweep of all ${n} frames, one seek per rAF, in ${out.sweep.wall_s.toFixed(1)} s = ${out.sweep.fps_overall.toFixed(1)} frames/s; ` +
+  log(`scrub: sweep of all ${n} frames, one → step per rAF, in ${out.sweep.wall_s.toFixed(1)} s = ${out.sweep.fps_overall.toFixed(1)} frames/s; ` +
       `${out.sweep.new_3d_renders} new 3d renders; rAF mean ${out.sweep.raf.mean.toFixed(1)} ms = ${fps(out.sweep.raf)} fps, median ${out.sweep.raf.median.toFixed(1)} ms, ` +
       `p95 ${out.sweep.raf.p95.toFixed(1)} ms, max ${out.sweep.raf.max.toFixed(0)} ms (__studio.frameTimes, last ${out.sweep.studio_frameTimes.n}: ${fps(out.sweep.studio_frameTimes)} fps)`);
   await page.close();
