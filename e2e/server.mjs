@@ -45,6 +45,10 @@ export async function startServer({ data, workers = 1, config = {}, timeoutMs = 
   const url = `http://127.0.0.1:${port}`;
   let exited = null;
   proc.on('exit', (code, sig) => { exited = `${code ?? sig}`; });
+  // never leave the server behind, whatever ends this process (an exception, Ctrl+C, a timeout's SIGTERM)
+  const reap = () => { if (exited === null) proc.kill('SIGKILL'); };
+  process.once('exit', reap);
+  for (const sig of ['SIGINT', 'SIGTERM']) process.once(sig, () => { reap(); process.exit(130); });
   const tail = () => fs.readFileSync(log, 'utf8').split('\n').slice(-30).join('\n');
   const t0 = Date.now();
   for (;;) {
