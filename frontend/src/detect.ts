@@ -43,8 +43,9 @@ export class BrowserDetector {
     this.video.src = apiUrl(`/api/projects/${s.projectId}/video`);
   }
 
-  private status(text: string) {
+  private status(text: string, short = text) {
     this.s.browserStatus = text;
+    this.s.browserStatusShort = short;
     this.s.emit('browser');
   }
 
@@ -84,7 +85,7 @@ export class BrowserDetector {
         // the server's detections (the same model) have arrived: the preview is no longer needed,
         // and the detector would only take the main thread from playback and scrubbing
         if (!all && this.s.detections && f > 0) {
-          this.status(`browser detection: ${f} frames, stopped (the server's detections are here)`);
+          this.status(`browser detection: ${f} frames, stopped (the server's detections are here)`, `browser: ${f} frames`);
           return;
         }
         await this.seek(f);
@@ -95,16 +96,16 @@ export class BrowserDetector {
         const lm = this.last?.poseLandmarks as { x: number; y: number; visibility?: number }[] | undefined;
         this.s.browserLandmarks[f] = lm ? lm.map((p) => [p.x * W, p.y * H, p.visibility ?? 1] as [number, number, number]) : null;
         this.done = Math.max(this.done, f + 1);
-        if (f % 5 === 0 || f === this.s.nFrames - 1) this.status(`browser detection: frame ${f + 1} / ${this.s.nFrames}`);
+        if (f % 5 === 0 || f === this.s.nFrames - 1) this.status(`browser detection: frame ${f + 1} / ${this.s.nFrames}`, `browser ${f + 1}/${this.s.nFrames}`);
         this.scheduleEmit();
       }
       if (this.stopped) return;
       const ms = (performance.now() - t0) / Math.max(1, this.s.nFrames - f0);
-      this.status(`browser detection: ${this.s.nFrames} frames, ${ms.toFixed(0)} ms a frame`);
+      this.status(`browser detection: ${this.s.nFrames} frames, ${ms.toFixed(0)} ms a frame`, `browser: ${ms.toFixed(0)} ms/frame`);
       this.compare();
       if (!this.s.detections) { const off = this.s.on('detections', () => { this.compare(); off(); }); }
     } catch (e) {
-      this.status(`browser detection unavailable: ${e instanceof Error ? e.message : String(e)}`);
+      this.status(`browser detection unavailable: ${e instanceof Error ? e.message : String(e)}`, 'browser: unavailable');
     } finally {
       this.running = false;
     }

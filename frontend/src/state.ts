@@ -55,6 +55,7 @@ export class Studio {
   jobs: Job[] = [];
 
   browserStatus = '';
+  browserStatusShort = ''; // what fits in the legend (the full text is its tooltip)
   browserDisagreement: { meanPx: number; medianPx: number; n: number } | null = null;
   toggles = { detected: true, kinematic: true, physics: true, skeleton: true };
 

@@ -45,7 +45,7 @@ export class VideoPanel {
     this.detStatus = h('span', { class: 'legend-status dim mono' }, '');
     this.compareBtn = h('button', { class: 'chip small', testid: 'compare-detectors', hidden: !s.hasVideo,
       title: 'Run the in-browser detector over every frame and measure how far it is from the server\'s detections (same model)',
-      onclick: () => this.onCompare?.() }, 'compare with the server') as HTMLButtonElement;
+      onclick: () => this.onCompare?.() }, 'compare') as HTMLButtonElement;
     legend.append(this.legendNote, h('span', { class: 'grow' }), this.detStatus, this.compareBtn);
     const stage = h('div', { class: 'video-stage' }, this.video, this.canvas);
     this.el = h('div', { class: 'panel video-panel' }, stage, legend);
@@ -90,8 +90,10 @@ export class VideoPanel {
 
   private showStatus() {
     const s = this.s, d = s.browserDisagreement;
-    const txt = s.browserStatus + (d ? ` · vs server ${d.meanPx.toFixed(1)} px mean, ${d.medianPx.toFixed(1)} px median` : '');
+    const full = s.browserStatus + (d ? ` · vs server ${d.meanPx.toFixed(1)} px mean, ${d.medianPx.toFixed(1)} px median` : '');
+    const txt = d ? `vs server ${d.meanPx.toFixed(1)} px` : s.browserStatusShort;
     if (this.detStatus.textContent !== txt) this.detStatus.textContent = txt;
+    if (this.detStatus.title !== full) this.detStatus.title = full;
   }
 
   private edges() {
