@@ -59,6 +59,9 @@ export class SceneEditor {
   private dirtyScene = false;
   private dirtyBody = false;
   private selected: number | null = null;
+  private expanded = new Set<number>(); // obstacles whose numbers are shown
+  private replayNote = false; // the action note is a replay's
+  private replaying = false;
   private off: (() => void)[] = [];
 
   constructor(private s: Studio, private view: View3D, private run: RunController) {
@@ -321,12 +324,19 @@ export class SceneEditor {
       del.addEventListener('click', (e) => {
         e.stopPropagation();
         if (this.selected === i) this.select(null);
+        this.expanded = new Set([...this.expanded].filter((k) => k !== i).map((k) => (k > i ? k - 1 : k)));
         this.edit((sc) => { sc.obstacles!.splice(i, 1); if (!sc.obstacles!.length) delete sc.obstacles; });
       });
-      const li = h('li', { class: `obstacle-item${this.selected === i ? ' selected' : ''}`, testid: 'obstacle-item', 'data-index': String(i) },
-        h('div', { class: 'oi-head' }, h('span', { class: 'oi-name' }, o.name ?? `box ${i + 1}`), h('span', { class: 'grow' }),
+      // one line each (name and size); a click on it shows the numbers
+      const open = this.expanded.has(i) || this.selected === i;
+      const size = o.half_extents_m.map((v) => String(Math.round(v * 200) / 100)).join('×');
+      const toggle = h('button', { class: 'oi-toggle', 'aria-expanded': String(open), title: open ? 'Hide the numbers' : 'Show centre, size and turn',
+        onclick: () => { if (this.expanded.has(i)) this.expanded.delete(i); else this.expanded.add(i); this.renderObstacles(); } },
+        h('span', { class: 'dim' }, open ? '▾' : '▸'), h('span', { class: 'oi-name' }, o.name ?? `box ${i + 1}`), h('span', { class: 'oi-size dim mono' }, `${size} m`));
+      const li = h('li', { class: `obstacle-item${this.selected === i ? ' selected' : ''}${open ? ' open' : ''}`, testid: 'obstacle-item', 'data-index': String(i) },
+        h('div', { class: 'oi-head' }, toggle, h('span', { class: 'grow' }),
           h('button', { class: 'chip small', title: 'Move it with the gizmo', onclick: () => this.select(this.selected === i ? null : i) }, this.selected === i ? 'done' : 'move'), del),
-        vec('center_m', 'centre'), vec('half_extents_m', 'half size'), turn());
+        ...(open ? [vec('center_m', 'centre'), vec('half_extents_m', 'half size'), turn()] : []));
       return li;
     });
     this.obsList.replaceChildren(...items);
@@ -349,6 +359,7 @@ export class SceneEditor {
   addBox() {
     const [x, z] = this.personAt();
     const n = (this.s.scene.obstacles?.length ?? 0) + 1;
+    this.expanded.add(n - 1);
     this.edit((sc) => { (sc.obstacles ??= []).push({ type: 'box', name: `box ${n}`, center_m: [r3(x + 0.7), 0.2, r3(z)], half_extents_m: [0.2, 0.2, 0.2] }); });
   }
 
@@ -396,8 +407,12 @@ export class SceneEditor {
 
   private updateButtons() {
     const active = this.s.jobs.some((j) => j.state === 'queued' || j.state === 'running') || this.s.job?.state === 'running' || this.s.job?.state === 'queued';
-    this.replayBtn.disabled = !this.s.project?.physics_job;
-    this.replayBtn.title = this.s.project?.physics_job ? 'Simulate the current controls under this scene and body (no optimization)' : 'Replay needs a finished physics reconstruction';
+    const physics = this.s.jobs.some((j) => j.kind === 'physics' && (j.state === 'queued' || j.state === 'running'))
+      || this.s.job?.state === 'running' || this.s.job?.state === 'queued';
+    // a run replaces what a replay showed: its note goes
+    if (physics && this.replayNote) { this.replayNote = false; this.actionNote.textContent = ''; }
+    this.replayBtn.disabled = !this.s.project?.physics_job || physics || this.replaying;
+    this.replayBtn.title = physics ? 'Replay waits for the physics run to end' : this.s.project?.physics_job ? 'Simulate the current controls under this scene and body (no optimization)' : 'Replay needs a finished physics reconstruction';
     this.optimizeBtn.disabled = !!active;
     this.rangeBox.disabled = !this.s.loop;
     this.rangeBox.parentElement!.title = this.s.loop ? `Optimize only frames ${this.s.loop.start}–${this.s.loop.end}` : 'Set a loop range first ([ and ] on the timeline)';
@@ -406,6 +421,8 @@ export class SceneEditor {
   private async replay() {
     this.err.show(null);
     this.replayBtn.disabled = true;
+    this.replaying = true;
+    this.replayNote = false;
     this.actionNote.textContent = 'replaying…';
     const s = this.s;
     s.loading++; // seek() waits for the replayed track
@@ -415,16 +432,18 @@ export class SceneEditor {
       const t = await loadTrack(s.projectId, 'replay', s.nFrames, s.jointNames.length || 20, LINK_NAMES.length - 1);
       if (t) { s.tracks.replay = t; s.physicsSource = 'replay'; s.emit('tracks'); }
       this.actionNote.textContent = `replayed under scene v${r.versions?.scene ?? '?'} in ${Number(r.wall_s).toFixed(2)} s (no optimization); the physics body shows the replay`;
+      this.replayNote = true;
     } catch (e) {
       this.actionNote.textContent = '';
       this.err.show(`Replay: ${errorText(e)}`);
-    } finally { s.loading--; this.updateButtons(); }
+    } finally { s.loading--; this.replaying = false; this.updateButtons(); }
   }
 
   private async optimize() {
     this.err.show(null);
     await this.flush();
     const range = this.rangeBox.checked && this.s.loop ? [this.s.loop.start, this.s.loop.end] as [number, number] : undefined;
+    this.replayNote = false;
     this.actionNote.textContent = range ? `optimizing frames ${range[0]}–${range[1]}, warm-started from the stored controls` : 'optimizing all frames';
     await this.run.runPhysics(range);
   }

@@ -17,9 +17,31 @@ export class MetricsPanel {
   constructor(private s: Studio) {
     this.table = h('table', { class: 'metrics', testid: 'metrics' }) as HTMLTableElement;
     this.timing = h('div', { class: 'note dim' }, '');
-    this.el = h('section', { class: 'metrics-panel' }, h('div', { class: 'sec-head' }, h('h3', {}, 'Metrics')), this.table, this.timing);
-    this.off = s.on('result', () => this.render());
+    this.staleNote = h('span', { class: 'stale-note', hidden: true, title: 'A physics run is in progress; these are the metrics of the result before it' }, 'previous result');
+    this.el = h('section', { class: 'metrics-panel' }, h('div', { class: 'sec-head' }, h('h3', {}, 'Metrics'), h('span', { class: 'grow' }), this.staleNote),
+      this.table, this.timing);
+    const offResult = s.on('result', () => { if (!this.running()) this.stale = false; this.render(); });
+    const offJob = s.on('job', () => {
+      // from a run's start until its result arrives (a run that stops without one: until it stops)
+      if (this.running()) this.stale = true;
+      else if (this.stale && s.job?.state !== 'done') this.stale = false;
+      this.showStale();
+    });
+    this.off = () => { offResult(); offJob(); };
     this.render();
+  }
+
+  private staleNote: HTMLElement;
+  private stale = false;
+
+  private running() {
+    return this.s.jobs.some((j) => j.kind === 'physics' && (j.state === 'queued' || j.state === 'running'));
+  }
+
+  private showStale() {
+    const on = this.stale && !!this.s.metrics;
+    this.staleNote.hidden = !on;
+    this.table.classList.toggle('stale', on);
   }
 
   render() {
@@ -44,6 +66,7 @@ export class MetricsPanel {
     const parts = t ? [t.kinematic_s != null && `kinematic ${t.kinematic_s} s`, t.physics_s != null && `physics ${t.physics_s} s`,
       t.rollouts != null && `${t.rollouts} rollouts`, t.wall_s_per_video_s != null && `${t.wall_s_per_video_s} s per video second`].filter(Boolean) : [];
     this.timing.textContent = parts.join(' · ');
+    this.showStale();
   }
 
   dispose() { this.off(); }

@@ -49,7 +49,7 @@ export class Plots {
     const empty = () => new Array(T).fill(null);
     make(base('Foot height · contacts', [
       { label: 'L', stroke: C.left, width: 1.5 }, { label: 'R', stroke: C.right, width: 1.5 },
-      { label: 'L kin.', stroke: C.left, width: 1, dash: [3, 3] }, { label: 'R kin.', stroke: C.right, width: 1, dash: [3, 3] },
+      { label: 'L kin', stroke: C.left, width: 1, dash: [3, 3] }, { label: 'R kin', stroke: C.right, width: 1, dash: [3, 3] },
       { label: 'contact', stroke: C.contact, fill: C.contact, width: 0, paths: uPlot.paths.stepped!({ align: 1 }), scale: 'c' },
     ], 'm'), [x, empty(), empty(), empty(), empty(), empty()]);
     this.charts[0].u.setScale('c', { min: 0, max: 1 });

@@ -262,6 +262,7 @@ export class View3D {
     if (!this.dirty && this.s.rendered3dFrame === this.s.frame) return;
     this.dirty = false;
     this.update(this.s.frame);
+    this.clipToVideo();
     this.renderer.render(this.scene, this.camera);
     this.s.rendered3dFrame = this.s.frame;
   }
@@ -405,6 +406,19 @@ export class View3D {
     this.drawBackground();
     this.dirty = true;
   }
+
+  /** Through the camera: draw the 3d scene only inside the video's letterboxed rectangle (not over the bars beside it). */
+  private clipToVideo() {
+    const r = this.renderer, [W, H] = this.s.imageSize;
+    if (this.mode !== 'camera' || !W || !H) { r.setScissorTest(false); return; }
+    const size = r.getSize(this.v2);
+    const k = Math.min(size.x / W, size.y / H), w = W * k, hh = H * k;
+    r.setScissorTest(false);
+    r.clear(); // the bars: cleared (transparent over the video canvas' bars)
+    r.setScissor(Math.round((size.x - w) / 2), Math.round((size.y - hh) / 2), Math.round(w), Math.round(hh));
+    r.setScissorTest(true);
+  }
+  private v2 = new THREE.Vector2();
 
   /** Show this video behind the scene in the camera view. */
   setBackgroundVideo(v: HTMLVideoElement | null) { this.bgSource = v; }
