@@ -44,20 +44,20 @@ class MultiEvaluator:
             self.ev.set_context(self.table[key])
             self.current = key
 
-    def evaluate(self, groups) -> list:
-        """[(key, X)] -> [losses] in the same order."""
-        out = []
-        for key, X in groups:
-            self._use(key)
-            out.append(self.ev.evaluate(np.asarray(X)))
-        return out
-
-    def detail(self, items) -> list:
+    def _each(self, items, method) -> list:
         out = []
         for key, x in items:
             self._use(key)
-            out.append(self.ev.detail(np.asarray(x)))
+            out.append(method(np.asarray(x)))
         return out
+
+    def evaluate(self, groups) -> list:
+        """[(key, X)] -> [losses] in the same order."""
+        return self._each(groups, self.ev.evaluate)
+
+    def detail(self, items) -> list:
+        """[(key, x)] -> [WindowRecord] in the same order."""
+        return self._each(items, self.ev.detail)
 
 
 def split_groups(items, n_workers: int) -> list:

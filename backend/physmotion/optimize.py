@@ -22,7 +22,7 @@ from scipy.signal import savgol_filter
 from . import losses
 from .body import Body
 from .rollout import WindowContext, WindowRecord
-from .rotation import matrix_to_quat, matrix_to_rotvec, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
+from .rotation import matrix_to_quat, matrix_to_rotvec, quat_angle, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
 from .sim import SimState, SimulationDiverged
 
 
@@ -332,8 +332,7 @@ def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: 
 def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:
     """(COM distance m, pelvis angle deg) of a simulated state from the kinematic frame f."""
     com = float(np.linalg.norm(_state_com(prob, s) - prob.com[f]))
-    d = abs(float(np.dot(s.base_quat, prob.root_quat[f])))
-    return com, float(np.degrees(2 * np.arccos(min(1.0, d))))
+    return com, float(np.degrees(2 * quat_angle(s.base_quat, prob.root_quat[f])))
 
 
 def _reanchor(prob: PhysicsProblem, cfg: OptimizeConfig, h: Handover, keep: int) -> Handover:

@@ -46,7 +46,7 @@ import numpy as np
 from .optimize import (Cancelled, OptimizeConfig, PhysicsProblem, WindowResult, initial_state, optimize_windows,
                        plan_windows, replay_windows, spline_basis, substeps_for)
 from .result import physics_arrays, self_metrics, track_dict
-from .rotation import rotvec_to_matrix
+from .rotation import quat_angle, rotvec_to_matrix
 
 
 @dataclass
@@ -335,8 +335,7 @@ def simulated_state(w: WindowResult, f: int):
 
 
 def _quat_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = np.abs(np.sum(np.asarray(a) * np.asarray(b), -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)))
-    return np.degrees(2 * np.arccos(np.clip(d, -1.0, 1.0)))
+    return np.degrees(2 * quat_angle(a, b))
 
 
 def state_jump(prob: PhysicsProblem, a, b, com_vel_a: np.ndarray, com_vel_b: np.ndarray) -> dict:

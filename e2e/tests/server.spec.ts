@@ -1,8 +1,6 @@
 // The server the tests run against: it answers, takes the sample video, refuses a non-video,
-// and serves the built studio at / when frontend/dist exists.
-import fs from 'node:fs';
-import path from 'node:path';
-import { api, ROOT, uploadSample } from '../server.mjs';
+// and serves the built studio at /.
+import { api, uploadSample } from '../server.mjs';
 import { test, expect, URL_ } from './fixtures';
 
 test('the real server is up and takes the sample video', async () => {
@@ -27,8 +25,6 @@ test('a non-video upload is refused with a plain-words error', async () => {
 });
 
 test('the built studio is served at /', async ({ page }) => {
-  test.skip(!fs.existsSync(path.join(ROOT, 'frontend/package.json')) && !process.env.E2E_STUDIO_DIR,
-    'there is no studio yet (no frontend/package.json)');
   const r = await page.goto('/');
   expect(r?.status()).toBe(200);
   await expect(page.locator('body')).not.toBeEmpty();

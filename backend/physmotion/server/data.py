@@ -174,16 +174,21 @@ def body_description(pid: str):
     return jsonify(load_result(pid)["doc"]["body"])
 
 
-@bp.get("/tracks")
-def tracks(pid: str):
-    """Each available track: its frames and where to fetch its arrays."""
-    out = {}
+def available_tracks(pid: str):
+    """(name, entry, track, frames) of each track the project has now; missing ones are skipped."""
     for name in TRACKS:
         try:
             entry, track = track_entry(pid, name)
         except APIError:
             continue
-        frames = track_frames(track)
+        yield name, entry, track, track_frames(track)
+
+
+@bp.get("/tracks")
+def tracks(pid: str):
+    """Each available track: its frames and where to fetch its arrays."""
+    out = {}
+    for name, entry, track, frames in available_tracks(pid):
         base = f"/api/projects/{pid}/tracks/{name}"
         out[name] = {"frames": [frames[0], frames[-1]], "n_frames": len(frames),
                      "arrays": {k: {"dtype": "float32", "shape": list(np.shape(track[k])), "href": f"{base}/{k}.bin"}
@@ -219,12 +224,7 @@ def frame(pid: str, i: int):
         raise APIError(404, "out_of_range", f"frame {i} is out of range; the project has frames 0 to {T - 1}", "frame")
     out = {"frame": i, "n_frames": T, "time_s": round(i / det["fps"], 6), "detections": det["frames"][i]["keypoints"],
            "layout": det["layout"], "tracks": {}}
-    for name in TRACKS:
-        try:
-            entry, track = track_entry(pid, name)
-        except APIError:
-            continue
-        frames = track_frames(track)
+    for name, entry, track, frames in available_tracks(pid):
         if not frames[0] <= i <= frames[-1]:
             continue
         k = i - frames[0]
