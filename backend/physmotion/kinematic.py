@@ -79,6 +79,10 @@ class KinematicConfig:
     `ground_up_prior` x T x (1 - cos angle). Short clips leave the plane's tilt poorly fixed by
     the feet alone (measured on the benchmark clips: mean normal error 7.1 degrees without it,
     5.3 with 2.0); motions that are mostly upside down (cartwheels) prefer less."""
+    ground_roll_prior: float = 50.0
+    """Prior that the camera is level (its x axis horizontal, as on a tripod or a phone held
+    upright): `ground_roll_prior` x T x n_x^2 on the ground normal n (camera coordinates). Set
+    0 for a camera rolled on purpose."""
     temporal_order: int = 2
     """Finite difference of the temporal term: 1 = the paper's eq. (8) (frame-to-frame change; it
     penalises velocity, so fast motion lags: on the benchmark's run clip MPJPE-G grew from 69 to
@@ -755,7 +759,8 @@ def _fit_ground(data: _Data, shape: np.ndarray, st: _State) -> tuple[np.ndarray,
         n, off = plane(z)
         terms = _ground_terms(_plane_distances(data.caps, local, radius, R, p, n, off), data.caps, cfg.ground_k,
                               cfg.ground_delta_m)
-        return sum(np.linalg.norm(g, axis=1).sum() for g in terms) + cfg.ground_up_prior * T * (1.0 - n @ up)
+        return (sum(np.linalg.norm(g, axis=1).sum() for g in terms) + cfg.ground_up_prior * T * (1.0 - n @ up)
+                + cfg.ground_roll_prior * T * n[0] ** 2)
 
     lowest = np.min(_plane_distances(data.caps, local, radius, R, p, up, 0.0), axis=1)
     best = None

@@ -12,6 +12,13 @@ the window (so weights do not depend on window length). Quaternions: x, y, z, w.
                  the paper's normalizing-flow prior, see `PosePrior`)
     (5) tv       1/J mean_t sum_j ||ẍ_tj - ẍ_t-1,j||_1   (m/s^2)
         limit    mean_t sum exp-penalty outside the anthropometric joint limits
+    (+) feet     mean_t mean_p ||f_tp - f^k_tp||^2, heel and toe points in the world (m^2)
+        skate    mean_t sum_p π_tp ||Δ_xz f_tp||, horizontal motion of the points the kinematic
+                 track has planted (π = 1) over the frame before (m per frame)
+        joints   mean_t mean_j ||x_tj - x^k_tj||^2, result joints in the world (m^2)
+    The (+) terms are not in the paper. Its long CMA-ES budget finds foot timing from (1)-(3)
+    alone; a small budget does not: the simulated foot lands late and the metric counts it as
+    sliding. They pull on where the feet are, not on how the body gets there.
 """
 from __future__ import annotations
 
@@ -42,6 +49,12 @@ class LossWeights:
     """(5) total variation of joint acceleration, per m/s^2."""
     limit: float = 1.0
     """joint-limit penalty."""
+    feet: float = 40.0
+    """(+) heel and toe positions against the kinematic track's, per m^2."""
+    skate: float = 0.0
+    """(+) sliding of the feet the kinematic track has planted, per m per frame."""
+    joints: float = 0.0
+    """(+) all result joints' world positions against the kinematic track's, per m^2."""
     terminal: float = 0.0
     """The window's last frame again (COM position m^2, COM velocity (m/s)^2 x 0.1, root angle rad):
     the state the next window inherits; a terminal cost as in receding-horizon control."""
@@ -120,7 +133,19 @@ def terminal_term(com, com_ref, com_prev, com_vel_ref, root_quat, root_quat_ref,
                  + quat_angle(root_quat[-1], root_quat_ref[-1]))
 
 
+def feet_terms(feet: np.ndarray, feet_ref: np.ndarray, feet_prev: np.ndarray, planted: np.ndarray):
+    """feet (F, P, 3), feet_ref (F, P, 3), feet_prev (P, 3) at the frame before, planted (F, P) 0/1."""
+    d = np.diff(np.concatenate([feet_prev[None], feet], 0), axis=0)[..., [0, 2]]
+    return (float(np.mean(np.sum((feet - feet_ref) ** 2, -1))),
+            float(np.mean(np.sum(planted * np.linalg.norm(d, axis=-1), -1))))
+
+
+def joints_term(joints: np.ndarray, joints_ref: np.ndarray) -> float:
+    return float(np.mean(np.sum((joints - joints_ref) ** 2, -1)))
+
+
 def total(terms: dict, w: LossWeights) -> float:
     return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
             + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"]
-            + w.terminal * terms.get("terminal", 0.0))
+            + w.feet * terms.get("feet", 0.0) + w.skate * terms.get("skate", 0.0)
+            + w.joints * terms.get("joints", 0.0) + w.terminal * terms.get("terminal", 0.0))

@@ -126,13 +126,32 @@ class PhysicsProblem:
         R, p = sk.fk(b.shape, self.root_pos, self.root_R, rotvec_to_matrix(self.joint_rotvec))
         self.com = b.com(R, p)
         self.com_vel = np.gradient(self.com, axis=0) * self.fps if self.T > 1 else np.zeros_like(self.com)
-        self.joints = sk.points(b.shape, R, p)[:, sk.result_idx]
+        pts = sk.points(b.shape, R, p)
+        self.joints = pts[:, sk.result_idx]
+        self.feet = pts[:, sk.sole_points]  # (T, P, 3) heel and toe points
+        self.feet_planted = planted(self.feet)
 
     def lowest_point(self, f: int) -> float:
         """World height of the lowest capsule surface point in kinematic frame f."""
         sk, b = self.body.skeleton, self.body
         R, p = sk.fk(b.shape, self.root_pos[f], self.root_R[f], rotvec_to_matrix(self.joint_rotvec[f]))
         return min(min((p[l] + R[l] @ a)[1], (p[l] + R[l] @ e)[1]) - r for l, a, e, r in b.capsules)
+
+
+PLANT_HEIGHT_M = 0.05
+PLANT_MOVE_M = 0.02
+
+
+def planted(feet: np.ndarray) -> np.ndarray:
+    """(T, P, 3) foot points -> (T, P) 1.0 where a point is planted over frames (t-1, t): below
+    PLANT_HEIGHT_M at both and moving less than PLANT_MOVE_M (the benchmark's rule, on the
+    kinematic track instead of the ground truth); frame 0 copies frame 1."""
+    if len(feet) < 2:
+        return np.zeros(feet.shape[:2])
+    low = (feet[1:, :, 1] < PLANT_HEIGHT_M) & (feet[:-1, :, 1] < PLANT_HEIGHT_M)
+    still = np.linalg.norm(np.diff(feet, axis=0), axis=-1) < PLANT_MOVE_M
+    p = (low & still).astype(float)
+    return np.concatenate([p[:1], p], 0)
 
 
 def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
@@ -229,7 +248,9 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
         root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
         T_cam_world=prob.T_cam_world, camera=prob.camera, weights=cfg.weights,
-        prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev)
+        prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev,
+        feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=_state_points(prob, state)[sk.sole_points],
+        joints_ref=prob.joints[fr])
 
 
 def _state_com(prob: PhysicsProblem, s: SimState) -> np.ndarray:
@@ -238,10 +259,14 @@ def _state_com(prob: PhysicsProblem, s: SimState) -> np.ndarray:
     return b.com(R, p)
 
 
-def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
+def _state_points(prob: PhysicsProblem, s: SimState) -> np.ndarray:
     sk, b = prob.body.skeleton, prob.body
     R, p = sk.fk(b.shape, s.base_pos, quat_to_matrix(s.base_quat), quat_to_matrix(s.joint_quat))
-    return sk.points(b.shape, R, p)[sk.result_idx]
+    return sk.points(b.shape, R, p)
+
+
+def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
+    return _state_points(prob, s)[prob.body.skeleton.result_idx]
 
 
 @dataclass

@@ -67,6 +67,8 @@ class Skeleton:
         self.layouts: dict[str, list[tuple[str, str | None]]] = {
             k: [tuple(e) for e in v] for k, v in doc["layouts"].items() if k != "doc"}
         self.foot_points = {side: [self.point_names.index(n) for n in names] for side, names in doc["foot_points"].items()}
+        # heel and toe of each foot (the first two foot points): what the skate metric watches
+        self.sole_points = np.array([i for idx in self.foot_points.values() for i in idx[:2]])
 
     # --- sizes -------------------------------------------------------------------------
     @property

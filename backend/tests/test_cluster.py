@@ -69,8 +69,13 @@ def problem():
 
 
 def _same(a, b):
-    assert [w.loss_history for w in a] == [w.loss_history for w in b]
-    assert np.array_equal(a[-1].record.base_pos, b[-1].record.base_pos)
+    """The same rollouts and choices; a loss may differ in its last bit between processes (numpy's
+    sums of the same numbers can round differently: measured 2.2e-16 between the inline and the
+    local executor on the benchmark walk), so losses compare to 1e-12, never as bits."""
+    assert len(a) == len(b)
+    for wa, wb in zip(a, b):
+        assert np.allclose(wa.loss_history, wb.loss_history, rtol=1e-12, atol=0)
+    assert np.allclose(a[-1].record.base_pos, b[-1].record.base_pos, rtol=0, atol=1e-12)
 
 
 def test_local_ray_equals_the_local_pool(problem, monkeypatch):

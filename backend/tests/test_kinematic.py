@@ -165,3 +165,15 @@ def test_frames_without_3d_landmarks(synthetic_clip):
     track = fit_kinematic(doc, KinematicConfig(variant="SO+T", max_iter=6))
     joints_true = truth["points_cam"][:10, load_skeleton().result_idx]
     assert np.linalg.norm(track.joints_cam - joints_true, axis=-1).mean(axis=1)[3:6].max() < 0.1
+
+
+def test_level_camera_prior_fixes_a_rolling_ground():
+    """The first 40 frames of the benchmark cartwheel: the body turns over and the lowest points
+    lie near a line, so the plane is free to roll; the level-camera prior pins that (docs/kinematic.md)."""
+    from physmotion.synth import make_clip
+    det, truth = make_clip("cartwheel", max_frames=40)
+    errors = {}
+    for roll in (0.0, 50.0):
+        track = fit_kinematic(load_detections(det), KinematicConfig(variant="SO", ground_roll_prior=roll))
+        errors[roll] = ground_errors(track, truth)[0]
+    assert errors[50.0] < 4.0 < 15.0 < errors[0.0], errors

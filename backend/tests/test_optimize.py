@@ -1,5 +1,6 @@
 """Trajectory optimization: splines, windows, CMA-ES lowering the loss, determinism, cancel."""
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -74,12 +75,12 @@ TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0
 def test_cma_lowers_the_loss_of_a_perturbed_window():
     prob = standing_problem(T=9)
     # start far from the kinematic targets: CMA-ES must find its way back
-    cfg = config_for_budget("fast", **{**TINY, "iterations": 12, "popsize": 8})
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8})
     n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
     res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)})
     h = res[0].loss_history
     assert h[-1] < 0.9 * h[0]
-    assert res[0].evaluations == 1 + 12 * 8
+    assert res[0].evaluations == 1 + 20 * 8
 
 
 def test_same_seed_same_result_and_workers_do_not_change_it():
@@ -159,3 +160,46 @@ def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
     assert h2.reanchored["frame"] == 5 and abs(h2.reanchored["com_m"] - 1.0) < 1e-6
     assert np.allclose(h2.state.base_pos, initial_state(prob, 5).base_pos)
 
+
+
+def test_planted_follows_the_benchmark_rule_on_the_kinematic_feet():
+    from physmotion.optimize import planted
+    # one point: standing (low, still), then lifting, then swinging high
+    y = np.array([0.01, 0.01, 0.01, 0.04, 0.12, 0.12])
+    x = np.array([0.0, 0.005, 0.01, 0.05, 0.15, 0.25])
+    feet = np.stack([x, y, 0 * x], -1)[:, None]
+    assert planted(feet)[:, 0].tolist() == [1, 1, 1, 0, 0, 0]  # (2, 3): low but moved 4 cm
+    prob = standing_problem(T=6)
+    assert prob.feet.shape == (6, 4, 3) and prob.feet_planted.all()  # a standing body has both feet planted
+
+
+def test_feet_terms_measure_distance_and_sliding_of_planted_points():
+    from physmotion.losses import feet_terms
+    ref = np.zeros((3, 2, 3))
+    feet = ref.copy()
+    feet[:, 0, 0] = [0.01, 0.02, 0.03]  # point 0 slides 1 cm a frame; point 1 stays
+    pos, slide = feet_terms(feet, ref, np.zeros((2, 3)), np.array([[1.0, 1.0]] * 3))
+    assert slide == pytest.approx(0.01)
+    assert pos == pytest.approx(np.mean([0.01**2, 0, 0.02**2, 0, 0.03**2, 0]))
+    assert feet_terms(feet, ref, np.zeros((2, 3)), np.zeros((3, 2)))[1] == 0.0  # not planted: sliding is free
+
+
+def test_the_feet_terms_reach_the_rollout_loss():
+    prob = standing_problem(T=9)
+    base = config_for_budget("fast", **TINY)
+    cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, feet=40.0, skate=10.0))
+    from physmotion.optimize import control_base, window_context
+    from physmotion.rollout import Evaluator
+    prob.control_base = control_base(prob, cfg)
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    ev = Evaluator(prob.body, None, dt)
+    try:
+        s0 = initial_state(prob, 0)
+        ctx = window_context(prob, cfg, 0, 0, 9, s0, np.zeros((2, len(prob.body.skeleton.result_idx), 3)))
+        ev.set_context(ctx)
+        terms = ev.detail(np.zeros(ctx.n_params)).terms
+        assert {"feet", "skate"} <= set(terms) and terms["feet"] < 1e-3  # standing still: feet where they should be
+        ctx.feet_ref = ctx.feet_ref + np.array([0.2, 0.0, 0.0])  # references 20 cm away
+        assert ev.detail(np.zeros(ctx.n_params)).terms["feet"] > 0.03
+    finally:
+        ev.close()
