@@ -51,6 +51,9 @@ def add_args(parser) -> None:
     parser.add_argument("--out", default="bench-out", help="folder for bench.json and bench.md (default: bench-out)")
     parser.add_argument("--workers", type=int, default=None, help="rollout workers (default: number of cores)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise and of the optimizer")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
+                             "the mean over seeds and how far the headline means move from seed to seed (default: 1)")
     parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
     parser.add_argument("--noise", default="default", help="noise preset: default or none")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
@@ -66,7 +69,10 @@ def main(args) -> int:
     except ValueError as e:
         print(f"error: {e}")
         return 2
-    report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed,
+    if args.seeds < 1:
+        print(f"error: --seeds {args.seeds}: expected 1 or more")
+        return 2
+    report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed, seeds=args.seeds,
                        layout=args.layout, noise=args.noise, max_frames=args.max_frames,
                        known_ground=args.known_ground, save_results=args.save_results, on_log=print)
     if args.ablation:
@@ -159,26 +165,32 @@ def _timing(metrics: dict) -> dict:
 
 def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
               layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
-              reconstruct=None, save_results: bool = False, on_log=None) -> dict:
-    """Every clip in turn; writes out_dir/bench.json and bench.md after each clip; returns the report.
-    reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct)."""
+              reconstruct=None, save_results: bool = False, on_log=None, seeds: int = 1) -> dict:
+    """Every clip in turn (for each of `seeds` seeds from `seed`); writes out_dir/bench.json and
+    bench.md after each clip; returns the report. Each clip record carries its "seed".
+    reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct).
+    Why seeds: the physics is chaotic (one window that re-anchors or not moves a clip by tens of mm),
+    so a change is only real when it is larger than the seed-to-seed spread the report shows."""
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
     report = {"schema": "physmotion.bench/1",
               "config": {"clips": list(clips), "budget": budget, "workers": workers, "seed": seed, "layout": layout,
-                         "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
+                         "seeds": seeds, "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
                          "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}"},
               "clips": []}
-    for name in clips:
-        if on_log:
-            on_log(f"[bench] {name}: reconstructing ({budget})")
-        rec = run_clip(name, budget, workers, seed, layout, noise, max_frames, known_ground, reconstruct,
-                       save_dir=out_dir if save_results else None)
-        report["clips"].append(rec)
-        if on_log:
-            on_log(f"[bench] {name}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
-        report["summary"] = summarize(report["clips"], budget)
-        write_report(report, out_dir)
+    for s in range(seed, seed + seeds):
+        tag = f" seed {s}" if seeds > 1 else ""
+        for name in clips:
+            if on_log:
+                on_log(f"[bench] {name}{tag}: reconstructing ({budget})")
+            save = (Path(out_dir) / f"seed{s}" if seeds > 1 else out_dir) if save_results else None
+            rec = run_clip(name, budget, workers, s, layout, noise, max_frames, known_ground, reconstruct, save_dir=save)
+            rec["seed"] = s
+            report["clips"].append(rec)
+            if on_log:
+                on_log(f"[bench] {name}{tag}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
+            report["summary"] = summarize(report["clips"], budget)
+            write_report(report, out_dir)
     report["summary"] = summarize(report["clips"], budget)
     write_report(report, out_dir)
     return report
@@ -197,10 +209,32 @@ def _mean(vals) -> float:
     return float(np.mean(v)) if v else float("nan")
 
 
+def _track_means(recs: list[dict]) -> dict:
+    """{track: {metric: mean over the records that succeeded}}."""
+    ok = [c for c in recs if c.get("error") is None]
+    return {t: {k: _mean([c["tracks"][t].get(k) for c in ok if t in c["tracks"]]) for k in METRIC_KEYS} for t in TRACKS}
+
+
+def per_clip(clips: list[dict]) -> dict:
+    """{clip: [its records, one per seed]}, in the order the clips first appear."""
+    out: dict = {}
+    for c in clips:
+        out.setdefault(c["clip"], []).append(c)
+    return out
+
+
+def seed_spread(clips: list[dict]) -> dict:
+    """{seed: {track: {metric: mean over that seed's clips}}}: how far the headline means move by seed."""
+    seeds = sorted({c.get("seed", 0) for c in clips})
+    return {s: _track_means([c for c in clips if c.get("seed", 0) == s]) for s in seeds}
+
+
 def summarize(clips: list[dict], budget: str) -> dict:
-    """Means over the clips that succeeded, physics / kinematic ratios, speed, and the issue's targets."""
+    """Means over the clips that succeeded (with several seeds: each clip's mean over its seeds
+    first), physics / kinematic ratios, speed, the issue's targets, and the means of each seed."""
     ok = [c for c in clips if c.get("error") is None]
-    means = {t: {k: _mean([c["tracks"][t].get(k) for c in ok if t in c["tracks"]]) for k in METRIC_KEYS} for t in TRACKS}
+    by_clip = [_track_means(recs) for recs in per_clip(ok).values()]
+    means = {t: {k: _mean([m[t][k] for m in by_clip]) for k in METRIC_KEYS} for t in TRACKS}
     ratio = {}
     for k in METRIC_KEYS:
         a, b = means["kinematic"][k], means["physics"][k]
@@ -231,7 +265,7 @@ def summarize(clips: list[dict], budget: str) -> dict:
         passed = None if not math.isfinite(value) else (value >= limit if op == ">=" else value <= limit)
         targets[k] = {"value": value, "target": f"{op} {limit}", "pass": passed}
     return {"clips_ok": len(ok), "clips_failed": len(clips) - len(ok), "mean": means,
-            "physics_over_kinematic": ratio, "speed": speed, "targets": targets}
+            "physics_over_kinematic": ratio, "speed": speed, "targets": targets, "seeds": seed_spread(clips)}
 
 
 # --- writing ---------------------------------------------------------------------------------------
@@ -251,19 +285,26 @@ def render_markdown(report: dict) -> str:
     """The benchmark as markdown: accuracy and plausibility per clip and track, means, ratios, speed, targets."""
     cfg = report["config"]
     lines = [f"# physmotion bench — budget `{cfg['budget']}`", "",
-             f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, seed {cfg['seed']}, "
-             f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}"
+             f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, "
+             + (f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, " if cfg.get("seeds", 1) > 1 else f"seed {cfg['seed']}, ")
+             + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}"
              + (f", first {cfg['max_frames']} frames" if cfg.get("max_frames") else "") + f". Machine: {cfg['machine']}.", ""]
     head = "| clip | track | " + " | ".join(METRIC_LABELS[k] for k in METRIC_KEYS) + " |"
     lines += [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
-    for c in report["clips"]:
-        if c.get("error"):
-            lines.append(f"| {c['clip']} | FAILED | " + c["error"].replace("|", "\\|").replace("\n", " ")[:200] + " |" + " |" * (len(METRIC_KEYS) - 1))
+    for name, recs in per_clip(report["clips"]).items():
+        ok = [c for c in recs if c.get("error") is None]
+        for c in recs:
+            if c.get("error"):
+                label = name + (f" seed {c.get('seed')}" if len(recs) > 1 else "")
+                lines.append(f"| {label} | FAILED | " + c["error"].replace("|", "\\|").replace("\n", " ")[:200] + " |" + " |" * (len(METRIC_KEYS) - 1))
+        if not ok:
             continue
+        label = name + (f" ({len(ok)} seeds)" if len(recs) > 1 else "")
+        m_all = _track_means(ok)
         for t in TRACKS:
-            if t in c["tracks"]:
-                m = c["tracks"][t]
-                lines.append(f"| {c['clip']} | {t} | " + " | ".join(_fmt(m.get(k), _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
+            if any(t in c["tracks"] for c in ok):
+                m = m_all[t]
+                lines.append(f"| {label} | {t} | " + " | ".join(_fmt(m.get(k), _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
     s = report.get("summary")
     if s:
         for t in TRACKS:
@@ -271,8 +312,10 @@ def render_markdown(report: dict) -> str:
         lines.append("| **physics / kinematic** | | " + " | ".join(_fmt(s["physics_over_kinematic"][k], 2) for k in METRIC_KEYS) + " |")
     lines += ["", "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm | re-anchored at |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
+    several = len({c.get("seed", 0) for c in report["clips"]}) > 1
     for c in report["clips"]:
-        lines.append(f"| {c['clip']} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
+        label = f"{c['clip']} seed {c.get('seed')}" if several else c["clip"]
+        lines.append(f"| {label} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
                      f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
                      f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} | "
                      f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |")
@@ -285,6 +328,17 @@ def render_markdown(report: dict) -> str:
         for k, v in s["targets"].items():
             mark = {True: "pass", False: "**FAIL**", None: "–"}[v["pass"]]
             lines.append(f"| {k} | {_fmt(v['value'], 2)} | {v['target']} | {mark} |")
+    if s and len(s.get("seeds") or {}) > 1:
+        keys = [("kinematic", "mpjpe_g_mm"), ("physics", "mpjpe_g_mm"), ("kinematic", "vel_err_m_s"), ("physics", "vel_err_m_s"),
+                ("kinematic", "foot_skate_pct"), ("physics", "foot_skate_pct"), ("physics", "jitter_ratio")]
+        lines += ["", "Means of each seed (the spread is what a change must beat to be real):", "",
+                  "| seed | " + " | ".join(f"{t} {METRIC_LABELS[k]}" for t, k in keys) + " |", "|" + "---|" * (len(keys) + 1)]
+        rows = s["seeds"]
+        for sd, m in rows.items():
+            lines.append(f"| {sd} | " + " | ".join(_fmt(m[t][k], _DIGITS.get(k, 1)) for t, k in keys) + " |")
+        lo_hi = [[m[t][k] for m in rows.values() if math.isfinite(m[t][k])] for t, k in keys]
+        lines.append("| **max − min** | " + " | ".join(_fmt(max(v) - min(v) if v else None, _DIGITS.get(k, 1))
+                                                       for v, (t, k) in zip(lo_hi, keys)) + " |")
     ab = report.get("ablation")
     if ab:
         lines += ["", "## Kinematic ablation (paper table 2)", ""]

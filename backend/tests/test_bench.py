@@ -88,3 +88,18 @@ def test_cli_options():
     args = build_parser("bench").parse_args(["bench", "--clips", "walk,run", "--budget", "default", "--out", "x", "--workers", "2", "--ablation"])
     assert args.clips == "walk,run" and args.budget == "default" and args.workers == 2 and args.ablation
     assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "moonwalk"])) == 2
+
+
+def test_several_seeds_give_means_over_seeds_and_their_spread(tmp_path):
+    report = bench.run_bench(["walk", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct,
+                             seed=3, seeds=2)
+    assert [(c["clip"], c["seed"]) for c in report["clips"]] == [("walk", 3), ("jump", 3), ("walk", 4), ("jump", 4)]
+    s = report["summary"]
+    assert set(s["seeds"]) == {3, 4}
+    # the stand-in's kinematic jitter depends on the seed, so the per-seed means differ
+    k3, k4 = s["seeds"][3]["kinematic"]["mpjpe_g_mm"], s["seeds"][4]["kinematic"]["mpjpe_g_mm"]
+    assert k3 != k4 and s["mean"]["kinematic"]["mpjpe_g_mm"] == pytest.approx((k3 + k4) / 2)
+    md = (tmp_path / "bench.md").read_text()
+    assert "seeds 3–4" in md and "| walk (2 seeds) | physics |" in md and "| walk seed 4 |" in md
+    assert "Means of each seed" in md and "| **max − min** |" in md
+    assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "walk", "--seeds", "0"])) == 2
