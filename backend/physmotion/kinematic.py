@@ -103,6 +103,19 @@ class KinematicConfig:
     evaluations of all frames at once."""
     max_iter_refine: int = 10
     """Iterations of the last fit of "SO+GT" (ground + temporal), which starts from the +T result."""
+    temporal_chunk_frames: int = 150
+    """Longest clip whose temporal fits (+T, and +G with +T) are one problem over all frames;
+    longer clips are fitted in overlapping chunks of at most this many consecutive frames, solved
+    in order (0: never chunk). One problem over all frames does not scale in memory (400 frames:
+    1.3 GB peak, 3000 frames: past 8.8 GB); in chunks the peak is bounded by the chunk (400
+    frames: 0.5 GB). Time per frame is about the same either way (the LM runs its iterations per
+    chunk; the overlap adds 25 %). 150 keeps the benchmark clips (at most 133 frames) one problem,
+    fitted exactly as before. Measurements: docs/kinematic.md "Long clips"."""
+    temporal_chunk_overlap: int = 30
+    """Frames shared by consecutive chunks (at most half a chunk): the next chunk starts from the
+    previous one's solution there (its temporal term anchored to the previous solution's
+    `temporal_order` frames before them), and the two solutions are crossfaded over these frames,
+    so there is no jump at the join. Costs overlap / (chunk - overlap) extra frames (25 %)."""
 
 
 @dataclass
@@ -427,7 +440,9 @@ class _Problem:
     """One least-squares problem over frames `idx`: parameters [shape (S) if free] + (T, 6 + 3J)."""
 
     def __init__(self, data: _Data, idx: np.ndarray, R_ref: np.ndarray, shape: np.ndarray, free_shape: bool,
-                 plane=None, temporal: bool = False, height=None):
+                 plane=None, temporal: bool = False, height=None, context: _State | None = None):
+        """context: fixed poses of the frames just before `idx` (a chunk's predecessor's solution),
+        part of the temporal term only, so that the chunk continues them smoothly."""
         self.d, self.idx, self.R_ref = data, np.asarray(idx), R_ref
         self.shape0, self.free_shape = np.asarray(shape, float), free_shape
         self.plane, self.temporal, self.height = plane, temporal, height  # height: (h0, sigma) if free shape
@@ -439,6 +454,10 @@ class _Problem:
         self._caps_local = _capsule_local(d.skel, d.caps, self.shape0)
         if d.has_3d:
             self.xyz, self.w3d = d.xyz[self.idx], d.w3d[self.idx]
+        self.ctx = None
+        if context is not None and temporal and len(context.root_pos):
+            R, p = d.skel.fk(self.shape0, context.root_pos, context.root_R, rotvec_to_matrix(context.joint_rv))
+            self.ctx = (d.skel.points(self.shape0, R, p), context.joint_rv)  # (C, P, 3), (C, J, 3)
 
     def split(self, x: np.ndarray):
         shape = x[: self.S] if self.free_shape else self.shape0
@@ -468,15 +487,24 @@ class _Problem:
     @property
     def order(self) -> int:
         """Temporal difference order in use (0: no temporal term)."""
-        return min(self.d.cfg.temporal_order, self.T - 1) if self.temporal else 0
+        return min(self.d.cfg.temporal_order, self.T - 1 + self.n_ctx) if self.temporal else 0
+
+    @property
+    def n_ctx(self) -> int:
+        return 0 if self.ctx is None else len(self.ctx[1])
 
     def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
         """(T - order, n_temporal) eq. (8): differences of body points and joint rotations over
         consecutive frames (first or second differences, `KinematicConfig.temporal_order`)."""
         cfg, k = self.d.cfg, self.order
-        dp = np.diff(pts[:, self.d.temporal_pts], n=k, axis=0) / cfg.temporal_sigma_m
-        dq = np.diff(st.joint_rv, n=k, axis=0) / cfg.temporal_sigma_rad
-        return np.concatenate([dp.reshape(self.T - k, -1), dq.reshape(self.T - k, -1)], axis=1)
+        pts, rv = pts[:, self.d.temporal_pts], st.joint_rv
+        if self.ctx is not None:
+            pts = np.concatenate([self.ctx[0][:, self.d.temporal_pts], pts])
+            rv = np.concatenate([self.ctx[1], rv])
+        n = len(rv) - k
+        dp = np.diff(pts, n=k, axis=0) / cfg.temporal_sigma_m
+        dq = np.diff(rv, n=k, axis=0) / cfg.temporal_sigma_rad
+        return np.concatenate([dp.reshape(n, -1), dq.reshape(n, -1)], axis=1)
 
     def shape_residuals(self, shape) -> np.ndarray:
         """Height prior and proportion prior (free shape only)."""
@@ -503,8 +531,9 @@ class _Problem:
         T, n_pf = self.T, self.n_pf
         blocks = [sp.kron(sp.eye(T), np.ones((n_frame, n_pf)))]
         if self.order > 0:
-            k = self.order
-            E = sum(sp.eye(T - k, T, k=j) for j in range(k + 1))
+            k, c = self.order, self.n_ctx
+            E = sum(sp.eye(T + c - k, T + c, k=j) for j in range(k + 1))
+            E = sp.csr_matrix(E)[:, c:]
             blocks.append(sp.kron(E, np.ones((n_temp, n_pf))))
         A = sp.vstack(blocks)
         if self.free_shape:
@@ -579,14 +608,70 @@ def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: floa
 
 
 def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool, max_iter: int | None = None):
-    """+O / +G / +T: all frames at once, shape fixed. Returns (state, info dict)."""
+    """+O / +G / +T: all frames at once, shape fixed (temporal fits of long clips: in overlapping
+    chunks, `_fit_chunks`). Returns (state, info dict)."""
     T = st.root_pos.shape[0]
+    max_iter = max_iter or data.cfg.max_iter
+    chunk = data.cfg.temporal_chunk_frames
+    if temporal and 0 < chunk < T:
+        return _fit_chunks(data, shape, st, plane, max_iter)
     prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal)
     lo, hi = _bounds(data.skel, T)
     t0 = time.perf_counter()
-    x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), max_iter or data.cfg.max_iter)
+    x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), max_iter)
     new = _unpack(x.reshape(T, -1), st.root_R)
     return new, {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0}
+
+
+def _chunk_spans(T: int, chunk: int, overlap: int) -> list[tuple[int, int]]:
+    """[(start, end)) of consecutive chunks of at most `chunk` frames covering 0..T, each sharing
+    `overlap` frames with the previous one; the chunks are evened out (no short last chunk)."""
+    if T <= chunk:
+        return [(0, T)]
+    overlap = max(0, min(overlap, chunk // 2))
+    n = math.ceil((T - overlap) / (chunk - overlap))
+    length = math.ceil((T - overlap) / n) + overlap  # <= chunk
+    starts = [round(i * (T - length) / (n - 1)) for i in range(n)]
+    return [(a, a + length) for a in starts]
+
+
+def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int):
+    """Temporal fit of a long clip: overlapping chunks of consecutive frames, each its own problem,
+    solved in order. A chunk starts from the previous chunk's solution on the shared frames, its
+    temporal term also spans the `temporal_order` frames before it (held at the previous chunk's
+    solution: the anchor, so it starts where the previous chunk is), and the two solutions are
+    crossfaded over the shared frames (smoothstep weights; all chunks' parameters are relative to
+    the same reference rotations st.root_R, so a blend of parameters is valid). Measured on
+    synthetic walks (40 and 48 frames, chunks of 16 and 20, overlaps 6 and 8): the largest
+    frame-to-frame jump of (chunked - one-problem track) at the joins was 1.1 / 1.4 mm, against
+    1.7 / 1.8 mm when the new chunk instead took over in the middle of the shared frames; the
+    acceleration excess over the one-problem track 0.5 / 0.35 against 0.9 / 1.0 mm/frame^2.
+    Info: cost of the joined track on the all-frames problem (comparable with an unchunked fit),
+    evaluations summed over the chunks (+ 1 for that cost), chunks."""
+    cfg, skel = data.cfg, data.skel
+    T = st.root_pos.shape[0]
+    t0 = time.perf_counter()
+    X = _pack(st)
+    nfev, done = 0, 0  # frames [0, done) hold a solution
+    spans = _chunk_spans(T, cfg.temporal_chunk_frames, cfg.temporal_chunk_overlap)
+    for a, b in spans:
+        c = min(cfg.temporal_order, a) if done else 0
+        ctx = _unpack(X[a - c:a], st.root_R[a - c:a]) if c else None
+        prob = _Problem(data, np.arange(a, b), st.root_R[a:b], shape, False, plane=plane, temporal=True, context=ctx)
+        lo, hi = _bounds(skel, b - a)
+        x, _, n = _solve(prob, X[a:b].ravel(), lo.ravel(), hi.ravel(), max_iter)
+        nfev += n
+        Xc = x.reshape(b - a, -1)
+        m = max(done - a, 0)  # frames shared with the previous chunk
+        t = (np.arange(m) + 1.0)[:, None] / (m + 1.0)
+        w = t * t * (3.0 - 2.0 * t)  # weight of the new chunk, smoothly 0 -> 1 (smoothstep)
+        X[a:done] = (1.0 - w) * X[a:done] + w * Xc[:m]
+        X[done:b] = Xc[m:]
+        done = b
+    full = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=True)
+    r = full(X.ravel())
+    info = {"cost": 0.5 * float(r @ r), "evaluations": nfev + 1, "s": time.perf_counter() - t0, "chunks": len(spans)}
+    return _unpack(X, st.root_R), info
 
 
 # --- direct per-frame estimate (init) --------------------------------------------------------

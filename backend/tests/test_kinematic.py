@@ -177,3 +177,75 @@ def test_level_camera_prior_fixes_a_rolling_ground():
         track = fit_kinematic(load_detections(det), KinematicConfig(variant="SO", ground_roll_prior=roll))
         errors[roll] = ground_errors(track, truth)[0]
     assert errors[50.0] < 4.0 < 15.0 < errors[0.0], errors
+
+
+# --- long clips: chunked temporal fit ---------------------------------------------------------
+
+CHUNK, OVERLAP = 16, 6
+
+
+@pytest.fixture(scope="module")
+def chunked_fits():
+    """The same 40-frame clip fitted as one problem (default: 150-frame chunks) and in 4 chunks of 15."""
+    doc, truth = make_synthetic_clip(T=40)
+    det = load_detections(doc)
+    whole = fit_kinematic(det)
+    chunked = fit_kinematic(det, KinematicConfig(temporal_chunk_frames=CHUNK, temporal_chunk_overlap=OVERLAP))
+    return whole, chunked, truth
+
+
+def _acceleration_mm(track: KinematicTrack) -> np.ndarray:
+    """(T - 2,) mean over joints of the second difference of joint positions, mm / frame^2 (index i: frame i + 1)."""
+    return 1000.0 * np.linalg.norm(np.diff(track.joints_cam, n=2, axis=0), axis=-1).mean(axis=1)
+
+
+def test_chunk_spans_cover_the_clip():
+    from physmotion.kinematic import _chunk_spans
+    assert _chunk_spans(40, 40, 6) == [(0, 40)]
+    for T, chunk, overlap in [(40, 16, 6), (400, 150, 30), (3000, 150, 30), (151, 150, 30)]:
+        spans = _chunk_spans(T, chunk, overlap)
+        assert spans[0][0] == 0 and spans[-1][1] == T
+        assert all(b - a <= chunk for a, b in spans)
+        assert all(overlap <= b0 - a1 <= chunk // 2 + 1 for (a0, b0), (a1, b1) in zip(spans, spans[1:]))
+
+
+def test_chunked_track_matches_one_problem(chunked_fits):
+    whole, chunked, truth = chunked_fits
+    assert chunked.info["loss"]["temporal"]["chunks"] == 4 and chunked.info["loss"]["refine"]["chunks"] == 4
+    assert "chunks" not in whole.info["loss"]["temporal"]
+    diff = np.linalg.norm(chunked.joints_cam - whole.joints_cam, axis=-1)
+    assert diff.mean() < 0.006 and diff.max() < 0.03  # measured: mean 2.1 mm, max 7.7 mm
+    joints_true = truth["points_cam"][:, load_skeleton().result_idx]
+    err = [np.linalg.norm(t.joints_cam - joints_true, axis=-1).mean() for t in (whole, chunked)]
+    assert err[1] < err[0] + 0.003  # MPJPE-G no worse (measured: 9.7 chunked, 10.0 one problem)
+    for stage in ("temporal", "refine"):  # the joined track's cost on the all-frames problem
+        assert chunked.info["loss"][stage]["cost"] < 1.03 * whole.info["loss"][stage]["cost"]  # measured 1.001, 1.001
+
+
+def test_chunked_track_has_no_seam(chunked_fits):
+    from physmotion.kinematic import _chunk_spans
+    whole, chunked, _ = chunked_fits
+    T = chunked.n_frames
+    spans = _chunk_spans(T, CHUNK, OVERLAP)
+    shared = np.zeros(T - 1, bool)  # steps t -> t + 1 that touch frames shared by two chunks
+    for (_, b0), (a1, _) in zip(spans, spans[1:]):
+        shared[a1 - 1:b0] = True
+    # a seam is a step in (chunked - one-problem track); measured: at most 1.1 mm at the joins,
+    # 0.5 elsewhere (a hard switch in the middle of the shared frames: 1.7); joint steps are ~40 mm
+    jump = 1000.0 * np.linalg.norm(np.diff(chunked.joints_cam - whole.joints_cam, axis=0), axis=-1).mean(axis=1)
+    assert jump[shared].max() < 2.5 and jump[~shared].max() < 1.5
+    step = 1000.0 * np.linalg.norm(np.diff(chunked.joints_cam, axis=0), axis=-1).mean(axis=1)
+    step_whole = 1000.0 * np.linalg.norm(np.diff(whole.joints_cam, axis=0), axis=-1).mean(axis=1)
+    assert np.abs(step - step_whole).max() < 1.0  # frame-to-frame displacement, mm (measured 0.2)
+    acc, acc_whole = _acceleration_mm(chunked), _acceleration_mm(whole)
+    assert np.max(acc - acc_whole) < 2.0  # mm / frame^2 (measured 0.5)
+
+
+def test_clip_no_longer_than_a_chunk_is_one_problem():
+    doc, _ = make_synthetic_clip(T=20)
+    det = load_detections(doc)
+    a = fit_kinematic(det, KinematicConfig(variant="SO+T", temporal_chunk_frames=20))
+    b = fit_kinematic(det, KinematicConfig(variant="SO+T", temporal_chunk_frames=0))
+    assert "chunks" not in a.info["loss"]["temporal"]
+    assert np.array_equal(a.joint_rotvec, b.joint_rotvec) and np.array_equal(a.root_pos_cam, b.root_pos_cam)
+    assert a.info["loss"]["temporal"]["cost"] == b.info["loss"]["temporal"]["cost"]
