@@ -21,6 +21,7 @@ from scipy.signal import savgol_filter
 
 from . import losses
 from .body import Body
+from .metrics import PLANT_HEIGHT_M, PLANT_MOVE_M
 from .rollout import WindowContext, WindowRecord
 from .rotation import matrix_to_quat, matrix_to_rotvec, quat_angle, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
 from .sim import SimState, SimulationDiverged
@@ -136,10 +137,6 @@ class PhysicsProblem:
         sk, b = self.body.skeleton, self.body
         R, p = sk.fk(b.shape, self.root_pos[f], self.root_R[f], rotvec_to_matrix(self.joint_rotvec[f]))
         return min(min((p[l] + R[l] @ a)[1], (p[l] + R[l] @ e)[1]) - r for l, a, e, r in b.capsules)
-
-
-PLANT_HEIGHT_M = 0.05
-PLANT_MOVE_M = 0.02
 
 
 def planted(feet: np.ndarray) -> np.ndarray:
