@@ -107,8 +107,8 @@ class KinematicConfig:
     """Longest clip whose temporal fits (+T, and +G with +T) are one problem over all frames;
     longer clips are fitted in overlapping chunks of at most this many consecutive frames, solved
     in order (0: never chunk). One problem over all frames does not scale in memory (400 frames:
-    1.3 GB peak, 3000 frames: past 8.8 GB); in chunks the peak is bounded by the chunk (400
-    frames: 0.5 GB). Time per frame is about the same either way (the LM runs its iterations per
+    1.3 GB peak, 3000 frames: past 8.8 GB); in chunks the temporal stages' memory is bounded by
+    the chunk (400 frames: 0.5 GB peak for the whole fit). Time per frame is about the same either way (the LM runs its iterations per
     chunk; the overlap adds 25 %). 150 keeps the benchmark clips (at most 133 frames) one problem,
     fitted exactly as before. Measurements: docs/kinematic.md "Long clips"."""
     temporal_chunk_overlap: int = 30
