@@ -110,7 +110,8 @@ class KinematicConfig:
     1.3 GB peak, 3000 frames: past 8.8 GB); in chunks the temporal stages' memory is bounded by
     the chunk (400 frames: 0.5 GB peak for the whole fit). Time per frame is about the same either way (the LM runs its iterations per
     chunk; the overlap adds 25 %). 150 keeps the benchmark clips (at most 133 frames) one problem,
-    fitted exactly as before. Measurements: docs/kinematic.md "Long clips"."""
+    fitted exactly as before. The per-frame fits (+O) of a longer clip run in blocks of this size
+    too (independent frames: no overlap needed). Measurements: docs/kinematic.md "Long clips"."""
     temporal_chunk_overlap: int = 30
     """Frames shared by consecutive chunks (at most half a chunk): the next chunk starts from the
     previous one's solution there (its temporal term anchored to the previous solution's
@@ -613,8 +614,8 @@ def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: boo
     T = st.root_pos.shape[0]
     max_iter = max_iter or data.cfg.max_iter
     chunk = data.cfg.temporal_chunk_frames
-    if temporal and 0 < chunk < T:
-        return _fit_chunks(data, shape, st, plane, max_iter)
+    if 0 < chunk < T:
+        return (_fit_chunks if temporal else _fit_blocks)(data, shape, st, plane, max_iter)
     prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal)
     lo, hi = _bounds(data.skel, T)
     t0 = time.perf_counter()
@@ -633,6 +634,23 @@ def _chunk_spans(T: int, chunk: int, overlap: int) -> list[tuple[int, int]]:
     length = math.ceil((T - overlap) / n) + overlap  # <= chunk
     starts = [round(i * (T - length) / (n - 1)) for i in range(n)]
     return [(a, a + length) for a in starts]
+
+
+def _fit_blocks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int):
+    """Per-frame fit (+O, +G without +T) of a long clip in blocks of at most temporal_chunk_frames:
+    without the temporal term the frames are independent problems, so blocks need no overlap and
+    no blend; they only bound the size of one Jacobian (the one-problem +O was what still grew with
+    the clip once the temporal fits were chunked). Info: costs and evaluations summed."""
+    T = st.root_pos.shape[0]
+    t0 = time.perf_counter()
+    X, cost, nfev = _pack(st), 0.0, 0
+    spans = _chunk_spans(T, data.cfg.temporal_chunk_frames, 0)
+    for a, b in spans:
+        prob = _Problem(data, np.arange(a, b), st.root_R[a:b], shape, False, plane=plane, temporal=False)
+        lo, hi = _bounds(data.skel, b - a)
+        x, c, n = _solve(prob, X[a:b].ravel(), lo.ravel(), hi.ravel(), max_iter)
+        X[a:b], cost, nfev = x.reshape(b - a, -1), cost + c, nfev + n
+    return _unpack(X, st.root_R), {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0, "chunks": len(spans)}
 
 
 def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int):

@@ -249,3 +249,15 @@ def test_clip_no_longer_than_a_chunk_is_one_problem():
     assert "chunks" not in a.info["loss"]["temporal"]
     assert np.array_equal(a.joint_rotvec, b.joint_rotvec) and np.array_equal(a.root_pos_cam, b.root_pos_cam)
     assert a.info["loss"]["temporal"]["cost"] == b.info["loss"]["temporal"]["cost"]
+
+
+def test_per_frame_fit_in_blocks_matches_one_problem():
+    """+O has no temporal term: its frames are independent, so blocks of 16 frames give the poses of
+    one 40-frame problem (up to the LM's shared stopping rule)."""
+    doc, truth = make_synthetic_clip(T=40)
+    det = load_detections(doc)
+    one = fit_kinematic(det, KinematicConfig(variant="SO", temporal_chunk_frames=0))
+    blocks = fit_kinematic(det, KinematicConfig(variant="SO", temporal_chunk_frames=16))
+    assert blocks.info["loss"]["pose"]["chunks"] == 3
+    diff_mm = 1000 * np.linalg.norm(blocks.joints_cam - one.joints_cam, axis=-1).mean()
+    assert diff_mm < 2.0, diff_mm
