@@ -1,0 +1,81 @@
+#!/usr/bin/env python
+"""Ground-plane estimate on the bundled real video against its lab calibration.
+
+The sample (backend/data/samples/pose2sim_single_person_cam01.mp4) comes with the lab's Qualisys
+calibration (pose2sim_calib.qca.txt, same package and licence). Its `transform` of cam01 is read
+as world-to-camera rows (r11 r12 r13: the camera's x axis in the world, ...) with the camera
+looking along its -z, the only reading in which cam01 looks down at the platform; the world's z
+is up. So the floor normal in OpenCV camera coordinates (x right, y down, z forward) is
+(r13, -r23, -r33). Check printed below: the man stands in frame 0, and the line from his ankles
+to his shoulders should be within a few degrees of that normal.
+
+Prints, for each level-camera prior weight, the estimated normal, its angle to the calibrated
+one, and both as roll / pitch. Usage (video extra installed for detection):
+    .venv/bin/python scripts/bench_ground_sample.py [--detections FILE] [--priors 0,10,50]
+"""
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "backend" / "data" / "samples"
+
+
+def calibrated_floor_normal(path: Path, camera: str = "cam01") -> np.ndarray:
+    for cam in ET.parse(path).getroot().iter("camera"):
+        if cam.get("serial") == camera:
+            t = cam.find("transform").attrib
+            return np.array([float(t["r13"]), -float(t["r23"]), -float(t["r33"])])
+    raise SystemExit(f"{path}: no camera {camera!r}")
+
+
+def roll_pitch(n: np.ndarray) -> tuple[float, float]:
+    """Degrees: roll = the normal's tilt towards camera x; pitch = towards camera -z (looking down)."""
+    n = n / np.linalg.norm(n)
+    return float(np.degrees(np.arcsin(n[0]))), float(np.degrees(np.arctan2(-n[2], -n[1])))
+
+
+def angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--detections", help="detections of the sample (default: run physmotion detect)")
+    ap.add_argument("--priors", default="0,10,50", help="ground_roll_prior values to compare")
+    args = ap.parse_args()
+    from physmotion.kinematic import KinematicConfig, fit_kinematic
+    from physmotion.skeleton import load_skeleton
+
+    truth = calibrated_floor_normal(SAMPLES / "pose2sim_calib.qca.txt")
+    det_path = args.detections
+    if det_path is None:
+        det_path = str(Path(tempfile.mkdtemp()) / "sample.detections.json")
+        subprocess.run([sys.executable, "-m", "physmotion", "detect", str(SAMPLES / "pose2sim_single_person_cam01.mp4"),
+                        "-o", det_path], check=True)
+    det = json.loads(Path(det_path).read_text())
+    r, p = roll_pitch(truth)
+    print(f"calibrated floor normal (camera) {np.round(truth, 3).tolist()}: roll {r:.1f} deg, pitch {p:.1f} deg")
+    names = load_skeleton().point_names
+    for i, prior in enumerate(float(x) for x in args.priors.split(",")):
+        track = fit_kinematic(det, KinematicConfig(ground_roll_prior=prior))
+        n = np.asarray(track.ground["normal"])
+        if i == 0:
+            P = track.points_cam()[0]
+            mid = lambda a, b: (P[names.index(a)] + P[names.index(b)]) / 2
+            body = mid("l_shoulder", "r_shoulder") - mid("l_ankle", "r_ankle")
+            print(f"check: ankles -> shoulders in frame 0 (standing) is {angle(body, truth):.1f} deg from it")
+        r, p = roll_pitch(n)
+        print(f"ground_roll_prior {prior:g}: normal {np.round(n, 3).tolist()}, {angle(n, truth):.1f} deg off "
+              f"(roll {r:.1f}, pitch {p:.1f})", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
