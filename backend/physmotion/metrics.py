@@ -118,6 +118,13 @@ def jitter_ratio(pred: np.ndarray, gt: np.ndarray, fps: float, frames=None) -> f
     return float(mean_acceleration(pred, fps, frames) / a_gt) if a_gt > 0 else float("nan")
 
 
+def planted_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Points (..., 3) at two consecutive frames -> planted over that pair: below PLANT_HEIGHT_M at
+    both and moved less than PLANT_MOVE_M (3d). The benchmark applies it to the ground truth, the
+    physics stage (optimize.planted) to the kinematic track."""
+    return (a[..., 1] < PLANT_HEIGHT_M) & (b[..., 1] < PLANT_HEIGHT_M) & (np.linalg.norm(b - a, axis=-1) < PLANT_MOVE_M)
+
+
 def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
     """Foot skate: percentage of planted ground-truth foot-frames in which the result slides.
 
@@ -139,9 +146,7 @@ def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
         slide_any = np.zeros(len(t), bool)
         for g, r in zip(gts, res_feet[foot]):
             g, r = np.asarray(g), np.asarray(r)
-            low = (g[t, 1] < PLANT_HEIGHT_M) & (g[t + 1, 1] < PLANT_HEIGHT_M)
-            still = np.linalg.norm(g[t + 1] - g[t], axis=-1) < PLANT_MOVE_M
-            p = low & still
+            p = planted_between(g[t], g[t + 1])
             moved = np.linalg.norm((r[t + 1] - r[t])[:, [0, 2]], axis=-1) > SKATE_MOVE_M
             plant_any |= p
             slide_any |= p & moved

@@ -21,7 +21,7 @@ from scipy.signal import savgol_filter
 
 from . import losses
 from .body import Body
-from .metrics import PLANT_HEIGHT_M, PLANT_MOVE_M
+from .metrics import planted_between
 from .rollout import WindowContext, WindowRecord
 from .rotation import matrix_to_quat, matrix_to_rotvec, quat_angle, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
 from .sim import SimState, SimulationDiverged
@@ -140,14 +140,12 @@ class PhysicsProblem:
 
 
 def planted(feet: np.ndarray) -> np.ndarray:
-    """(T, P, 3) foot points -> (T, P) 1.0 where a point is planted over frames (t-1, t): below
-    PLANT_HEIGHT_M at both and moving less than PLANT_MOVE_M (the benchmark's rule, on the
-    kinematic track instead of the ground truth); frame 0 copies frame 1."""
+    """(T, P, 3) foot points -> (T, P) 1.0 where a point is planted over frames (t-1, t) by the
+    benchmark's rule (metrics.planted_between), on the kinematic track instead of the ground
+    truth; frame 0 copies frame 1."""
     if len(feet) < 2:
         return np.zeros(feet.shape[:2])
-    low = (feet[1:, :, 1] < PLANT_HEIGHT_M) & (feet[:-1, :, 1] < PLANT_HEIGHT_M)
-    still = np.linalg.norm(np.diff(feet, axis=0), axis=-1) < PLANT_MOVE_M
-    p = (low & still).astype(float)
+    p = planted_between(feet[:-1], feet[1:]).astype(float)
     return np.concatenate([p[:1], p], 0)
 
 

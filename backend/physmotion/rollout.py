@@ -59,10 +59,10 @@ class WindowContext:
     prior_mean: np.ndarray
     prior_std: np.ndarray
     joints_prev: np.ndarray  # (2, R, 3) result joints of the two frames before the first recorded one
-    feet_ref: np.ndarray | None = None  # (F, P, 3) kinematic heel and toe points
-    feet_planted: np.ndarray | None = None  # (F, P) 1 where the kinematic track has them planted
-    feet_prev: np.ndarray | None = None  # (P, 3) the start state's heel and toe points
-    joints_ref: np.ndarray | None = None  # (F, R, 3) kinematic result joints
+    feet_ref: np.ndarray  # (F, P, 3) kinematic heel and toe points
+    feet_planted: np.ndarray  # (F, P) 1 where the kinematic track has them planted
+    feet_prev: np.ndarray  # (P, 3) the start state's heel and toe points
+    joints_ref: np.ndarray  # (F, R, 3) kinematic result joints
     balance: tuple = (0.0, 0.0)  # (kp rad/m, kd rad/(m/s)) ankle feedback on the COM error; (0, 0): open loop
     c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
 
@@ -180,11 +180,11 @@ class Evaluator:
         t["tv"] = losses.tv_term(joints, ctx.fps)
         t["limit"] = losses.limit_term(joint_quat, sk.joint_limits)
         w = ctx.weights
-        if (w.feet or w.skate) and ctx.feet_ref is not None:
+        if w.feet or w.skate:
             t["feet"], t["skate"] = losses.feet_terms(pts[:, sk.sole_points], ctx.feet_ref, ctx.feet_prev, ctx.feet_planted)
-        if w.joints and ctx.joints_ref is not None:
+        if w.joints:
             t["joints"] = losses.joints_term(pts[:, sk.result_idx], ctx.joints_ref)
-        if ctx.weights.terminal:
+        if w.terminal:
             t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
                                                  ctx.root_quat_ref, ctx.fps)
         return t
