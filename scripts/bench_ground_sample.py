@@ -12,6 +12,8 @@ to his shoulders should be within a few degrees of that normal.
 Prints, for each level-camera prior weight, the estimated normal, its angle to the calibrated
 one, and both as roll / pitch. Usage (video extra installed for detection):
     .venv/bin/python scripts/bench_ground_sample.py [--detections FILE] [--priors 0,10,50]
+`--synthetic N` instead scores the ground of the first N frames of the benchmark's training clips
+(a level virtual camera) against their true planes, per prior.
 """
 import argparse
 import json
@@ -49,9 +51,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--detections", help="detections of the sample (default: run physmotion detect)")
     ap.add_argument("--priors", default="0,10,50", help="ground_roll_prior values to compare")
+    ap.add_argument("--synthetic", type=int, metavar="N", help="the benchmark clips' first N frames instead")
     args = ap.parse_args()
     from physmotion.kinematic import KinematicConfig, fit_kinematic
     from physmotion.skeleton import load_skeleton
+
+    if args.synthetic:
+        return synthetic(args.synthetic, [float(x) for x in args.priors.split(",")])
 
     truth = calibrated_floor_normal(SAMPLES / "pose2sim_calib.qca.txt")
     det_path = args.detections
@@ -74,6 +80,19 @@ def main() -> int:
         r, p = roll_pitch(n)
         print(f"ground_roll_prior {prior:g}: normal {np.round(n, 3).tolist()}, {angle(n, truth):.1f} deg off "
               f"(roll {r:.1f}, pitch {p:.1f})", flush=True)
+    return 0
+
+
+def synthetic(frames: int, priors: list) -> int:
+    from physmotion.kinematic import KinematicConfig, fit_kinematic
+    from physmotion.synth import TRAIN_CLIPS, make_clip
+
+    clips = [make_clip(name, max_frames=frames) for name in TRAIN_CLIPS]
+    for prior in priors:
+        errs = [angle(np.asarray(fit_kinematic(det, KinematicConfig(ground_roll_prior=prior)).ground["normal"]),
+                      np.asarray(gt["ground"]["normal"])) for det, gt in clips]
+        print(f"ground_roll_prior {prior:g}: " + ", ".join(f"{n} {e:.1f}" for n, e in zip(TRAIN_CLIPS, errs))
+              + f" deg; mean {np.mean(errs):.1f} deg", flush=True)
     return 0
 
 

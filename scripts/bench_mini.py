@@ -1,0 +1,64 @@
+#!/usr/bin/env python
+"""Mini benchmark for engine changes: the first N frames of the training clips, one physics
+configuration given as JSON overrides of `config_for_budget`, scored like `physmotion bench`.
+
+    .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
+        [--clips walk,run,...] [--seed 0] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
+
+Prints one line per clip and the mean of the physics and kinematic tracks (MPJPE-G, velocity
+error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with several --seed
+values before trusting a difference (docs/engine.md, "Session 3").
+"""
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from physmotion.bench import run_clip
+from physmotion.kinematic import KinematicConfig
+from physmotion.losses import LossWeights
+from physmotion.optimize import config_for_budget
+from physmotion.reconstruct import reconstruct
+from physmotion.synth import TRAIN_CLIPS
+
+KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct", "jitter_ratio", "float_pct")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights")
+    ap.add_argument("--budget", default="fast")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--clips", default=",".join(TRAIN_CLIPS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--kinematic", default="{}", help="JSON: KinematicConfig fields")
+    ap.add_argument("--known-ground", action="store_true")
+    args = ap.parse_args()
+    over = json.loads(args.overrides)
+    weights = LossWeights(**over.pop("weights", {}))
+    cfg = config_for_budget(args.budget, seed=args.seed, weights=weights, **over)
+    kin = KinematicConfig(**json.loads(args.kinematic))
+
+    def run(det, budget, workers, ground, seed):
+        return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
+
+    rows = []
+    for name in args.clips.split(","):
+        r = run_clip(name, args.budget, args.workers, args.seed, max_frames=args.frames, known_ground=args.known_ground,
+                     reconstruct=run)
+        if r["error"]:
+            print(f"{name}: FAILED {r['error']}", flush=True)
+            continue
+        rows.append(r)
+        print(name, f"re-anchored {len(r['reanchors'])}",
+              json.dumps({t: {k: round(r["tracks"][t][k], 3) for k in KEYS} for t in ("kinematic", "physics")}), flush=True)
+    for t in ("physics", "kinematic"):
+        mean = {k: round(float(np.nanmean([r["tracks"][t][k] for r in rows])), 3) for k in KEYS}
+        print(f"MEAN {t}", json.dumps(mean), f"re-anchored {sum(len(r['reanchors']) for r in rows)}" if t == "physics" else "")
+    return 0 if len(rows) == len(args.clips.split(",")) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
