@@ -4,14 +4,21 @@ configuration given as JSON overrides of `config_for_budget`, scored like `physm
 
     .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
         [--clips walk,run,...] [--seed 0] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
+        [--cache DIR]
+
+--cache keeps each clip's kinematic stage (pickled, keyed by the detections, ground and kinematic
+settings) so that comparing physics settings does not redo it.
 
 Prints one line per clip and the mean of the physics and kinematic tracks (MPJPE-G, velocity
 error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with several --seed
 values before trusting a difference (docs/engine.md, "Session 3").
 """
 import argparse
+import hashlib
 import json
+import pickle
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +26,7 @@ from physmotion.bench import run_clip
 from physmotion.kinematic import KinematicConfig
 from physmotion.losses import LossWeights
 from physmotion.optimize import config_for_budget
-from physmotion.reconstruct import reconstruct
+from physmotion.reconstruct import Reconstruction, reconstruct
 from physmotion.synth import TRAIN_CLIPS
 
 KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct", "jitter_ratio", "float_pct")
@@ -35,6 +42,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--kinematic", default="{}", help="JSON: KinematicConfig fields")
     ap.add_argument("--known-ground", action="store_true")
+    ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
     args = ap.parse_args()
     over = json.loads(args.overrides)
     weights = LossWeights(**over.pop("weights", {}))
@@ -42,7 +50,17 @@ def main() -> int:
     kin = KinematicConfig(**json.loads(args.kinematic))
 
     def run(det, budget, workers, ground, seed):
-        return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
+        if not args.cache:
+            return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
+        key = hashlib.sha1(json.dumps([det, ground, args.kinematic], sort_keys=True, default=str).encode()).hexdigest()[:16]
+        path = Path(args.cache) / f"{key}.pkl"
+        if path.exists():
+            rec = pickle.loads(path.read_bytes())
+        else:
+            rec = Reconstruction(det, ground=ground, kinematic=kin)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(pickle.dumps(rec))
+        return rec.result(cfg, rec.optimize(cfg, workers=workers), budget=budget)
 
     rows = []
     for name in args.clips.split(","):

@@ -60,6 +60,10 @@ class OptimizeConfig:
     """Ankle feedback on the COM error, rad per m (0: pure open-loop targets, as in the paper)."""
     balance_kd: float = 0.0
     """Ankle feedback on the COM velocity error, rad per m/s."""
+    root_kp: float = 0.0
+    """Stance-hip feedback on the pelvis orientation error (fraction of the error per frame; 0: off)."""
+    root_kd: float = 0.0
+    """Stance-hip feedback on the pelvis angular velocity error, seconds."""
     motor_gain: float = 6.0
     """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
@@ -80,10 +84,33 @@ class OptimizeConfig:
     264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; walk and spin never re-anchor."""
     reanchor_root_deg: float = 30.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
+    reanchor_blend: bool = True
+    """Crossfade a re-anchoring over the overlap: the frames after the jump that the lost window
+    also simulated show its pose fading into the restarted window's (positions linear, rotations
+    nlerp), instead of a one-frame jump. Shown poses only: every state stays the simulated one."""
+    independent_windows: bool = False
+    """The paper's protocol for its Human3.6M table (§4): every window starts from the kinematic
+    track at its first frame (not from the previous window's end), and the windows are joined by
+    the crossfade above. Each window is physically simulated; the joins are not. Off (default):
+    windows chain through their simulated end states, re-anchoring only where the body is lost."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
     """Seed of CMA-ES (each window adds its index)."""
+    method: str = "cma"
+    """How a window's target offsets are searched: "cma" (CMA-ES over a cubic B-spline of the whole
+    window, the paper's method) or "samcon" (beam search over short segments with piecewise-linear
+    offsets, physmotion.samcon)."""
+    segment_frames: int = 3
+    """samcon: frames per segment (the offsets' knot spacing)."""
+    samples: int = 120
+    """samcon: rollouts per segment, spread over the beam's parents."""
+    beam: int = 8
+    """samcon: states kept after each segment."""
+    sample_sigma: float = 0.05
+    """samcon: standard deviation of a sample's offset around its parent's, radians."""
+    sample_decay: float = 0.9
+    """samcon: a sample's mean offset is this times its parent's (offsets relax to the kinematic targets)."""
 
 
 BUDGETS = {
@@ -191,6 +218,14 @@ def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
     return BSpline.design_matrix(t, knots, 3).toarray()
 
 
+def hat_basis(n_steps: int, n_frames: int, segment_frames: int, substeps: int) -> np.ndarray:
+    """(n_steps, C) piecewise-linear basis with knots at the segment boundaries (samcon.boundaries)."""
+    from .samcon import boundaries
+    knots = np.array(boundaries(0, n_frames, segment_frames), dtype=float) * substeps
+    t = np.arange(1, n_steps + 1, dtype=float)
+    return np.stack([np.interp(t, knots, np.eye(len(knots))[c]) for c in range(len(knots))], 1)
+
+
 def parse_dofs(specs, joint_names) -> tuple[np.ndarray, np.ndarray]:
     """("l_hip:xyz", ...) -> joint indices and axis indices of each optimized degree of freedom."""
     joints, axes = [], []
@@ -237,8 +272,10 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     sk_state_com = _state_com(prob, state)
     return WindowContext(
         window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
-        target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
+        target_rotvec=target, basis=(hat_basis(n, end - start, cfg.segment_frames, sub) if cfg.method == "samcon"
+                                     else spline_basis(n, end - start, cfg.knot_every_frames)),
         dof_joint=dof_joint, dof_axis=dof_axis, balance=(cfg.balance_kp, cfg.balance_kd),
+        root_feedback=(cfg.root_kp, cfg.root_kd),
         com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
         root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
@@ -275,16 +312,20 @@ class Handover:
     joints_prev: np.ndarray  # (2, R, 3)
     offsets: np.ndarray | None  # (N, D) the window's target offsets per step
     reanchored: dict | None = None  # set when `state` is the kinematic state, not the simulated one
+    tail: dict | None = None  # re-anchored: the lost window's poses after the jump (for the crossfade)
 
     def to_dict(self) -> dict:
         return {"start": self.start, "state": self.state.to_dict(), "joints_prev": np.asarray(self.joints_prev).tolist(),
                 "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist(),
-                "reanchored": self.reanchored}
+                "reanchored": self.reanchored,
+                "tail": None if self.tail is None else {k: np.asarray(v).tolist() for k, v in self.tail.items()}}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Handover":
+        tail = d.get("tail")
         return cls(int(d["start"]), SimState.from_dict(d["state"]), np.asarray(d["joints_prev"], dtype=float),
-                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float), d.get("reanchored"))
+                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float), d.get("reanchored"),
+                   None if tail is None else {k: np.asarray(v, dtype=float) for k, v in tail.items()})
 
 
 def _seam_offset(ctx: WindowContext, prev: Handover | None) -> np.ndarray | None:
@@ -346,7 +387,30 @@ def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: 
     kept = _record_joints(prob, rec)[: keep - ctx.start]
     h = Handover(ctx.start, rec.states[keep - ctx.start - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:],
                  ctx.offsets(x))
-    return _reanchor(prob, cfg, h, keep) if cfg.reanchor_com_m > 0 and keep < prob.T - 1 else h
+    if keep >= prob.T - 1 or not (cfg.reanchor_com_m > 0 or cfg.independent_windows):
+        return h
+    h = _reanchor(prob, cfg, h, keep)
+    if h.reanchored is not None:
+        n = keep - ctx.start
+        h.tail = {"base_pos": rec.base_pos[n:], "base_quat": rec.base_quat[n:], "joint_quat": rec.joint_quat[n:]}
+    return h
+
+
+def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    q1 = np.where((np.sum(q0 * q1, -1) < 0)[..., None], -q1, q1)
+    q = (1 - a) * q0 + a * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def crossfade(rec: WindowRecord, tail: dict) -> None:
+    """Blend the first frames of a restarted window's record (in place, poses only) from the lost
+    window's `tail` (frames 1..n after the jump) to its own: weight j / (n + 1) at frame j."""
+    n = min(len(tail["base_pos"]), len(rec.base_pos))
+    for j in range(n):
+        a = (j + 1) / (n + 1)
+        rec.base_pos[j] = (1 - a) * tail["base_pos"][j] + a * rec.base_pos[j]
+        rec.base_quat[j] = _nlerp(tail["base_quat"][j], rec.base_quat[j], a)
+        rec.joint_quat[j] = _nlerp(tail["joint_quat"][j], rec.joint_quat[j], a)
 
 
 def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:
@@ -359,7 +423,7 @@ def _reanchor(prob: PhysicsProblem, cfg: OptimizeConfig, h: Handover, keep: int)
     """The handover itself, or, when the body has lost track at frame `keep`, the kinematic state
     there (the targets stay continuous: offsets are kept)."""
     com_m, root_deg = tracking_error(prob, h.state, keep)
-    if com_m < cfg.reanchor_com_m and root_deg < cfg.reanchor_root_deg:
+    if not cfg.independent_windows and com_m < cfg.reanchor_com_m and root_deg < cfg.reanchor_root_deg:
         return h
     state = initial_state(prob, keep)
     jumps = {"frame": keep, "com_m": round(com_m, 4), "root_deg": round(root_deg, 2)}
@@ -389,29 +453,20 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
         ctx.c0 = _seam_offset(ctx, prev)
-        executor.set_context(ctx)
-        x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev)
-        es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, k))
-        best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
-        history, evals = [best_f], 1
-        for it in range(cfg.iterations):
-            if cancel is not None and cancel.is_set():
-                raise Cancelled(f"cancelled in window {k + 1} of {len(index)}")
-            X = np.asarray(es.ask())
-            L = executor.evaluate(X)
-            es.tell(list(X), L.tolist())
-            evals += len(X)
-            b = int(np.argmin(L))
-            if L[b] < best_f:
-                best_f, best_x = float(L[b]), X[b].copy()
-            history.append(best_f)
+        search = _samcon_window if cfg.method == "samcon" else _cma_window
+
+        def progress(it, n_it, best_f, evals):
             if on_progress:
                 elapsed = time.time() - t_start
-                done = i + (it + 1) / cfg.iterations  # windows of this run done so far
-                on_progress({"window": k, "n_windows": len(index), "iteration": it + 1, "iterations": cfg.iterations,
+                done = i + it / n_it  # windows of this run done so far
+                on_progress({"window": k, "n_windows": len(index), "iteration": it, "iterations": n_it,
                              "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
                              "eta_s": elapsed / done * (len(windows) - done)})
-        rec = executor.detail(best_x)
+
+        best_x, rec, history, evals = search(prob, executor, cfg, ctx, prev, warm, progress, cancel,
+                                             f"window {k + 1} of {len(index)}")
+        if cfg.reanchor_blend and prev.tail is not None:
+            crossfade(rec, prev.tail)
         if rec.loss >= 1e6:
             raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
                                      "check the ground plane and the body size, or raise the budget")
@@ -422,6 +477,45 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
         if on_window:
             on_window(res)
     return results
+
+
+def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
+    """CMA-ES (ask/tell) over the window's spline control points; returns (x, record, history, evaluations)."""
+    executor.set_context(ctx)
+    s = ctx.start
+    x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev)
+    es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, ctx.window_id))
+    best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
+    history, evals = [best_f], 1
+    for it in range(cfg.iterations):
+        if cancel is not None and cancel.is_set():
+            raise Cancelled(f"cancelled in {where}")
+        X = np.asarray(es.ask())
+        L = executor.evaluate(X)
+        es.tell(list(X), L.tolist())
+        evals += len(X)
+        b = int(np.argmin(L))
+        if L[b] < best_f:
+            best_f, best_x = float(L[b]), X[b].copy()
+        history.append(best_f)
+        progress(it + 1, cfg.iterations, best_f, evals)
+    return best_x, executor.detail(best_x), history, evals
+
+
+def _samcon_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
+    """Beam search over the window's segments (physmotion.samcon); same return as _cma_window."""
+    from .samcon import Node, sample_window
+    D = len(ctx.dof_joint)
+    c0 = ctx.c0 if ctx.c0 is not None else np.zeros(D)
+
+    def ctx_for(a, b, node):
+        seg = window_context(prob, cfg, ctx.window_id, a, b + 1, node.state, node.joints_prev)
+        seg.c0 = node.c
+        return seg
+
+    root = Node(prev.state, c0, prev.joints_prev, 0.0, -1, None)
+    return sample_window(prob, executor, cfg, ctx_for, ctx.window_id, ctx.start, ctx.end, root, cancel=cancel,
+                         on_iteration=progress, where=where)
 
 
 def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
@@ -448,6 +542,8 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
                              f"{ctx.n_params}; re-optimize after changing window or control settings")
         executor.set_context(ctx)
         rec = executor.detail(x)
+        if cfg.reanchor_blend and prev.tail is not None:
+            crossfade(rec, prev.tail)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
         results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
     return results
