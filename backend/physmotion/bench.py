@@ -58,6 +58,9 @@ def add_args(parser) -> None:
     parser.add_argument("--noise", default="default", help="noise preset: default or none")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
+    parser.add_argument("--independent-windows", action="store_true",
+                        help="the paper's protocol for its Human3.6M table: every window starts from the kinematic "
+                             "track, the windows are joined by a crossfade (default: windows chain through their states)")
     parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT)")
     parser.add_argument("--save-results", action="store_true",
                         help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
@@ -74,7 +77,8 @@ def main(args) -> int:
         return 2
     report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed, seeds=args.seeds,
                        layout=args.layout, noise=args.noise, max_frames=args.max_frames,
-                       known_ground=args.known_ground, save_results=args.save_results, on_log=print)
+                       known_ground=args.known_ground, save_results=args.save_results, on_log=print,
+                       independent_windows=args.independent_windows)
     if args.ablation:
         report["ablation"] = run_ablation(clips, seed=args.seed, layout=args.layout, noise=args.noise,
                                           max_frames=args.max_frames, on_log=print)
@@ -89,6 +93,16 @@ def _default_reconstruct():
     from .reconstruct import reconstruct
 
     return reconstruct
+
+
+def _independent(fn):
+    """A reconstruction function with every window started from the kinematic track."""
+    from .optimize import config_for_budget
+
+    def run(det, budget, workers, ground, seed):
+        return fn(det, budget=budget, workers=workers, ground=ground, seed=seed,
+                  optimize=config_for_budget(budget, seed=seed, independent_windows=True))
+    return run
 
 
 def _finite(x):
@@ -165,17 +179,23 @@ def _timing(metrics: dict) -> dict:
 
 def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
               layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
-              reconstruct=None, save_results: bool = False, on_log=None, seeds: int = 1) -> dict:
+              reconstruct=None, save_results: bool = False, on_log=None, seeds: int = 1,
+              independent_windows: bool = False) -> dict:
     """Every clip in turn (for each of `seeds` seeds from `seed`); writes out_dir/bench.json and
     bench.md after each clip; returns the report. Each clip record carries its "seed".
     reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct).
     Why seeds: the physics is chaotic (one window that re-anchors or not moves a clip by tens of mm),
-    so a change is only real when it is larger than the seed-to-seed spread the report shows."""
+    so a change is only real when it is larger than the seed-to-seed spread the report shows.
+    independent_windows: the paper's protocol (OptimizeConfig.independent_windows) with the default
+    reconstruction."""
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
+    if independent_windows:
+        reconstruct = _independent(reconstruct or _default_reconstruct())
     report = {"schema": "physmotion.bench/1",
               "config": {"clips": list(clips), "budget": budget, "workers": workers, "seed": seed, "layout": layout,
                          "seeds": seeds, "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
+                         "windows": "independent" if independent_windows else "chained",
                          "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}"},
               "clips": []}
     for s in range(seed, seed + seeds):
@@ -287,7 +307,8 @@ def render_markdown(report: dict) -> str:
     lines = [f"# physmotion bench — budget `{cfg['budget']}`", "",
              f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, "
              + (f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, " if cfg.get("seeds", 1) > 1 else f"seed {cfg['seed']}, ")
-             + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}"
+             + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}, "
+             + f"windows {cfg.get('windows', 'chained')}"
              + (f", first {cfg['max_frames']} frames" if cfg.get("max_frames") else "") + f". Machine: {cfg['machine']}.", ""]
     head = "| clip | track | " + " | ".join(METRIC_LABELS[k] for k in METRIC_KEYS) + " |"
     lines += [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]

@@ -60,10 +60,6 @@ class OptimizeConfig:
     """Ankle feedback on the COM error, rad per m (0: pure open-loop targets, as in the paper)."""
     balance_kd: float = 0.0
     """Ankle feedback on the COM velocity error, rad per m/s."""
-    root_kp: float = 0.0
-    """Stance-hip feedback on the pelvis orientation error (fraction of the error per frame; 0: off)."""
-    root_kd: float = 0.0
-    """Stance-hip feedback on the pelvis angular velocity error, seconds."""
     motor_gain: float = 6.0
     """POSITION_CONTROL position gain of every joint motor. Bullet corrects kp * erp (erp = 0.2)
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
@@ -84,10 +80,11 @@ class OptimizeConfig:
     264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; walk and spin never re-anchor."""
     reanchor_root_deg: float = 30.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
-    reanchor_blend: bool = True
-    """Crossfade a re-anchoring over the overlap: the frames after the jump that the lost window
-    also simulated show its pose fading into the restarted window's (positions linear, rotations
-    nlerp), instead of a one-frame jump. Shown poses only: every state stays the simulated one."""
+    reanchor_blend_frames: int = 3
+    """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame
+    jump): the frames after the jump, which the lost window also simulated, show its pose fading
+    into the restarted window's (positions linear, rotations nlerp). Shown poses only: every state
+    stays the simulated one. Longer fades cost MPJPE-G (the lost pose is off), shorter ones jitter."""
     independent_windows: bool = False
     """The paper's protocol for its Human3.6M table (§4): every window starts from the kinematic
     track at its first frame (not from the previous window's end), and the windows are joined by
@@ -97,20 +94,6 @@ class OptimizeConfig:
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
     """Seed of CMA-ES (each window adds its index)."""
-    method: str = "cma"
-    """How a window's target offsets are searched: "cma" (CMA-ES over a cubic B-spline of the whole
-    window, the paper's method) or "samcon" (beam search over short segments with piecewise-linear
-    offsets, physmotion.samcon)."""
-    segment_frames: int = 3
-    """samcon: frames per segment (the offsets' knot spacing)."""
-    samples: int = 120
-    """samcon: rollouts per segment, spread over the beam's parents."""
-    beam: int = 8
-    """samcon: states kept after each segment."""
-    sample_sigma: float = 0.05
-    """samcon: standard deviation of a sample's offset around its parent's, radians."""
-    sample_decay: float = 0.9
-    """samcon: a sample's mean offset is this times its parent's (offsets relax to the kinematic targets)."""
 
 
 BUDGETS = {
@@ -218,14 +201,6 @@ def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
     return BSpline.design_matrix(t, knots, 3).toarray()
 
 
-def hat_basis(n_steps: int, n_frames: int, segment_frames: int, substeps: int) -> np.ndarray:
-    """(n_steps, C) piecewise-linear basis with knots at the segment boundaries (samcon.boundaries)."""
-    from .samcon import boundaries
-    knots = np.array(boundaries(0, n_frames, segment_frames), dtype=float) * substeps
-    t = np.arange(1, n_steps + 1, dtype=float)
-    return np.stack([np.interp(t, knots, np.eye(len(knots))[c]) for c in range(len(knots))], 1)
-
-
 def parse_dofs(specs, joint_names) -> tuple[np.ndarray, np.ndarray]:
     """("l_hip:xyz", ...) -> joint indices and axis indices of each optimized degree of freedom."""
     joints, axes = [], []
@@ -272,10 +247,8 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     sk_state_com = _state_com(prob, state)
     return WindowContext(
         window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
-        target_rotvec=target, basis=(hat_basis(n, end - start, cfg.segment_frames, sub) if cfg.method == "samcon"
-                                     else spline_basis(n, end - start, cfg.knot_every_frames)),
+        target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
         dof_joint=dof_joint, dof_axis=dof_axis, balance=(cfg.balance_kp, cfg.balance_kd),
-        root_feedback=(cfg.root_kp, cfg.root_kd),
         com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
         root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
@@ -402,10 +375,11 @@ def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
-def crossfade(rec: WindowRecord, tail: dict) -> None:
-    """Blend the first frames of a restarted window's record (in place, poses only) from the lost
-    window's `tail` (frames 1..n after the jump) to its own: weight j / (n + 1) at frame j."""
-    n = min(len(tail["base_pos"]), len(rec.base_pos))
+def crossfade(rec: WindowRecord, tail: dict, frames: int) -> None:
+    """Blend the first n = min(frames, tail length) frames of a restarted window's record (in place,
+    poses only) from the lost window's `tail` (the frames after the jump) to its own: weight
+    j / (n + 1) of its own at frame j = 1..n."""
+    n = min(frames, len(tail["base_pos"]), len(rec.base_pos))
     for j in range(n):
         a = (j + 1) / (n + 1)
         rec.base_pos[j] = (1 - a) * tail["base_pos"][j] + a * rec.base_pos[j]
@@ -453,7 +427,6 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
         ctx.c0 = _seam_offset(ctx, prev)
-        search = _samcon_window if cfg.method == "samcon" else _cma_window
 
         def progress(it, n_it, best_f, evals):
             if on_progress:
@@ -463,10 +436,10 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
                              "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
                              "eta_s": elapsed / done * (len(windows) - done)})
 
-        best_x, rec, history, evals = search(prob, executor, cfg, ctx, prev, warm, progress, cancel,
-                                             f"window {k + 1} of {len(index)}")
-        if cfg.reanchor_blend and prev.tail is not None:
-            crossfade(rec, prev.tail)
+        best_x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel,
+                                                  f"window {k + 1} of {len(index)}")
+        if cfg.reanchor_blend_frames > 0 and prev.tail is not None:
+            crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
         if rec.loss >= 1e6:
             raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
                                      "check the ground plane and the body size, or raise the budget")
@@ -502,22 +475,6 @@ def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
     return best_x, executor.detail(best_x), history, evals
 
 
-def _samcon_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
-    """Beam search over the window's segments (physmotion.samcon); same return as _cma_window."""
-    from .samcon import Node, sample_window
-    D = len(ctx.dof_joint)
-    c0 = ctx.c0 if ctx.c0 is not None else np.zeros(D)
-
-    def ctx_for(a, b, node):
-        seg = window_context(prob, cfg, ctx.window_id, a, b + 1, node.state, node.joints_prev)
-        seg.c0 = node.c
-        return seg
-
-    root = Node(prev.state, c0, prev.joints_prev, 0.0, -1, None)
-    return sample_window(prob, executor, cfg, ctx_for, ctx.window_id, ctx.start, ctx.end, root, cancel=cancel,
-                         on_iteration=progress, where=where)
-
-
 def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
     sk, b = prob.body.skeleton, prob.body
     R, p = sk.fk(b.shape, rec.base_pos, quat_to_matrix(rec.base_quat), quat_to_matrix(rec.joint_quat))
@@ -542,8 +499,8 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
                              f"{ctx.n_params}; re-optimize after changing window or control settings")
         executor.set_context(ctx)
         rec = executor.detail(x)
-        if cfg.reanchor_blend and prev.tail is not None:
-            crossfade(rec, prev.tail)
+        if cfg.reanchor_blend_frames > 0 and prev.tail is not None:
+            crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
         results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
     return results

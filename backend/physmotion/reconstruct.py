@@ -202,6 +202,9 @@ def add_args(p):
     p.add_argument("--reanchor", type=float, default=None, metavar="M",
                    help="start a window again from the kinematic state when the body ends the previous one this "
                         "far (m) from its track, a reported jump (default 0.15; 0: never)")
+    p.add_argument("--independent-windows", action="store_true",
+                   help="the paper's protocol for its Human3.6M table: every window starts from the kinematic track "
+                        "and the windows are joined by a crossfade (each window is simulated, the joins are not)")
     p.add_argument("--height", type=float, default=None, help="the person's height in metres (default: estimated)")
     p.add_argument("--mass", type=float, default=None, help="body mass in kg (default: BMI 22 at the height)")
     p.add_argument("--fx", type=float, default=None, help="focal length in pixels (default: from the file or estimated)")
@@ -248,6 +251,8 @@ def main(args) -> int:
             detections = schema.read_json(src, "detections")
         on_progress, on_window = _progress_printer()
         reanchor = {} if args.reanchor is None else {"reanchor_com_m": args.reanchor}
+        if args.independent_windows:
+            reanchor["independent_windows"] = True
         result = reconstruct(detections, budget=args.budget, workers=args.workers, ground=ground, scene=scene,
                              seed=args.seed, executor=args.executor, height_m=args.height, mass_kg=args.mass,
                              fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics,

@@ -131,6 +131,11 @@ def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
     assert [w.start for w in rest] == [w.start for w in full[1:]]
     assert [w.loss_history for w in rest] == [w.loss_history for w in full[1:]]
     assert np.array_equal(rest[-1].record.base_pos, full[-1].record.base_pos)
+    # a re-anchored handover carries the lost window's tail, so the resumed window is crossfaded too
+    cfg = replace(cfg, independent_windows=True)
+    full = _run(prob, cfg)
+    rest = _run(prob, cfg, after=Handover.from_dict(full[0].handover.to_dict()))
+    assert np.array_equal(rest[0].record.base_pos, full[1].record.base_pos)
 
 
 def test_a_body_flung_away_is_a_clear_error_not_a_result():
@@ -159,6 +164,42 @@ def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
     h2 = _reanchor(prob, cfg, Handover(0, lost, h.joints_prev, None), 5)
     assert h2.reanchored["frame"] == 5 and abs(h2.reanchored["com_m"] - 1.0) < 1e-6
     assert np.allclose(h2.state.base_pos, initial_state(prob, 5).base_pos)
+
+
+def test_crossfade_blends_from_the_lost_tail_into_the_restarted_window():
+    """Frame j of n after a re-anchoring shows (1 - a) of the lost window and a of the new one,
+    a = j / (n + 1): positions linear, rotations normalized (and sign-aligned) quaternions."""
+    from physmotion.optimize import crossfade
+    from physmotion.rollout import WindowRecord
+
+    n, J = 3, 2
+    tail = {"base_pos": np.zeros((n, 3)), "base_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
+            "joint_quat": np.tile([0, 0, 0, 1.0], (n, J, 1))}
+    q90 = np.array([0, np.sin(np.pi / 4), 0, np.cos(np.pi / 4)])
+    rec = WindowRecord(np.tile([4.0, 0, 0], (5, 1)), np.tile(-q90, (5, 1)), np.tile(q90, (5, J, 1)), [None] * 5,
+                       [[]] * 5, {}, 0.0)
+    crossfade(rec, tail, 5)  # longer than the tail: the tail's 3 frames
+    assert np.allclose(rec.base_pos[:, 0], [1.0, 2.0, 3.0, 4.0, 4.0])  # 1/4, 2/4, 3/4 of the way, then its own
+    angles = np.degrees(2 * np.arccos(np.clip(np.abs(rec.base_quat[:, 3]), 0, 1)))
+    assert np.all(np.diff(angles[:4]) > 0) and np.isclose(angles[4], 90)  # -q90 is q90: no detour through 270
+    assert np.allclose(np.linalg.norm(rec.joint_quat, axis=-1), 1.0)
+
+
+def test_independent_windows_start_each_window_from_the_kinematic_track():
+    """The paper's protocol: every window after the first starts from the kinematic state at its
+    start frame, each join is reported, and the frames after it are crossfaded from the window before."""
+    prob = standing_problem(T=14)
+    cfg = config_for_budget("fast", **TINY, independent_windows=True)
+    res = _run(prob, cfg)
+    assert len(res) >= 3
+    for w, nxt in zip(res, res[1:]):
+        assert w.handover.reanchored["frame"] == nxt.start == w.keep_end
+        assert np.allclose(w.handover.state.base_pos, initial_state(prob, nxt.start).base_pos)
+        assert w.handover.tail["base_pos"].shape == (w.end - 1 - w.keep_end, 3)
+    plain = _run(prob, replace(cfg, reanchor_blend_frames=0))
+    a, b = res[1].record.base_pos, plain[1].record.base_pos
+    n = min(cfg.reanchor_blend_frames, res[0].end - 1 - res[0].keep_end)
+    assert not np.allclose(a[:n], b[:n]) and np.allclose(a[n:], b[n:])  # only the blended frames change
 
 
 

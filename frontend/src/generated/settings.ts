@@ -45,6 +45,14 @@ export interface OptimizationSettings {
    */
   reanchor_root_deg?: number;
   /**
+   * re-anchoring: crossfade the shown poses from the lost window into the restarted one over this many frames (0: a one-frame jump)
+   */
+  reanchor_blend_frames?: number;
+  /**
+   * the paper's protocol (its Human3.6M table): every window starts from the kinematic track, joined by the crossfade; off: windows chain through their simulated end states
+   */
+  independent_windows?: boolean;
+  /**
    * CMA-ES seed
    */
   seed?: number;
