@@ -14,19 +14,18 @@ error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with 
 values before trusting a difference (docs/engine.md, "Session 3").
 """
 import argparse
-import hashlib
 import json
-import pickle
 import sys
-from pathlib import Path
 
 import numpy as np
+
+import kinematic_cache
 
 from physmotion.bench import run_clip
 from physmotion.kinematic import KinematicConfig
 from physmotion.losses import LossWeights
 from physmotion.optimize import config_for_budget
-from physmotion.reconstruct import Reconstruction, reconstruct
+from physmotion.reconstruct import reconstruct
 from physmotion.synth import TRAIN_CLIPS
 
 KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct", "jitter_ratio", "float_pct")
@@ -52,14 +51,7 @@ def main() -> int:
     def run(det, budget, workers, ground, seed):
         if not args.cache:
             return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
-        key = hashlib.sha1(json.dumps([det, ground, args.kinematic], sort_keys=True, default=str).encode()).hexdigest()[:16]
-        path = Path(args.cache) / f"{key}.pkl"
-        if path.exists():
-            rec = pickle.loads(path.read_bytes())
-        else:
-            rec = Reconstruction(det, ground=ground, kinematic=kin)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(pickle.dumps(rec))
+        rec = kinematic_cache.reconstruction(det, ground, json.loads(args.kinematic), args.cache)
         return rec.result(cfg, rec.optimize(cfg, workers=workers), budget=budget)
 
     rows = []

@@ -1,0 +1,83 @@
+#!/usr/bin/env python
+"""Open-loop tracking: how fast the simulated body leaves the kinematic track with no optimization.
+
+    .venv/bin/python scripts/bench_open_loop.py ['{"solver_iterations": 30}' ...] [--clips walk,run]
+        [--frames 40] [--noise none] [--known-ground] [--no-gravity] [--no-ground] [--cache DIR]
+
+Each clip's kinematic track (first N frames of the benchmark clip) drives the motors as one window
+of zero target offsets, from the kinematic state at frame 0, re-anchoring off. Per configuration
+(JSON overrides of OptimizeConfig; several give several columns) it prints the COM distance and the
+pelvis angle from the kinematic track at frames 4, 10, 20 and 30, and the mean joint error against
+the targets over the first 10 frames (simulated joints; and the joint that is worst on average), the COM height
+error at frame 6 (sag) and the cost of a bare physics step. --noise none with --known-ground takes estimation errors away
+(what is left is the physics); --no-gravity / --no-ground take the world's forces away.
+"""
+import argparse
+import json
+import sys
+
+import numpy as np
+
+import kinematic_cache
+
+from physmotion.executor import InlineExecutor
+from physmotion.optimize import _state_com, config_for_budget, initial_state, replay_windows, tracking_error, window_context
+from physmotion.rollout import measure_rollout_overhead
+from physmotion.rotation import quat_angle
+from physmotion.synth import TRAIN_CLIPS, make_clip
+
+AT = (4, 10, 20, 30)
+
+
+def run(rec, over: dict, scene: dict) -> str:
+    T = rec.prob.T
+    cfg = config_for_budget("fast", **{**over, "reanchor_com_m": 0, "window_frames": T, "overlap_frames": 0})
+    ex = InlineExecutor(rec.body, scene, rec.dt_s(cfg), cfg.solver_iterations)
+    try:
+        r = replay_windows(rec.prob, ex, cfg, {})[0].record
+    finally:
+        ex.close()
+    cells = []
+    for f in AT:
+        if f < T:
+            com, root = tracking_error(rec.prob, r.states[f - 1], f)
+            cells.append(f"{f}: {100 * com:.0f} cm {root:.0f}°")
+    n = min(10, len(r.states))
+    err = np.degrees(2 * quat_angle(r.joint_quat[:n], rec.prob.joint_quat[1:n + 1]))  # (n, J)
+    moving = np.flatnonzero(~rec.body.skeleton.joint_fixed)  # the toes are locked in the simulation
+    worst = int(moving[np.argmax(err.mean(0)[moving])])
+    sag = 100 * (_state_com(rec.prob, r.states[5]) - rec.prob.com[6])[1]
+    s0 = initial_state(rec.prob, 0)
+    ctx = window_context(rec.prob, cfg, 0, 0, min(T, 16), s0, np.stack([rec.prob.joints[0]] * 2))
+    step = measure_rollout_overhead(rec.body, scene, rec.dt_s(cfg), ctx, cfg.solver_iterations)["step_us"]
+    return (" ".join(cells) + f" | joints {err[:, moving].mean():.1f}°, worst {rec.body.skeleton.joint_names[worst]} "
+            f"{err.mean(0)[worst]:.1f}° | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("overrides", nargs="*", default=["{}"], help="JSON: OptimizeConfig fields, one per column")
+    ap.add_argument("--clips", default=",".join(TRAIN_CLIPS))
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--noise", default="default")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--known-ground", action="store_true")
+    ap.add_argument("--no-gravity", action="store_true")
+    ap.add_argument("--no-ground", action="store_true", help="the floor 5 m below: free flight")
+    ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
+    args = ap.parse_args()
+    overs = [json.loads(o) for o in args.overrides or ["{}"]]
+    for name in args.clips.split(","):
+        det, gt = make_clip(name, seed=args.seed, noise=args.noise, max_frames=args.frames)
+        rec = kinematic_cache.reconstruction(det, gt["ground"] if args.known_ground else None, {}, args.cache)
+        scene = dict(rec.scene)
+        if args.no_gravity:
+            scene["gravity_mps2"] = 0.0
+        if args.no_ground:
+            scene["ground"] = {**scene["ground"], "height_m": -5.0}
+        print(f"{name:10s}", " || ".join(run(rec, o, scene) for o in overs), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+#!/usr/bin/env python
+"""Where the physics track's foot skate comes from: every slide the benchmark counts, listed.
+
+    .venv/bin/python scripts/bench_skate.py walk ['{"independent_windows": true}'] [--frames 40]
+        [--budget fast] [--seed 0] [--cache DIR]
+
+Reconstructs the first N frames of one benchmark clip (OptimizeConfig overrides as JSON) and, for
+each frame pair where a ground-truth heel or toe is planted and the result's matching point
+(ankle for the heel, as the benchmark matches them) moves more than 2 cm horizontally, prints the
+slide, the point's height, the truth's height and which links of that foot touch the ground then.
+"""
+import argparse
+import json
+import sys
+
+import numpy as np
+
+import kinematic_cache
+
+from physmotion.metrics import SKATE_MOVE_M, planted_between
+from physmotion.optimize import config_for_budget
+from physmotion.synth import make_clip
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("clip")
+    ap.add_argument("overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--budget", default="fast")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
+    args = ap.parse_args()
+    det, gt = make_clip(args.clip, seed=args.seed, max_frames=args.frames)
+    rec = kinematic_cache.reconstruction(det, None, {}, args.cache)
+    cfg = config_for_budget(args.budget, seed=args.seed, **json.loads(args.overrides))
+    res = rec.result(cfg, rec.optimize(cfg, workers=args.workers))
+    track, names = res["tracks"]["physics"], res["joint_names"]
+    frames, world, contacts = np.array(track["frames"]), np.array(track["joints_world"]), track["contacts"]
+    n_planted = n_slid = 0
+    for prefix in ("l_", "r_"):
+        for part, joint in (("heel", "ankle"), ("toe", "toe")):
+            g = np.array(gt["feet"][prefix + part])[frames]
+            r = world[:, names.index(prefix + joint)]
+            for i in range(len(frames) - 1):
+                if not planted_between(g[i], g[i + 1]):
+                    continue
+                n_planted += 1
+                d = np.linalg.norm((r[i + 1] - r[i])[[0, 2]])
+                if d > SKATE_MOVE_M:
+                    n_slid += 1
+                    touch = sorted({c["body"] for c in contacts[i + 1] if c["body"].startswith(prefix)})
+                    print(f"{prefix}{part} frame {frames[i + 1]}: slid {100 * d:.1f} cm, height {100 * r[i + 1][1]:.1f} cm, "
+                          f"truth's {100 * g[i + 1][1]:.1f} cm, on the ground: {', '.join(touch) or 'nothing'}")
+    print(f"{n_slid} of {n_planted} planted point-frames slid (the benchmark counts per foot, either point)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+"""Kinematic stage kept on disk between runs of the engine scripts (bench_mini, bench_open_loop):
+a pickled `Reconstruction`, keyed by the detections, the ground file and the kinematic settings."""
+import hashlib
+import json
+import pickle
+from pathlib import Path
+
+from physmotion.kinematic import KinematicConfig
+from physmotion.reconstruct import Reconstruction
+
+
+def reconstruction(det: dict, ground: dict | None, kinematic: dict, cache: str | None) -> Reconstruction:
+    """The Reconstruction of det (fitted now, or loaded from `cache` when it was fitted before)."""
+    kin = KinematicConfig(**kinematic)
+    if not cache:
+        return Reconstruction(det, ground=ground, kinematic=kin)
+    key = hashlib.sha1(json.dumps([det, ground, kinematic], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    path = Path(cache) / f"{key}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    rec = Reconstruction(det, ground=ground, kinematic=kin)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps(rec))
+    return rec
