@@ -2,7 +2,7 @@
 """Where the physics track's foot skate comes from: every slide the benchmark counts, listed.
 
     .venv/bin/python scripts/bench_skate.py walk ['{"independent_windows": true}'] [--frames 40]
-        [--budget fast] [--seed 0] [--cache DIR]
+        [--budget fast] [--seed 0] [--scene '{"ground": {"spinning_friction": 0.05}}'] [--cache DIR]
 
 Reconstructs the first N frames of one benchmark clip (OptimizeConfig overrides as JSON) and, for
 each frame pair where a ground-truth heel or toe is planted and the result's matching point
@@ -34,10 +34,13 @@ def main() -> int:
     ap.add_argument("--budget", default="fast")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--scene", default=None, help="JSON: a physmotion.scene/1 document (without its schema key)")
     ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
     args = ap.parse_args()
     det, gt = make_clip(args.clip, seed=args.seed, max_frames=args.frames)
     rec = kinematic_cache.reconstruction(det, None, {}, args.cache)
+    if args.scene:
+        rec.set_scene({"schema": "physmotion.scene/1", **json.loads(args.scene)})
     cfg = config_for_budget(args.budget, seed=args.seed, **json.loads(args.overrides))
     res = rec.result(cfg, rec.optimize(cfg, workers=args.workers))
     track, names = res["tracks"]["physics"], res["joint_names"]
