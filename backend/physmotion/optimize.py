@@ -23,7 +23,8 @@ from . import losses
 from .body import Body
 from .metrics import planted_between
 from .rollout import WindowContext, WindowRecord
-from .rotation import matrix_to_quat, matrix_to_rotvec, quat_angle, quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
+from .rotation import (matrix_to_quat, matrix_to_rotvec, quat_angle, quat_nlerp, quat_to_matrix, rotvec_to_matrix,
+                       rotvec_to_quat)
 from .sim import SimState, SimulationDiverged
 
 
@@ -369,22 +370,17 @@ def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: 
     return h
 
 
-def _nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
-    q1 = np.where((np.sum(q0 * q1, -1) < 0)[..., None], -q1, q1)
-    q = (1 - a) * q0 + a * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def crossfade(rec: WindowRecord, tail: dict, frames: int) -> None:
+def crossfade(rec: WindowRecord, tail: dict | None, frames: int) -> None:
     """Blend the first n = min(frames, tail length) frames of a restarted window's record (in place,
     poses only) from the lost window's `tail` (the frames after the jump) to its own: weight
-    j / (n + 1) of its own at frame j = 1..n."""
+    j / (n + 1) of its own at frame j = 1..n. No tail (no re-anchoring) or frames = 0: nothing."""
+    if tail is None or frames <= 0:
+        return
     n = min(frames, len(tail["base_pos"]), len(rec.base_pos))
-    for j in range(n):
-        a = (j + 1) / (n + 1)
-        rec.base_pos[j] = (1 - a) * tail["base_pos"][j] + a * rec.base_pos[j]
-        rec.base_quat[j] = _nlerp(tail["base_quat"][j], rec.base_quat[j], a)
-        rec.joint_quat[j] = _nlerp(tail["joint_quat"][j], rec.joint_quat[j], a)
+    a = (np.arange(n) + 1.0) / (n + 1)
+    rec.base_pos[:n] = (1 - a[:, None]) * tail["base_pos"][:n] + a[:, None] * rec.base_pos[:n]
+    rec.base_quat[:n] = quat_nlerp(tail["base_quat"][:n], rec.base_quat[:n], a[:, None])
+    rec.joint_quat[:n] = quat_nlerp(tail["joint_quat"][:n], rec.joint_quat[:n], a[:, None, None])
 
 
 def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:
@@ -438,8 +434,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
 
         best_x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel,
                                                   f"window {k + 1} of {len(index)}")
-        if cfg.reanchor_blend_frames > 0 and prev.tail is not None:
-            crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
+        crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
         if rec.loss >= 1e6:
             raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
                                      "check the ground plane and the body size, or raise the budget")
@@ -499,8 +494,7 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
                              f"{ctx.n_params}; re-optimize after changing window or control settings")
         executor.set_context(ctx)
         rec = executor.detail(x)
-        if cfg.reanchor_blend_frames > 0 and prev.tail is not None:
-            crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
+        crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
         results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
     return results

@@ -97,3 +97,11 @@ def quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     """arccos(|<q1, q2>|): the paper's eq. (2) per quaternion pair (half the relative angle)."""
     d = np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1))
     return np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def quat_nlerp(q0: np.ndarray, q1: np.ndarray, a) -> np.ndarray:
+    """Normalized linear interpolation (..., 4) -> (..., 4) at weight a of q1 (broadcast against the
+    leading axes); q1 is sign-aligned with q0 first, so the blend takes the short way round."""
+    q1 = np.where((np.sum(q0 * q1, -1) < 0)[..., None], -q1, q1)
+    q = (1 - a) * q0 + a * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
