@@ -22,8 +22,9 @@ from .synth import TRAIN_CLIPS, clip_names, make_clip
 
 BUDGETS = ("fast", "default", "paper")
 TRACKS = ("kinematic", "physics")
-ABLATION_VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT")
-"""Kinematic variants of the paper's table 2 (+S, +SO, ...), passed as KinematicConfig(variant=...)."""
+ABLATION_VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
+"""Kinematic variants of the paper's table 2 (+S, +SO, ...) and ours with the contact term (+SO+GTC),
+passed as KinematicConfig(variant=...)."""
 
 # What issue 2 asks the benchmark to show (checked in the summary).
 TARGETS = {
@@ -61,7 +62,7 @@ def add_args(parser) -> None:
     parser.add_argument("--independent-windows", action="store_true",
                         help="the paper's protocol for its Human3.6M table: every window starts from the kinematic "
                              "track, the windows are joined by a crossfade (default: windows chain through their states)")
-    parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT)")
+    parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT, +SO+GTC)")
     parser.add_argument("--save-results", action="store_true",
                         help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
 
@@ -419,7 +420,7 @@ def _as_track(out) -> dict:
 
 def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default", max_frames: int | None = None,
                  variants=ABLATION_VARIANTS, on_log=None) -> dict:
-    """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...) on each clip.
+    """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...; SO+GTC: ours) on each clip.
 
     Calls physmotion.kinematic.fit_kinematic(detections dict, KinematicConfig(variant=v)) and
     scores its track like the benchmark's; a failing clip is listed under "failed".

@@ -13,7 +13,12 @@ Stages (names as in the paper's table 2; `KinematicConfig.variant` picks how far
   +T    all frames at once with the temporal term (8) on body points and joint rotations.
   +G    ground plane by eq. (6)-(7) (k lowest body points per frame, clipped at delta, left foot +
         right foot + 2 x whole body) unless given, then used as term (6) when fitting poses.
-Order: init -> +S -> +O -> (+T) -> ground -> (+G, with +T when asked). The plane is estimated
+  +C    (after +GT; not in the paper) contacts: the foot points (heel, toe, big and small toe)
+        the track has planted are held still from one frame to the next, and such a foot's sole
+        is level across, in one more fit (`foot_lock_sigma_m`, `foot_level_sigma`). A planted
+        foot that creeps or rolls is a pose the physics stage cannot follow: its simulated foot
+        stays put, flat, and the body falls behind.
+Order: init -> +S -> +O -> (+T) -> ground -> (+G, with +T when asked) -> (+C). The plane is estimated
 from the +T track when there is one (smoother feet, better planes), else from the +O track, and
 in every variant (the track always carries a ground).
 Coordinates: camera = OpenCV (x right, y down, z forward, metres). World: y along the ground
@@ -33,21 +38,23 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize._numdiff import approx_derivative, group_columns
 
+from .metrics import planted_between
 from .observations import Detections, estimate_camera, load_detections
 from .rotation import matrix_to_rotvec, rotvec_to_matrix
 from .schema import SchemaError
 from .skeleton import Skeleton, load_skeleton
 
-VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT")
+VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
 
 
 @dataclass
 class KinematicConfig:
     """Settings of the kinematic stage. Residuals are divided by their sigma (a 1-sigma error costs 1)."""
-    variant: str = "SO+GT"
+    variant: str = "SO+GTC"
     """How far to go, as in the paper's table 2: "S" (shape from seed frames, direct per-frame
     estimate), "SO" (+ per-frame non-linear fit), "SO+G" (+ ground term), "SO+T" (+ temporal term),
-    "SO+GT" (+ both). The ground plane is estimated (or taken as given) in every variant."""
+    "SO+GT" (+ both; the paper's full kinematic stage), "SO+GTC" (+ the contact term below; not in
+    the paper). The ground plane is estimated (or taken as given) in every variant."""
     n_seed: int = 5
     """Seed frames (highest mean keypoint score) over which the body shape is fitted (paper: 5)."""
     height_prior_m: float = 1.70
@@ -103,6 +110,17 @@ class KinematicConfig:
     evaluations of all frames at once."""
     max_iter_refine: int = 10
     """Iterations of the last fit of "SO+GT" (ground + temporal), which starts from the +T result."""
+    foot_lock_sigma_m: float = 0.005
+    """Contact term of "SO+GTC" (not in the paper; 0: off). After +GT, the heel, toe, big and small toe points that the fit
+    has planted (below 5 cm over the plane and moving less than 2 cm from one frame to the next,
+    the benchmark's rule, metrics.planted_between) are held still in one more fit: their motion
+    between those frames costs 1 per this many metres. A planted foot that creeps (a few mm per
+    frame, under the skate threshold but centimetres over a stance) is a pose the physics stage
+    cannot follow: its simulated foot stays put and the body falls behind."""
+    foot_level_sigma: float = 0.05
+    """... and such a foot's sole is level across: the sine of its roll costs 1 per this much."""
+    max_iter_lock: int = 10
+    """Iterations of that fit (it starts from the +GT result)."""
     temporal_chunk_frames: int = 150
     """Longest clip whose temporal fits (+T, and +G with +T) are one problem over all frames;
     longer clips are fitted in overlapping chunks of at most this many consecutive frames, solved
@@ -230,6 +248,12 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     if use_g:
         state, losses["refine"] = timed("refine", 0.8, _fit_frames, data, shape, state, plane, use_t,
                                         cfg.max_iter_refine if use_t else cfg.max_iter)
+    locked = None
+    if use_g and use_t and "C" in cfg.variant and cfg.foot_lock_sigma_m > 0 and det.n_frames > 1:
+        locked = _planted_soles(data, shape, state, plane)
+        if locked.any():
+            state, losses["contact"] = timed("contact", 0.9, _fit_frames, data, shape, state, plane, True, cfg.max_iter_lock,
+                                          locked)
     report("done", 1.0)
     timings = timed.seconds
 
@@ -238,7 +262,8 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     info = {"variant": cfg.variant, "seed_frames": [int(s) for s in seeds], "loss": losses, "timings_s": timings,
             "time_per_frame_ms": 1000.0 * total / det.n_frames, "sigma_2d_px": data.sigma_2d,
             "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
-            "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)]}
+            "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)],
+            "locked_sole_frames": 0 if locked is None else int(locked.sum())}
     return _make_track(det, cam, shape, state, plane, info)
 
 
@@ -320,6 +345,9 @@ class _Data:
         self.col = {nm: i for i, nm in reversed(list(enumerate(names)))}  # point name -> first column
         self.caps = _capsule_sets(skel, cfg.capsule_samples)
         self.temporal_pts = skel.result_idx
+        names = skel.point_names  # heel, toe, big and small toe of each foot: the foot's rigid motion
+        self.lock_pts = np.array([names.index(f"{s}_{p}") for s in "lr" for p in ("heel", "toe", "big_toe", "small_toe")])
+        self.foot_links = np.array([skel.link_names.index(f"{s}_foot") for s in "lr"])
 
 
 def _person_height_px(det: Detections) -> float:
@@ -441,14 +469,20 @@ class _Problem:
     """One least-squares problem over frames `idx`: parameters [shape (S) if free] + (T, 6 + 3J)."""
 
     def __init__(self, data: _Data, idx: np.ndarray, R_ref: np.ndarray, shape: np.ndarray, free_shape: bool,
-                 plane=None, temporal: bool = False, height=None, context: _State | None = None):
+                 plane=None, temporal: bool = False, height=None, context: _State | None = None,
+                 lock: np.ndarray | None = None):
         """context: fixed poses of the frames just before `idx` (a chunk's predecessor's solution),
-        part of the temporal term only, so that the chunk continues them smoothly."""
+        part of the temporal term only, so that the chunk continues them smoothly. lock: (T - 1, F)
+        1 where sole point data.lock_pts[f] is held still from frame t to t + 1 (contact term)."""
         self.d, self.idx, self.R_ref = data, np.asarray(idx), R_ref
+        self.lock = lock if lock is not None and len(idx) > 1 and np.any(lock) else None
         self.shape0, self.free_shape = np.asarray(shape, float), free_shape
         self.plane, self.temporal, self.height = plane, temporal, height  # height: (h0, sigma) if free shape
         self.T = len(self.idx)
         self.n_pf = 6 + 3 * data.skel.n_joints
+        if self.lock is not None:  # a foot with a locked point stands: its sole is level (no roll)
+            per_foot = self.lock.reshape(self.T - 1, 2, -1).max(-1)
+            self.level = np.maximum(np.concatenate([per_foot, per_foot[-1:]]), np.concatenate([per_foot[:1], per_foot]))
         self.S = len(shape) if free_shape else 0
         d = data
         self.uv, self.w2d = d.uv[self.idx], d.w2d[self.idx]
@@ -507,6 +541,18 @@ class _Problem:
         dq = np.diff(rv, n=k, axis=0) / cfg.temporal_sigma_rad
         return np.concatenate([dp.reshape(n, -1), dq.reshape(n, -1)], axis=1)
 
+    def lock_residuals(self, pts: np.ndarray) -> np.ndarray:
+        """(T - 1, 3F) motion of the locked sole points between consecutive frames, in sigmas."""
+        q = pts[:, self.d.lock_pts]
+        return (self.lock[..., None] * np.diff(q, axis=0) / self.d.cfg.foot_lock_sigma_m).reshape(self.T - 1, -1)
+
+    def level_residuals(self, st: _State) -> np.ndarray:
+        """(T, 2) roll of each standing foot: its lateral axis along the ground normal, in sigmas."""
+        R, _ = self.d.skel.fk(self.shape0, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+        n = self.plane[0] / np.linalg.norm(self.plane[0])
+        lateral = R[:, self.d.foot_links][..., 0]  # (T, 2, 3) the feet's x axes
+        return self.level * (lateral @ n) / self.d.cfg.foot_level_sigma
+
     def shape_residuals(self, shape) -> np.ndarray:
         """Height prior and proportion prior (free shape only)."""
         skel, cfg = self.d.skel, self.d.cfg
@@ -523,6 +569,9 @@ class _Problem:
         out = [fr.ravel()]
         if self.order > 0:
             out.append(self.temporal_residuals(st, pts).ravel())
+        if self.lock is not None:
+            out.append(self.lock_residuals(pts).ravel())
+            out.append(self.level_residuals(st).ravel())
         if self.free_shape:
             out.append(self.shape_residuals(shape))
         return np.concatenate(out)
@@ -536,6 +585,10 @@ class _Problem:
             E = sum(sp.eye(T + c - k, T + c, k=j) for j in range(k + 1))
             E = sp.csr_matrix(E)[:, c:]
             blocks.append(sp.kron(E, np.ones((n_temp, n_pf))))
+        if self.lock is not None:
+            E1 = sp.eye(T - 1, T) + sp.eye(T - 1, T, k=1)
+            blocks.append(sp.kron(E1, np.ones((3 * self.lock.shape[1], n_pf))))
+            blocks.append(sp.kron(sp.eye(T), np.ones((2, n_pf))))
         A = sp.vstack(blocks)
         if self.free_shape:
             A = sp.hstack([np.ones((A.shape[0], self.S)), A])
@@ -608,15 +661,18 @@ def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: floa
     return x[: len(shape0)].copy(), cost
 
 
-def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool, max_iter: int | None = None):
-    """+O / +G / +T: all frames at once, shape fixed (temporal fits of long clips: in overlapping
-    chunks, `_fit_chunks`). Returns (state, info dict)."""
+def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool, max_iter: int | None = None,
+                lock: np.ndarray | None = None):
+    """+O / +G / +T (and the contact term, `lock`): all frames at once, shape fixed (temporal fits
+    of long clips: in overlapping chunks, `_fit_chunks`). Returns (state, info dict)."""
     T = st.root_pos.shape[0]
     max_iter = max_iter or data.cfg.max_iter
     chunk = data.cfg.temporal_chunk_frames
     if 0 < chunk < T:
-        return (_fit_chunks if temporal else _fit_blocks)(data, shape, st, plane, max_iter)
-    prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal)
+        if temporal:
+            return _fit_chunks(data, shape, st, plane, max_iter, lock)
+        return _fit_blocks(data, shape, st, plane, max_iter)
+    prob = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=temporal, lock=lock)
     lo, hi = _bounds(data.skel, T)
     t0 = time.perf_counter()
     x, cost, nfev = _solve(prob, _pack(st).ravel(), lo.ravel(), hi.ravel(), max_iter)
@@ -653,7 +709,7 @@ def _fit_blocks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
     return _unpack(X, st.root_R), {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0, "chunks": len(spans)}
 
 
-def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int):
+def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int, lock: np.ndarray | None = None):
     """Temporal fit of a long clip: overlapping chunks of consecutive frames, each its own problem,
     solved in order. A chunk starts from the previous chunk's solution on the shared frames, its
     temporal term also spans the `temporal_order` frames before it (held at the previous chunk's
@@ -675,7 +731,8 @@ def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
     for a, b in spans:
         c = min(cfg.temporal_order, a) if done else 0
         ctx = _unpack(X[a - c:a], st.root_R[a - c:a]) if c else None
-        prob = _Problem(data, np.arange(a, b), st.root_R[a:b], shape, False, plane=plane, temporal=True, context=ctx)
+        prob = _Problem(data, np.arange(a, b), st.root_R[a:b], shape, False, plane=plane, temporal=True, context=ctx,
+                        lock=None if lock is None else lock[a:b - 1])
         lo, hi = _bounds(skel, b - a)
         x, _, n = _solve(prob, X[a:b].ravel(), lo.ravel(), hi.ravel(), max_iter)
         nfev += n
@@ -686,7 +743,7 @@ def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
         X[a:done] = (1.0 - w) * X[a:done] + w * Xc[:m]
         X[done:b] = Xc[m:]
         done = b
-    full = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=True)
+    full = _Problem(data, np.arange(T), st.root_R, shape, False, plane=plane, temporal=True, lock=lock)
     r = full(X.ravel())
     info = {"cost": 0.5 * float(r @ r), "evaluations": nfev + 1, "s": time.perf_counter() - t0, "chunks": len(spans)}
     return _unpack(X, st.root_R), info
@@ -841,6 +898,19 @@ def _best_yaw(data: _Data, shape: np.ndarray, idx: np.ndarray):
 def _link_frames(data: _Data, shape: np.ndarray, st: _State):
     """(R (T, L, 3, 3), p (T, L, 3)) link frames of a state, camera coordinates."""
     return data.skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+
+
+def _planted_soles(data: _Data, shape: np.ndarray, st: _State, plane) -> np.ndarray:
+    """(T - 1, F) 1.0 where foot point data.lock_pts[f] is planted from frame t to t + 1 on this
+    track (the benchmark's rule, in the plane's frame: height n.x + off, motion in 3d)."""
+    n, off = plane
+    R, p = data.skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+    q = data.skel.points(shape, R, p)[:, data.lock_pts]  # (T, F, 3) camera
+    up = np.asarray(n, float) / np.linalg.norm(n)
+    Rw = _frame_from_axes(up, np.array([1.0, 0.0, 0.0]))  # columns: x, up, z of a frame with y along n
+    w = q @ Rw  # coordinates in that frame: w[..., 1] = up . q
+    w[..., 1] += off / np.linalg.norm(n)
+    return planted_between(w[:-1], w[1:]).astype(float)
 
 
 def _fit_ground(data: _Data, shape: np.ndarray, st: _State) -> tuple[np.ndarray, float]:

@@ -103,6 +103,33 @@ def test_every_variant_runs(synthetic_clip, variant):
     assert ("pose" in track.info["loss"]) == (variant != "S")
     assert ("temporal" in track.info["loss"]) == ("T" in variant)
     assert ("refine" in track.info["loss"]) == ("G" in variant)
+    assert "contact" not in track.info["loss"] or variant == "SO+GTC"  # runs only where a foot is planted
+
+
+def test_contact_term_holds_planted_feet():
+    """+C on the benchmark's mocap walk: where the truth has a heel planted, the track's ankle moves
+    less from frame to frame than without the contact term, and the pose is no worse."""
+    from physmotion.metrics import mpjpe, planted_between
+    from physmotion.synth import make_clip
+    det, truth = make_clip("walk", max_frames=24)
+    gn = list(truth["joint_names"])
+    moved, err = {}, {}
+    for v in ("SO+GT", "SO+GTC"):
+        track = fit_kinematic(det, KinematicConfig(variant=v))
+        jc, names = track.joints_cam, track.joint_names
+        steps = []
+        for side in "lr":
+            heel = np.asarray(truth["feet"][f"{side}_heel"])
+            planted = planted_between(heel[:-1], heel[1:])
+            ankle = jc[:, names.index(f"{side}_ankle")]
+            steps.append(np.linalg.norm(np.diff(ankle, axis=0), axis=-1)[planted])
+        moved[v] = float(np.concatenate(steps).mean())
+        common = [n for n in names if n in gn]
+        err[v] = mpjpe(jc[:, [names.index(n) for n in common]], np.asarray(truth["joints_cam"])[:, [gn.index(n) for n in common]])
+        if v == "SO+GTC":
+            assert track.info["locked_sole_frames"] > 0 and "contact" in track.info["loss"]
+    assert moved["SO+GTC"] < 0.75 * moved["SO+GT"], moved
+    assert err["SO+GTC"] < err["SO+GT"] + 0.002, err
 
 
 def test_unknown_variant(synthetic_detections):
