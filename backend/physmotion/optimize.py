@@ -71,15 +71,19 @@ class OptimizeConfig:
     """Degrees of freedom whose targets CMA-ES offsets ("joint:axes", axes of the joint's rotation
     vector: x lateral, y vertical, z forward); the others follow the kinematic track. The trunk, hips,
     knees and ankles carry balance; fewer dimensions let a small budget converge."""
-    reanchor_com_m: float = 0.15
+    reanchor_com_m: float = 0.08
     """Re-anchoring (0: off): when a window ends with the simulated COM this far (m) from the
     kinematic COM, or the pelvis `reanchor_root_deg` off, the body has lost track (fallen, spun
     away) and no later window can bring it back; the next window then starts again from the
     kinematic state instead. Each re-anchoring is a state jump that the result reports (frame,
     COM and pelvis errors); the motion between two of them is physically consistent. Measured on
-    the first 40 frames of the six training clips at `fast` (MPJPE-G of the physics track): off
-    264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; walk and spin never re-anchor."""
-    reanchor_root_deg: float = 30.0
+    the first 40 frames of the six training clips at `fast` (MPJPE-G of the physics track):
+    session 3, off 264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; session 5 (contact
+    term in the kinematic stage, 3-frame crossfade), seeds 0 / 1: 0.15 m / 30 deg 106 / 137 mm
+    (5 / 4 of 18 handovers re-anchored), 0.08 m / 15 deg 88 / 109 mm (6 / 7; velocity error,
+    skate and jitter lower too), 0.05 m / 10 deg 78 mm (11, seed 0), every window (independent
+    windows) 74 mm (16). Fewer jumps against a body that stays on the video: 0.08 m / 15 deg."""
+    reanchor_root_deg: float = 15.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
     reanchor_blend_frames: int = 3
     """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame

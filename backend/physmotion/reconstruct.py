@@ -201,7 +201,7 @@ def add_args(p):
                         "continuously; the result reports the state jump at each seam (default 1: off)")
     p.add_argument("--reanchor", type=float, default=None, metavar="M",
                    help="start a window again from the kinematic state when the body ends the previous one this "
-                        "far (m) from its track, a reported jump (default 0.15; 0: never)")
+                        "far (m) from its track, a reported jump (default 0.08; 0: never)")
     p.add_argument("--independent-windows", action="store_true",
                    help="the paper's protocol for its Human3.6M table: every window starts from the kinematic track "
                         "and the windows are joined by a crossfade (each window is simulated, the joins are not)")
