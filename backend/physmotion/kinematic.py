@@ -111,15 +111,15 @@ class KinematicConfig:
     max_iter_refine: int = 10
     """Iterations of the last fit of "SO+GT" (ground + temporal), which starts from the +T result."""
     foot_lock_sigma_m: float = 0.005
-    """Contact term of "SO+GTC" (not in the paper; 0: off). After +GT, the heel, toe, big and small toe points that the fit
-    has planted (below 5 cm over the plane and moving less than 2 cm from one frame to the next,
-    the benchmark's rule, metrics.planted_between) are held still in one more fit: their motion
-    between those frames costs 1 per this many metres. A planted foot that creeps (a few mm per
-    frame, under the skate threshold but centimetres over a stance) is a pose the physics stage
-    cannot follow: its simulated foot stays put and the body falls behind."""
+    """Contact term of "SO+GTC" (not in the paper; 0: off). After +GT, the heel, toe, big and
+    small toe points that the fit has planted (below 5 cm over the plane and moving less than 2 cm
+    from one frame to the next, the benchmark's rule, metrics.planted_between) are held still in
+    one more fit: their motion between those frames costs 1 per this many metres. A planted foot
+    that creeps (a few mm per frame, under the skate threshold but centimetres over a stance) is a
+    pose the physics stage cannot follow: its simulated foot stays put and the body falls behind."""
     foot_level_sigma: float = 0.05
     """... and such a foot's sole is level across: the sine of its roll costs 1 per this much."""
-    max_iter_lock: int = 10
+    max_iter_contact: int = 10
     """Iterations of that fit (it starts from the +GT result)."""
     temporal_chunk_frames: int = 150
     """Longest clip whose temporal fits (+T, and +G with +T) are one problem over all frames;
@@ -250,10 +250,10 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
                                         cfg.max_iter_refine if use_t else cfg.max_iter)
     locked = None
     if use_g and use_t and "C" in cfg.variant and cfg.foot_lock_sigma_m > 0 and det.n_frames > 1:
-        locked = _planted_soles(data, shape, state, plane)
+        locked = _planted_foot_points(data, shape, state, plane)
         if locked.any():
-            state, losses["contact"] = timed("contact", 0.9, _fit_frames, data, shape, state, plane, True, cfg.max_iter_lock,
-                                          locked)
+            state, losses["contact"] = timed("contact", 0.9, _fit_frames, data, shape, state, plane, True,
+                                             cfg.max_iter_contact, locked)
     report("done", 1.0)
     timings = timed.seconds
 
@@ -263,7 +263,7 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
             "time_per_frame_ms": 1000.0 * total / det.n_frames, "sigma_2d_px": data.sigma_2d,
             "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
             "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)],
-            "locked_sole_frames": 0 if locked is None else int(locked.sum())}
+            "locked_foot_points": 0 if locked is None else int(locked.sum())}
     return _make_track(det, cam, shape, state, plane, info)
 
 
@@ -473,7 +473,7 @@ class _Problem:
                  lock: np.ndarray | None = None):
         """context: fixed poses of the frames just before `idx` (a chunk's predecessor's solution),
         part of the temporal term only, so that the chunk continues them smoothly. lock: (T - 1, F)
-        1 where sole point data.lock_pts[f] is held still from frame t to t + 1 (contact term)."""
+        1 where foot point data.lock_pts[f] is held still from frame t to t + 1 (contact term)."""
         self.d, self.idx, self.R_ref = data, np.asarray(idx), R_ref
         self.lock = lock if lock is not None and len(idx) > 1 and np.any(lock) else None
         self.shape0, self.free_shape = np.asarray(shape, float), free_shape
@@ -499,7 +499,8 @@ class _Problem:
         return shape, x[self.S:].reshape(self.T, self.n_pf)
 
     def frame_residuals(self, shape, st: _State):
-        """(T, n_frame) residuals of each frame, and the body points (T, P, 3)."""
+        """(T, n_frame) residuals of each frame, the body points (T, P, 3) and the link
+        orientations (T, L, 3, 3)."""
         d, cfg, skel = self.d, self.d.cfg, self.d.skel
         R, p = skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
         pts = skel.points(shape, R, p)
@@ -517,7 +518,7 @@ class _Problem:
             dist = _plane_distances(d.caps, local, radius, R, p, n, off)
             body = _ground_terms(dist, d.caps, cfg.ground_k, cfg.ground_delta_m)[2] / math.sqrt(2.0)
             parts.append(body / cfg.ground_sigma_m)  # eq. (6) on the whole body (T_g fixed)
-        return np.concatenate(parts, axis=1), pts
+        return np.concatenate(parts, axis=1), pts, R
 
     @property
     def order(self) -> int:
@@ -542,13 +543,13 @@ class _Problem:
         return np.concatenate([dp.reshape(n, -1), dq.reshape(n, -1)], axis=1)
 
     def lock_residuals(self, pts: np.ndarray) -> np.ndarray:
-        """(T - 1, 3F) motion of the locked sole points between consecutive frames, in sigmas."""
+        """(T - 1, 3F) motion of the locked foot points between consecutive frames, in sigmas."""
         q = pts[:, self.d.lock_pts]
         return (self.lock[..., None] * np.diff(q, axis=0) / self.d.cfg.foot_lock_sigma_m).reshape(self.T - 1, -1)
 
-    def level_residuals(self, st: _State) -> np.ndarray:
-        """(T, 2) roll of each standing foot: its lateral axis along the ground normal, in sigmas."""
-        R, _ = self.d.skel.fk(self.shape0, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+    def level_residuals(self, R: np.ndarray) -> np.ndarray:
+        """(T, 2) roll of each standing foot (R: link orientations): its lateral axis along the
+        ground normal, in sigmas."""
         n = self.plane[0] / np.linalg.norm(self.plane[0])
         lateral = R[:, self.d.foot_links][..., 0]  # (T, 2, 3) the feet's x axes
         return self.level * (lateral @ n) / self.d.cfg.foot_level_sigma
@@ -565,13 +566,13 @@ class _Problem:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         shape, X = self.split(x)
         st = _unpack(X, self.R_ref)
-        fr, pts = self.frame_residuals(shape, st)
+        fr, pts, R = self.frame_residuals(shape, st)
         out = [fr.ravel()]
         if self.order > 0:
             out.append(self.temporal_residuals(st, pts).ravel())
         if self.lock is not None:
             out.append(self.lock_residuals(pts).ravel())
-            out.append(self.level_residuals(st).ravel())
+            out.append(self.level_residuals(R).ravel())
         if self.free_shape:
             out.append(self.shape_residuals(shape))
         return np.concatenate(out)
@@ -601,7 +602,7 @@ def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_i
     """Minimise |prob(x)|^2 within bounds. Returns (x, cost = 0.5 |r|^2, residual evaluations)."""
     shape, X = prob.split(x0)
     st = _unpack(X, prob.R_ref)
-    fr, pts = prob.frame_residuals(shape, st)
+    fr, pts, _ = prob.frame_residuals(shape, st)
     n_temp = prob.temporal_residuals(st, pts).shape[1] if prob.order > 0 else 0
     A = prob.sparsity(fr.shape[1], n_temp)
     return _levenberg_marquardt(prob, np.clip(x0, lo, hi), lo, hi, A, max_iter)
@@ -900,7 +901,7 @@ def _link_frames(data: _Data, shape: np.ndarray, st: _State):
     return data.skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
 
 
-def _planted_soles(data: _Data, shape: np.ndarray, st: _State, plane) -> np.ndarray:
+def _planted_foot_points(data: _Data, shape: np.ndarray, st: _State, plane) -> np.ndarray:
     """(T - 1, F) 1.0 where foot point data.lock_pts[f] is planted from frame t to t + 1 on this
     track (the benchmark's rule, in the plane's frame: height n.x + off, motion in 3d)."""
     n, off = plane

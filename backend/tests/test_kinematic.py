@@ -125,9 +125,10 @@ def test_contact_term_holds_planted_feet():
             steps.append(np.linalg.norm(np.diff(ankle, axis=0), axis=-1)[planted])
         moved[v] = float(np.concatenate(steps).mean())
         common = [n for n in names if n in gn]
-        err[v] = mpjpe(jc[:, [names.index(n) for n in common]], np.asarray(truth["joints_cam"])[:, [gn.index(n) for n in common]])
+        truth_joints = np.asarray(truth["joints_cam"])[:, [gn.index(n) for n in common]]
+        err[v] = mpjpe(jc[:, [names.index(n) for n in common]], truth_joints)
         if v == "SO+GTC":
-            assert track.info["locked_sole_frames"] > 0 and "contact" in track.info["loss"]
+            assert track.info["locked_foot_points"] > 0 and "contact" in track.info["loss"]
     assert moved["SO+GTC"] < 0.75 * moved["SO+GT"], moved
     assert err["SO+GTC"] < err["SO+GT"] + 0.002, err
 
