@@ -17,18 +17,15 @@ import time
 import numpy as np
 
 from physmotion.kinematic import KinematicConfig, fit_kinematic
-from physmotion.metrics import planted_between, score_track
+from physmotion.metrics import planted_motion, score_track
 from physmotion.synth import TRAIN_CLIPS, make_clip
 
 
 def ankle_motion_mm(joints_cam: np.ndarray, names: list, truth: dict) -> float:
-    steps = []
-    for side in "lr":
-        heel = np.asarray(truth["feet"][f"{side}_heel"])[: len(joints_cam)]
-        planted = planted_between(heel[:-1], heel[1:])
-        ankle = joints_cam[:, names.index(f"{side}_ankle")]
-        steps.append(np.linalg.norm(np.diff(ankle, axis=0), axis=-1)[planted])
-    return 1000.0 * float(np.concatenate(steps).mean())
+    """Mean motion of both ankles over the truth's planted heel frames, mm a frame."""
+    T = len(joints_cam)
+    return 1000.0 * float(np.concatenate([planted_motion(np.asarray(truth["feet"][f"{s}_heel"])[:T],
+                                                         joints_cam[:, names.index(f"{s}_ankle")]) for s in "lr"]).mean())
 
 
 def main() -> int:

@@ -125,6 +125,14 @@ def planted_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a[..., 1] < PLANT_HEIGHT_M) & (b[..., 1] < PLANT_HEIGHT_M) & (np.linalg.norm(b - a, axis=-1) < PLANT_MOVE_M)
 
 
+def planted_motion(gt_point: np.ndarray, res_point: np.ndarray) -> np.ndarray:
+    """(T, 3) a ground-truth foot point and (T, 3) the result's matching point -> the result point's
+    3d motion (m) over each frame pair where the truth point is planted (planted_between). Below the
+    skate threshold this still shows a foot that creeps (a diagnostic, not a benchmark metric)."""
+    g, r = np.asarray(gt_point, float), np.asarray(res_point, float)
+    return np.linalg.norm(np.diff(r, axis=0), axis=-1)[planted_between(g[:-1], g[1:])]
+
+
 def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
     """Foot skate: percentage of planted ground-truth foot-frames in which the result slides.
 

@@ -109,7 +109,7 @@ def test_every_variant_runs(synthetic_clip, variant):
 def test_contact_term_holds_planted_feet():
     """+C on the benchmark's mocap walk: where the truth has a heel planted, the track's ankle moves
     less from frame to frame than without the contact term, and the pose is no worse."""
-    from physmotion.metrics import mpjpe, planted_between
+    from physmotion.metrics import mpjpe, planted_motion
     from physmotion.synth import make_clip
     det, truth = make_clip("walk", max_frames=24)
     gn = list(truth["joint_names"])
@@ -117,13 +117,8 @@ def test_contact_term_holds_planted_feet():
     for v in ("SO+GT", "SO+GTC"):
         track = fit_kinematic(det, KinematicConfig(variant=v))
         jc, names = track.joints_cam, track.joint_names
-        steps = []
-        for side in "lr":
-            heel = np.asarray(truth["feet"][f"{side}_heel"])
-            planted = planted_between(heel[:-1], heel[1:])
-            ankle = jc[:, names.index(f"{side}_ankle")]
-            steps.append(np.linalg.norm(np.diff(ankle, axis=0), axis=-1)[planted])
-        moved[v] = float(np.concatenate(steps).mean())
+        moved[v] = float(np.concatenate([planted_motion(truth["feet"][f"{s}_heel"], jc[:, names.index(f"{s}_ankle")])
+                                         for s in "lr"]).mean())
         common = [n for n in names if n in gn]
         truth_joints = np.asarray(truth["joints_cam"])[:, [gn.index(n) for n in common]]
         err[v] = mpjpe(jc[:, [names.index(n) for n in common]], truth_joints)

@@ -158,3 +158,14 @@ def test_score_track_on_a_subset_of_frames_and_errors():
     lp = {"joints_cam": gt["joints_cam"], "joints_world": gt["joints_world"], "lowest_height_world": np.full(6, -0.06)}
     s = M.score_track(lp, gt, CAM, FPS, gt["joint_names"])
     assert s["penetration_pct"] == 100.0 and s["penetration_cm"] == pytest.approx(6.0)
+
+
+def test_planted_motion_counts_only_the_truths_planted_frames():
+    """The result point's motion is returned for the frame pairs where the truth point is planted
+    (low and still), and only there."""
+    from physmotion.metrics import planted_motion
+    gt = np.zeros((5, 3))
+    gt[3:, 1] = 0.3  # the truth lifts its foot after frame 2: pairs (0,1), (1,2) planted
+    res = np.zeros((5, 3))
+    res[:, 0] = [0.0, 0.003, 0.009, 0.5, 1.0]
+    assert np.allclose(planted_motion(gt, res), [0.003, 0.006])
