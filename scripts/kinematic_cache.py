@@ -1,8 +1,10 @@
 """Kinematic stage kept on disk between runs of the engine scripts (bench_mini, bench_open_loop):
-a pickled `Reconstruction`, keyed by the detections, the ground file and the kinematic settings."""
+a pickled `Reconstruction`, keyed by the detections, the ground file and the kinematic settings
+(all of them, defaults included: a changed default must not hand back a stale track)."""
 import hashlib
 import json
 import pickle
+from dataclasses import asdict
 from pathlib import Path
 
 from physmotion.kinematic import KinematicConfig
@@ -14,7 +16,7 @@ def reconstruction(det: dict, ground: dict | None, kinematic: dict, cache: str |
     kin = KinematicConfig(**kinematic)
     if not cache:
         return Reconstruction(det, ground=ground, kinematic=kin)
-    key = hashlib.sha1(json.dumps([det, ground, kinematic], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    key = hashlib.sha1(json.dumps([det, ground, asdict(kin)], sort_keys=True, default=str).encode()).hexdigest()[:16]
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
         return pickle.loads(path.read_bytes())
