@@ -3,6 +3,7 @@
 
     .venv/bin/python scripts/bench_open_loop.py ['{"solver_iterations": 30}' ...] [--clips walk,run]
         [--frames 40] [--noise none] [--known-ground] [--no-gravity] [--no-ground] [--cache DIR]
+        [--body '{"inertia_floor_kgm2": 0}']
 
 Each clip's kinematic track (first N frames of the benchmark clip) drives the motors as one window
 of zero target offsets, from the kinematic state at frame 0, re-anchoring off. Per configuration
@@ -65,11 +66,13 @@ def main() -> int:
     ap.add_argument("--no-gravity", action="store_true")
     ap.add_argument("--no-ground", action="store_true", help="the floor 5 m below: free flight")
     ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
+    ap.add_argument("--body", default="{}", help="JSON: Body fields to set (inertia_floor_kgm2)")
     args = ap.parse_args()
     overs = [json.loads(o) for o in args.overrides or ["{}"]]
     for name in args.clips.split(","):
         det, gt = make_clip(name, seed=args.seed, noise=args.noise, max_frames=args.frames)
         rec = kinematic_cache.reconstruction(det, gt["ground"] if args.known_ground else None, {}, args.cache)
+        kinematic_cache.set_body(rec, json.loads(args.body))
         scene = dict(rec.scene)
         if args.no_gravity:
             scene["gravity_mps2"] = 0.0

@@ -24,3 +24,11 @@ def reconstruction(det: dict, ground: dict | None, kinematic: dict, cache: str |
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(pickle.dumps(rec))
     return rec
+
+
+def set_body(rec: Reconstruction, fields: dict) -> None:
+    """Set Body fields (e.g. inertia_floor_kgm2) on a reconstruction's body, for experiments."""
+    for k, v in fields.items():
+        if not hasattr(rec.body, k):
+            raise SystemExit(f"--body: Body has no field {k!r}")
+        setattr(rec.body, k, v)

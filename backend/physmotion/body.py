@@ -9,7 +9,8 @@ lower trunk 15.96/16.33/11.17 %, upper arm 2.71 %, forearm 1.62 %, hand 0.61 %, 
 shank 4.33 %, foot 1.37 % split 1.10 % foot + 0.27 % toes), stored in skeleton.json.
 Inertia: each link's mass is spread over its capsules by volume (uniform density per link),
 each capsule's inertia is that of a solid cylinder plus two hemispheres, combined about the
-link's centre of mass with the parallel-axis theorem.
+link's centre of mass with the parallel-axis theorem. The simulation raises the smallest moments of
+the light jointed links to a floor (`Body.inertia_floor_kgm2`) so that the solver converges.
 """
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ import numpy as np
 from .skeleton import Skeleton, load_skeleton
 
 BMI_DEFAULT = 22.0
+INERTIA_FLOOR_KGM2 = 0.01
+"""Smallest principal moment of inertia a jointed link is simulated with (see Body.inertia_floor_kgm2)."""
 
 
 def default_mass_kg(height_m: float) -> float:
@@ -75,6 +78,24 @@ class Body:
     link_inertia: np.ndarray  # (L, 3, 3) about the link's COM, link axes
     capsules: list = field(default_factory=list)  # (link, p_from (3,), p_to (3,), radius) in link frames
     max_torque_nm: np.ndarray = None  # (J,)
+    inertia_floor_kgm2: float = INERTIA_FLOOR_KGM2
+    """The simulation raises each principal moment of a link with a spherical joint to at least this
+    (kg m^2); link_inertia keeps the anthropometric values. Why: Bullet's iterative solver does not
+    converge across a light link between heavy ones (the neck, 0.7 kg and 0.0008 kg m^2, between chest
+    and head; the foot, 0.0005-0.0014, between shin and ground; the hand). Open loop over the first
+    10 frames with 10 solver iterations (scripts/bench_open_loop.py --body), mean joint error against
+    the targets walk / jump / spin 1.2 / 1.0 / 1.4 deg without, 0.5 / 0.5 / 0.6 with the floor; the
+    loaded ankle 4-5 deg off without, no joint above 1.7 with it. On the mini bench (two seeds) the
+    physics MPJPE-G drops 88 -> 77 and 109 -> 96 mm, jitter 1.46 -> 1.37 and 1.48 -> 1.32. It plays the
+    part of MuJoCo's joint armature; 0 turns it off (0.02 measured the same as 0.01)."""
+
+    def simulated_inertia(self, i: int) -> np.ndarray:
+        """(3, 3) inertia of link i as simulated: link_inertia with each principal moment of a
+        jointed link raised to inertia_floor_kgm2 (the root and welded links keep theirs)."""
+        I = self.link_inertia[i].copy()
+        if i > 0 and not self.skeleton.joint_fixed[i - 1]:
+            I[np.diag_indices(3)] = np.maximum(np.diag(I), self.inertia_floor_kgm2)
+        return I
 
     @property
     def offsets(self) -> np.ndarray:
@@ -91,7 +112,7 @@ class Body:
         off = self.offsets
         lines = ['<?xml version="1.0"?>', '<robot name="physmotion_body">']
         for i, name in enumerate(sk.link_names):
-            I = self.link_inertia[i]
+            I = self.simulated_inertia(i)
             c = self.link_com[i]
             lines.append(f'  <link name="{name}">')
             # Only the diagonal: pybullet diagonalises a full tensor by rotating the inertial frame,
@@ -134,11 +155,13 @@ class Body:
                  "offset": np.round(self.offsets[i], 5).tolist(),
                  "mass_kg": round(float(self.link_mass_kg[i]), 4), "com": np.round(self.link_com[i], 5).tolist(),
                  "inertia_diag": np.round(np.diag(self.link_inertia[i]), 6).tolist(),
+                 "simulated_inertia_diag": np.round(np.diag(self.simulated_inertia(i)), 6).tolist(),
                  "joint": None if i == 0 else sk.joint_names[i - 1],
                  "capsules": [{"from": np.round(a, 5).tolist(), "to": np.round(b, 5).tolist(), "radius": round(float(r), 5)}
                               for (l, a, b, r) in self.capsules if l == i]}
                 for i, n in enumerate(sk.link_names)],
             "max_torque_nm": dict(zip(sk.joint_names, np.round(self.max_torque_nm, 2).tolist())),
+            "inertia_floor_kgm2": self.inertia_floor_kgm2,
         }
 
 

@@ -33,6 +33,24 @@ def test_inertia_is_physical():
     assert capsule_volume(0.1, 0.0) == pytest.approx(4 / 3 * np.pi * 0.001)
 
 
+def test_simulated_inertia_floors_light_jointed_links():
+    b = build_body()
+    sk = b.skeleton
+    sim = Sim(b)
+    for i in range(sk.n_links):
+        I, J = np.diag(b.link_inertia[i]), np.diag(b.simulated_inertia(i))
+        jointed = i > 0 and not sk.joint_fixed[i - 1]
+        assert np.allclose(J, np.maximum(I, b.inertia_floor_kgm2) if jointed else I)
+        pb_index = -1 if i == 0 else sim.joints[list(sim.active).index(i - 1)] if jointed else None
+        if pb_index is not None:  # what pybullet simulates is the floored tensor
+            got = pb.getDynamicsInfo(sim.uid, pb_index, physicsClientId=sim.cid)[2]
+            assert np.allclose(got, J, rtol=1e-4, atol=1e-7)
+    neck = sk.link_names.index("neck")
+    assert b.link_inertia[neck].max() < b.inertia_floor_kgm2 == pytest.approx(np.diag(b.simulated_inertia(neck)).min())
+    assert b.to_dict()["inertia_floor_kgm2"] == b.inertia_floor_kgm2
+    sim.close()
+
+
 def test_bad_sizes_are_refused():
     with pytest.raises(ValueError, match="height"):
         build_body(height_m=3.5)

@@ -103,3 +103,33 @@ def test_scene_defaults_are_a_hard_floor():
     s = resolve_scene(None)
     assert s["ground"]["lateral_friction"] == 0.9 and s["ground"]["contact_stiffness"] is None
     assert s["obstacles"] == [] and s["gravity_mps2"] == pytest.approx(9.81)
+
+
+def _hold_crouch_error(floor: float) -> np.ndarray:
+    """Mean tracking error (deg) of each joint over the second half second of holding a slight
+    crouch (knees 0.3 rad, head nodding) on the floor: the ankles carry the body, the neck the head."""
+    from physmotion.rotation import quat_angle, rotvec_to_quat
+
+    b = build_body(height_m=1.75)
+    b.inertia_floor_kgm2 = floor
+    sim = Sim(b, dt_s=1 / 90)
+    sim.set_state(sim.rest_state())
+    names = b.skeleton.joint_names
+    rv = np.zeros((sim.n_skeleton_joints, 3))
+    for n, v in (("l_knee", 0.3), ("r_knee", 0.3), ("l_hip", -0.15), ("r_hip", -0.15),
+                 ("l_ankle", -0.15), ("r_ankle", -0.15), ("neck", 0.3)):
+        rv[names.index(n), 0] = v
+    tq = rotvec_to_quat(rv)
+    _, _, jq = sim.rollout(np.tile(tq, (90, 1, 1)), 1, 6.0)
+    sim.close()
+    return np.degrees(2 * quat_angle(jq[-45:], tq[None])).mean(0)
+
+
+def test_inertia_floor_lets_the_solver_hold_light_links():
+    """Without the floor, Bullet's solver leaves the loaded ankles and the neck (light links between
+    heavy ones) degrees off their targets; with it they hold (Body.inertia_floor_kgm2)."""
+    names = build_body().skeleton.joint_names
+    light = [names.index(n) for n in ("l_ankle", "r_ankle", "neck")]
+    off, on = _hold_crouch_error(0.0)[light], _hold_crouch_error(0.01)[light]
+    assert off.mean() > 1.0
+    assert on.mean() < 0.6 * off.mean()
