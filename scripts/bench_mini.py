@@ -4,7 +4,7 @@ configuration given as JSON overrides of `config_for_budget`, scored like `physm
 
     .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
         [--clips walk,run,...] [--seed 0] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
-        [--cache DIR] [--body '{"inertia_floor_kgm2": 0}']
+        [--cache DIR] [--body '{"inertia_floor_kgm2": 0}'] [--scene '{"ground": {"spinning_friction": 0.05}}']
 
 --cache keeps each clip's kinematic stage (pickled, keyed by the detections, ground and kinematic
 settings) so that comparing physics settings does not redo it.
@@ -43,6 +43,7 @@ def main() -> int:
     ap.add_argument("--known-ground", action="store_true")
     ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
     ap.add_argument("--body", default="{}", help="JSON: Body fields to set (inertia_floor_kgm2)")
+    ap.add_argument("--scene", default=None, help="JSON: a physmotion.scene/1 document (without its schema key)")
     args = ap.parse_args()
     over = json.loads(args.overrides)
     weights = LossWeights(**over.pop("weights", {}))
@@ -50,10 +51,12 @@ def main() -> int:
     kin = KinematicConfig(**json.loads(args.kinematic))
 
     def run(det, budget, workers, ground, seed):
-        if not args.cache and args.body == "{}":
+        if not args.cache and args.body == "{}" and not args.scene:
             return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
         rec = kinematic_cache.reconstruction(det, ground, json.loads(args.kinematic), args.cache)
         kinematic_cache.set_body(rec, json.loads(args.body))
+        if args.scene:
+            rec.set_scene({"schema": "physmotion.scene/1", **json.loads(args.scene)})
         return rec.result(cfg, rec.optimize(cfg, workers=workers), budget=budget)
 
     rows = []

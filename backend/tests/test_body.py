@@ -46,7 +46,8 @@ def test_simulated_inertia_floors_light_jointed_links():
             got = pb.getDynamicsInfo(sim.uid, pb_index, physicsClientId=sim.cid)[2]
             assert np.allclose(got, J, rtol=1e-4, atol=1e-7)
     neck = sk.link_names.index("neck")
-    assert b.link_inertia[neck].max() < b.inertia_floor_kgm2 == pytest.approx(np.diag(b.simulated_inertia(neck)).min())
+    assert b.link_inertia[neck].max() < b.inertia_floor_kgm2  # the neck is one of the light links
+    assert np.diag(b.simulated_inertia(neck)) == pytest.approx([b.inertia_floor_kgm2] * 3)
     assert b.to_dict()["inertia_floor_kgm2"] == b.inertia_floor_kgm2
     sim.close()
 

@@ -1,0 +1,121 @@
+#!/usr/bin/env python
+"""Where a physics track goes wrong, frame by frame: one benchmark clip reconstructed, then printed
+against the ground truth.
+
+    .venv/bin/python scripts/diag_clip.py walk ['{"weights": {"skate": 10}}'] [--budget fast] [--frames 40]
+        [--seed 0] [--cache DIR] [--body '{"inertia_floor_kgm2": 0}']
+
+Prints, for the kinematic and the physics track:
+- the velocity error (m/s, camera coordinates, as the benchmark) of every frame pair, and the joints
+  with the largest;
+- the mean acceleration of every joint's rotation (rad/s^2; the simulated body against the kinematic
+  track it follows: a joint far above its kinematic value jitters);
+- which frame pairs of each planted ground-truth foot point the track slides in (the benchmark's
+  foot-skate rule);
+and, for each re-anchoring, how far the simulated body was from the kinematic track (cm per joint)
+in the frame before the jump. Windows and re-anchorings last.
+"""
+import argparse
+import json
+import sys
+
+import numpy as np
+
+import kinematic_cache
+
+from physmotion import metrics
+from physmotion.losses import LossWeights
+from physmotion.optimize import config_for_budget
+from physmotion.synth import make_clip
+
+
+def _common(result: dict, gt: dict):
+    names, gn = list(result["joint_names"]), list(gt["joint_names"])
+    common = [n for n in names if n in gn]
+    return common, [names.index(n) for n in common], [gn.index(n) for n in common]
+
+
+def velocity_lines(result: dict, gt: dict, fps: float, track: str) -> list[str]:
+    common, ri, gi = _common(result, gt)
+    P = np.asarray(result["tracks"][track]["joints_cam"])[:, ri]
+    G = np.asarray(gt["joints_cam"])[: len(P), gi]
+    dv = np.linalg.norm((P[1:] - P[:-1]) - (G[1:] - G[:-1]), axis=-1) * fps  # (T-1, J)
+    worst = np.argsort(-dv.mean(0))[:5]
+    return [f"  velocity error {dv.mean():.3f} m/s; per frame pair: " + " ".join(f"{x:.2f}" for x in dv.mean(1)),
+            "  worst joints: " + ", ".join(f"{common[i]} {dv.mean(0)[i]:.2f}" for i in worst)]
+
+
+def joint_acceleration_line(result: dict, track: str, fps: float) -> str:
+    joints = [link["joint"] for link in result["body"]["links"][1:]]
+    rv = np.asarray(result["tracks"][track]["joint_rotvecs"])
+    acc = np.linalg.norm(rv[2:] - 2 * rv[1:-1] + rv[:-2], axis=-1).mean(0) * fps**2
+    return "  joint rotation acceleration rad/s^2: " + " ".join(f"{j}:{a:.0f}" for j, a in zip(joints, acc))
+
+
+def skate_line(result: dict, gt: dict, track: str) -> str:
+    names = list(result["joint_names"])
+    W = np.asarray(result["tracks"][track]["joints_world"])
+    cells = []
+    for side, prefix in (("L", "l_"), ("R", "r_")):
+        for part, matches in metrics._FOOT_MATCH.items():
+            g = prefix + part
+            m = next((prefix + x for x in matches if prefix + x in names), None)
+            if g not in gt["feet"] or m is None:
+                continue
+            G = np.asarray(gt["feet"][g])[: len(W)]
+            P = W[:, names.index(m)]
+            planted = metrics.planted_between(G[:-1], G[1:])
+            slid = planted & (np.linalg.norm((P[1:] - P[:-1])[:, [0, 2]], axis=-1) > metrics.SKATE_MOVE_M)
+            cells.append(f"{side} {part}: {int(planted.sum())} planted, slides at {np.flatnonzero(slid).tolist()}")
+    return "  skate (frame pair t means t -> t+1): " + "; ".join(cells)
+
+
+def reanchor_lines(result: dict) -> list[str]:
+    names = list(result["joint_names"])
+    K = np.asarray(result["tracks"]["kinematic"]["joints_world"])
+    P = np.asarray(result["tracks"]["physics"]["joints_world"])
+    out = []
+    for w in result.get("windows", []):
+        jump = w.get("reanchored")
+        if not jump:
+            continue
+        f = jump["frame"] - 1
+        d = 100 * np.linalg.norm(P[f] - K[f], axis=-1)
+        out.append(f"re-anchored at {jump['frame']} (COM {100 * jump['com_m']:.0f} cm, pelvis {jump['root_deg']:.0f} deg); "
+                   f"frame {f}, physics from kinematic, cm: " + " ".join(f"{n}:{x:.0f}" for n, x in zip(names, d)))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("clip")
+    ap.add_argument("overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights")
+    ap.add_argument("--budget", default="fast")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
+    ap.add_argument("--body", default="{}", help="JSON: Body fields to set (inertia_floor_kgm2)")
+    args = ap.parse_args()
+    over = json.loads(args.overrides)
+    cfg = config_for_budget(args.budget, seed=args.seed, weights=LossWeights(**over.pop("weights", {})), **over)
+    det, gt = make_clip(args.clip, seed=args.seed, max_frames=args.frames)
+    rec = kinematic_cache.reconstruction(det, None, {}, args.cache)
+    kinematic_cache.set_body(rec, json.loads(args.body))
+    result = rec.result(cfg, rec.optimize(cfg, workers=args.workers), budget=args.budget)
+    fps = float(det["fps"])
+    for track in ("kinematic", "physics"):
+        print(track)
+        for line in velocity_lines(result, gt, fps, track):
+            print(line)
+        print(joint_acceleration_line(result, track, fps))
+        print(skate_line(result, gt, track))
+    for line in reanchor_lines(result):
+        print(line)
+    print("windows (start, end, re-anchored at):",
+          [(w["start"], w["end"], (w.get("reanchored") or {}).get("frame")) for w in result.get("windows", [])])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
