@@ -382,9 +382,12 @@ def crossfade(rec: WindowRecord, tail: dict | None, frames: int) -> None:
         return
     n = min(frames, len(tail["base_pos"]), len(rec.base_pos))
     a = (np.arange(n) + 1.0) / (n + 1)
-    rec.base_pos[:n] = (1 - a[:, None]) * tail["base_pos"][:n] + a[:, None] * rec.base_pos[:n]
-    rec.base_quat[:n] = quat_nlerp(tail["base_quat"][:n], rec.base_quat[:n], a[:, None])
-    rec.joint_quat[:n] = quat_nlerp(tail["joint_quat"][:n], rec.joint_quat[:n], a[:, None, None])
+    # New arrays, not writes into the record's: a record that came back from Ray holds read-only ones.
+    rec.base_pos = np.concatenate([(1 - a[:, None]) * tail["base_pos"][:n] + a[:, None] * rec.base_pos[:n],
+                                   rec.base_pos[n:]])
+    rec.base_quat = np.concatenate([quat_nlerp(tail["base_quat"][:n], rec.base_quat[:n], a[:, None]), rec.base_quat[n:]])
+    rec.joint_quat = np.concatenate([quat_nlerp(tail["joint_quat"][:n], rec.joint_quat[:n], a[:, None, None]),
+                                     rec.joint_quat[n:]])
 
 
 def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:

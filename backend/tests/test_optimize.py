@@ -176,8 +176,10 @@ def test_crossfade_blends_from_the_lost_tail_into_the_restarted_window():
     tail = {"base_pos": np.zeros((n, 3)), "base_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
             "joint_quat": np.tile([0, 0, 0, 1.0], (n, J, 1))}
     q90 = np.array([0, np.sin(np.pi / 4), 0, np.cos(np.pi / 4)])
-    rec = WindowRecord(np.tile([4.0, 0, 0], (5, 1)), np.tile(-q90, (5, 1)), np.tile(q90, (5, J, 1)), [None] * 5,
-                       [[]] * 5, {}, 0.0)
+    arrays = [np.tile([4.0, 0, 0], (5, 1)), np.tile(-q90, (5, 1)), np.tile(q90, (5, J, 1))]
+    for arr in arrays:  # as a record that came back from Ray: read-only arrays
+        arr.setflags(write=False)
+    rec = WindowRecord(*arrays, [None] * 5, [[]] * 5, {}, 0.0)
     crossfade(rec, tail, 5)  # longer than the tail: the tail's 3 frames
     assert np.allclose(rec.base_pos[:, 0], [1.0, 2.0, 3.0, 4.0, 4.0])  # 1/4, 2/4, 3/4 of the way, then its own
     angles = np.degrees(2 * np.arccos(np.clip(np.abs(rec.base_quat[:, 3]), 0, 1)))
