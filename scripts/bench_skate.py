@@ -20,7 +20,7 @@ import numpy as np
 
 import kinematic_cache
 
-from physmotion.metrics import SKATE_MOVE_M, foot_skate, planted_between
+from physmotion.metrics import foot_skate, planted_and_slid
 from physmotion.optimize import config_for_budget
 from physmotion.rotation import quat_to_matrix, rotvec_to_matrix
 from physmotion.synth import make_clip
@@ -50,16 +50,14 @@ def main() -> int:
         for part, joint in (("heel", "ankle"), ("toe", "toe")):
             g = np.array(gt["feet"][prefix + part])[frames]
             r = world[:, names.index(prefix + joint)]
-            for i in range(len(frames) - 1):
-                if not planted_between(g[i], g[i + 1]):
-                    continue
-                n_planted += 1
+            planted, slid = planted_and_slid(g[:-1], g[1:], r[:-1], r[1:])
+            n_planted += int(planted.sum())
+            n_slid += int(slid.sum())
+            for i in np.flatnonzero(slid):
                 d = np.linalg.norm((r[i + 1] - r[i])[[0, 2]])
-                if d > SKATE_MOVE_M:
-                    n_slid += 1
-                    touch = sorted({c["body"] for c in contacts[i + 1] if c["body"].startswith(prefix)})
-                    print(f"{prefix}{part} frame {frames[i + 1]}: slid {100 * d:.1f} cm, height {100 * r[i + 1][1]:.1f} cm, "
-                          f"truth's {100 * g[i + 1][1]:.1f} cm, on the ground: {', '.join(touch) or 'nothing'}")
+                touch = sorted({c["body"] for c in contacts[i + 1] if c["body"].startswith(prefix)})
+                print(f"{prefix}{part} frame {frames[i + 1]}: slid {100 * d:.1f} cm, height {100 * r[i + 1][1]:.1f} cm, "
+                      f"truth's {100 * g[i + 1][1]:.1f} cm, on the ground: {', '.join(touch) or 'nothing'}")
     print(f"{n_slid} of {n_planted} planted point-frames slid (the benchmark counts per foot, either point)")
     sk, shape = rec.body.skeleton, rec.body.shape
     for name, tr in res["tracks"].items():

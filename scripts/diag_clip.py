@@ -64,8 +64,7 @@ def skate_line(result: dict, gt: dict, track: str) -> str:
                 continue
             G = np.asarray(gt["feet"][g])[: len(W)]
             P = W[:, names.index(m)]
-            planted = metrics.planted_between(G[:-1], G[1:])
-            slid = planted & (np.linalg.norm((P[1:] - P[:-1])[:, [0, 2]], axis=-1) > metrics.SKATE_MOVE_M)
+            planted, slid = metrics.planted_and_slid(G[:-1], G[1:], P[:-1], P[1:])
             cells.append(f"{side} {part}: {int(planted.sum())} planted, slides at {np.flatnonzero(slid).tolist()}")
     return "  skate (frame pair t means t -> t+1): " + "; ".join(cells)
 

@@ -133,6 +133,14 @@ def planted_motion(gt_point: np.ndarray, res_point: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(r, axis=0), axis=-1)[planted_between(g[:-1], g[1:])]
 
 
+def planted_and_slid(g_a: np.ndarray, g_b: np.ndarray, r_a: np.ndarray, r_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A ground-truth foot point at two consecutive frames (g_a, g_b) and the result's matching point
+    (r_a, r_b), each (..., 3) -> (planted, slid): the truth point is planted over the pair
+    (planted_between), and it is and the result point moves more than SKATE_MOVE_M horizontally."""
+    planted = planted_between(g_a, g_b)
+    return planted, planted & (np.linalg.norm((r_b - r_a)[..., [0, 2]], axis=-1) > SKATE_MOVE_M)
+
+
 def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
     """Foot skate: percentage of planted ground-truth foot-frames in which the result slides.
 
@@ -154,10 +162,9 @@ def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
         slide_any = np.zeros(len(t), bool)
         for g, r in zip(gts, res_feet[foot]):
             g, r = np.asarray(g), np.asarray(r)
-            p = planted_between(g[t], g[t + 1])
-            moved = np.linalg.norm((r[t + 1] - r[t])[:, [0, 2]], axis=-1) > SKATE_MOVE_M
+            p, s = planted_and_slid(g[t], g[t + 1], r[t], r[t + 1])
             plant_any |= p
-            slide_any |= p & moved
+            slide_any |= s
         planted += int(plant_any.sum())
         slid += int(slide_any.sum())
     return (100.0 * slid / planted if planted else float("nan")), planted
