@@ -90,6 +90,21 @@ class OptimizeConfig:
     jump): the frames after the jump, which the lost window also simulated, show its pose fading
     into the restarted window's (positions linear, rotations nlerp). Shown poses only: every state
     stays the simulated one. Longer fades cost MPJPE-G (the lost pose is off), shorter ones jitter."""
+    start_velocity_sigma: tuple = (0.08, 0.08)
+    """Search the root's start velocity too (m/s, rad/s: the initial CMA-ES step of its 3 linear and 3
+    angular components; () or 0: off) in every window that starts from the kinematic state (the first,
+    and the one after a re-anchoring). That state's velocity is a finite difference of the kinematic
+    track, a guess (at frame 0 the pelvis's is 0.25-0.8 m/s off the truth's); the velocity is part of
+    the unknown initial state, not a force: the motion from it on is simulated. Mini bench (first 40
+    frames, six clips, `fast`), mean of seeds 0-3, MPJPE-G / velocity error / skate / re-anchorings:
+    off 79.0 mm / 0.655 m/s / 10.7 % / 19; 0.3 78.4 / 0.594 / 12.1 / 13; 0.15 74.4 / 0.580 / 9.5 / 11;
+    0.08 73.7 / 0.564 / 9.9 / 10 (velocity lower than off on every seed); the same 6 parameters with
+    no effect (1e-6) 0.67 m/s and 4-6 re-anchorings a seed, like off: the gain is the velocity's."""
+    start_velocity_pivot: bool = True
+    """Where the start frame has a planted foot, realize the searched start velocity as a rotation of the
+    whole body about the planted sole points (a free root velocity would slide the foot). Mini bench at
+    sigma 0.3, seeds 0-3: pivot 78.4 mm / 0.594 m/s / 12.1 % / 13 re-anchorings, free 79.0 / 0.598 / 11.9 /
+    15: no measurable difference; kept for the reason given."""
     independent_windows: bool = False
     """The paper's protocol for its Human3.6M table (§4): every window starts from the kinematic
     track at its first frame (not from the previous window's end), and the windows are joined by
@@ -233,7 +248,8 @@ def control_base(prob: PhysicsProblem, cfg: OptimizeConfig) -> np.ndarray:
 
 
 def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: int, end: int,
-                   state: SimState, joints_prev: np.ndarray) -> WindowContext:
+                   state: SimState, joints_prev: np.ndarray, kinematic_start: bool = False) -> WindowContext:
+    """The window's rollout context; `kinematic_start`: `state` is a kinematic state (its root velocity is searched)."""
     sk = prob.body.skeleton
     sub = substeps_for(prob.fps, cfg.sim_hz)
     n = (end - 1 - start) * sub
@@ -250,6 +266,9 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     prior = losses.PosePrior.from_limits(sk.joint_limits)
     dof_joint, dof_axis = parse_dofs(cfg.opt_dofs, sk.joint_names)
     sk_state_com = _state_com(prob, state)
+    feet_prev = _state_points(prob, state)[sk.sole_points]
+    on = prob.feet_planted[start] > 0
+    pivot = feet_prev[on].mean(0) if cfg.start_velocity_pivot and on.any() else None
     return WindowContext(
         window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
         target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
@@ -259,8 +278,16 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
         det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
         T_cam_world=prob.T_cam_world, camera=prob.camera, weights=cfg.weights,
         prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev,
-        feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=_state_points(prob, state)[sk.sole_points],
-        joints_ref=prob.joints[fr])
+        feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=feet_prev, start_pivot=pivot,
+        start_base_com=state.base_pos + quat_to_matrix(state.base_quat) @ prob.body.link_com[0],
+        joints_ref=prob.joints[fr],
+        start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None)
+
+
+def _start_velocity_scale(cfg: OptimizeConfig) -> tuple | None:
+    """Start-velocity parameters scaled so that CMA-ES's sigma0 is `start_velocity_sigma`."""
+    sig = tuple(cfg.start_velocity_sigma or ())
+    return (sig[0] / cfg.sigma0, sig[1] / cfg.sigma0) if len(sig) == 2 and any(sig) else None
 
 
 def _state_com(prob: PhysicsProblem, s: SimState) -> np.ndarray:
@@ -319,6 +346,10 @@ def _warm_start(ctx: WindowContext, prev: Handover | None) -> np.ndarray:
     offsets over the overlap, decaying to zero beyond it."""
     if prev is None or prev.offsets is None:
         return np.zeros(ctx.n_params)
+    return ctx.fit_params(_warm_spline(ctx, prev))
+
+
+def _warm_spline(ctx: WindowContext, prev: Handover) -> np.ndarray:
     off_prev = prev.offsets  # (N_prev, D) per step of the previous window
     shift = (ctx.start - prev.start) * ctx.substeps
     overlap = off_prev[shift:]
@@ -326,7 +357,7 @@ def _warm_start(ctx: WindowContext, prev: Handover | None) -> np.ndarray:
     B = ctx.basis
     target = np.zeros((B.shape[0], off_prev.shape[1]))
     target[:n_ov] = overlap[:n_ov]
-    target -= B[:, :1] @ ctx.control_points(np.zeros(ctx.n_params))[:1]
+    target -= B[:, :1] @ ctx.control_points(np.zeros(ctx.n_spline))[:1]
     B1 = B[:, 1:]
     lam = 1e-3
     C = np.linalg.solve(B1.T @ B1 + lam * np.eye(B1.shape[1]), B1.T @ target)
@@ -351,6 +382,12 @@ class WindowResult:
     wall_s: float
     x: np.ndarray
     handover: Handover | None = None
+    start_velocity: tuple | None = None  # (linear, angular) added to the start state's root velocity, if searched
+
+
+def _kinematic_start(prev: Handover) -> bool:
+    """Whether the next window starts from a kinematic state: the first of a run, or after a re-anchoring."""
+    return prev.offsets is None or prev.reanchored is not None
 
 
 def _start(prob: PhysicsProblem, windows, start_state: SimState | None, after: Handover | None) -> Handover | None:
@@ -428,7 +465,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     for i, (s, e, keep) in enumerate(windows):
         k = index[s]
         t0 = time.time()
-        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
+        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
         ctx.c0 = _seam_offset(ctx, prev)
 
         def progress(it, n_it, best_f, evals):
@@ -447,7 +484,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
                                      "check the ground plane and the body size, or raise the budget")
         evals_total += evals
         prev = _handover(prob, cfg, ctx, best_x, rec, keep, prev)
-        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev)
+        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x))
         results.append(res)
         if on_window:
             on_window(res)
@@ -458,7 +495,12 @@ def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
     """CMA-ES (ask/tell) over the window's spline control points; returns (x, record, history, evaluations)."""
     executor.set_context(ctx)
     s = ctx.start
-    x0 = warm[s] if warm and s in warm and len(warm[s]) == ctx.n_params else _warm_start(ctx, prev)
+    x0 = _warm_start(ctx, prev)
+    if warm and s in warm:
+        try:
+            x0 = ctx.fit_params(warm[s])
+        except ValueError:  # stored under other window or control settings: not a warm start
+            pass
     es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, ctx.window_id))
     best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
     history, evals = [best_f], 1
@@ -493,15 +535,12 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
     results = []
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
-        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev)
+        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
         ctx.c0 = _seam_offset(ctx, prev)
-        x = np.asarray(params.get(s, np.zeros(ctx.n_params)), dtype=float)
-        if len(x) != ctx.n_params:
-            raise ValueError(f"stored controls of window {k} (frame {s}) have {len(x)} values, the settings need "
-                             f"{ctx.n_params}; re-optimize after changing window or control settings")
+        x = ctx.fit_params(params.get(s, np.zeros(ctx.n_params)))
         executor.set_context(ctx)
         rec = executor.detail(x)
         crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
-        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev))
+        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev, ctx.start_velocity(x)))
     return results

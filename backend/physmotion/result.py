@@ -112,4 +112,11 @@ def window_summary(w) -> dict:
             "loss_history": [round(float(x), 6) for x in w.loss_history], "evaluations": int(w.evaluations),
             "wall_s": round(float(w.wall_s), 3), "params": [round(float(v), 7) for v in w.x],
             "end_state": w.record.states[w.keep_end - w.start - 1].to_dict(),
-            "reanchored": getattr(w.handover, "reanchored", None)}
+            "reanchored": getattr(w.handover, "reanchored", None), "start_velocity": _start_velocity(w)}
+
+
+def _start_velocity(w) -> dict | None:
+    sv = getattr(w, "start_velocity", None)
+    if sv is None:
+        return None
+    return {"linear_m_s": [round(float(v), 4) for v in sv[0]], "angular_rad_s": [round(float(v), 4) for v in sv[1]]}

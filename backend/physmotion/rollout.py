@@ -65,16 +65,54 @@ class WindowContext:
     joints_ref: np.ndarray  # (F, R, 3) kinematic result joints
     balance: tuple = (0.0, 0.0)  # (kp rad/m, kd rad/(m/s)) ankle feedback on the COM error; (0, 0): open loop
     c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
+    start_velocity_scale: tuple | None = None
+    """(m/s, rad/s) per unit of the 6 start-velocity parameters, when the window starts from a kinematic
+    state (whose finite-difference velocity is a guess); None: it starts from a simulated one."""
+    start_pivot: np.ndarray | None = None
+    """(3,) centroid of the start state's planted sole points (None: no foot planted): there the start
+    velocity is a rotation of the whole body about this point, so that a planted foot does not slide."""
+    start_base_com: np.ndarray | None = None  # (3,) COM of the start state's root link (pybullet's base frame)
+
+    @property
+    def n_spline(self) -> int:
+        """Spline parameters: every control point but the first (which keeps targets continuous at seams)."""
+        return (self.basis.shape[1] - 1) * len(self.dof_joint)
 
     @property
     def n_params(self) -> int:
-        """CMA-ES searches every control point but the first (which keeps targets continuous at seams)."""
-        return (self.basis.shape[1] - 1) * len(self.dof_joint)
+        """What CMA-ES searches: the spline parameters, then 6 start-velocity ones where the window has them."""
+        return self.n_spline + (6 if self.start_velocity_scale else 0)
+
+    def fit_params(self, params: np.ndarray) -> np.ndarray:
+        """Stored parameters of this window made to fit it: start-velocity entries added (zero) or dropped
+        when the window now starts from another kind of state (a replay after an edit re-anchors elsewhere)."""
+        x = np.asarray(params, dtype=float)
+        if len(x) not in (self.n_spline, self.n_spline + 6):
+            raise ValueError(f"stored controls of the window at frame {self.start} have {len(x)} values, the settings "
+                             f"need {self.n_params}; re-optimize after changing window or control settings")
+        spline, vel = x[:self.n_spline], x[self.n_spline:]
+        if not self.start_velocity_scale:
+            return spline
+        return np.concatenate([spline, vel if len(vel) else np.zeros(6)])
+
+    def start_velocity(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(linear m/s, angular rad/s) added to the start state's root velocity, world frame; None: nothing."""
+        if not self.start_velocity_scale:
+            return None
+        v = np.asarray(params)[self.n_spline:self.n_spline + 6]
+        dv, dw = v[:3] * self.start_velocity_scale[0], v[3:] * self.start_velocity_scale[1]
+        if self.start_pivot is None:
+            return dv, dw
+        # Planted: the COM velocity change dv as a rotation about the pivot (its component along the
+        # pivot-COM line cannot be one and is dropped), plus the angular change dw about the pivot too.
+        r = self.com_prev - self.start_pivot
+        w = dw + np.cross(r, dv) / max(float(r @ r), 1e-6)
+        return np.cross(w, self.start_base_com - self.start_pivot), w
 
     def control_points(self, params: np.ndarray) -> np.ndarray:
         """(C, D) all control points: the fixed first one, then the parameters."""
         c0 = np.zeros(len(self.dof_joint)) if self.c0 is None else self.c0
-        return np.concatenate([c0[None], np.asarray(params).reshape(self.basis.shape[1] - 1, -1)], 0)
+        return np.concatenate([c0[None], np.asarray(params)[:self.n_spline].reshape(self.basis.shape[1] - 1, -1)], 0)
 
     def offsets(self, params: np.ndarray) -> np.ndarray:
         """(N, D) target offsets at every step."""
@@ -133,6 +171,9 @@ class Evaluator:
         kinematic COM (an ankle strategy; the root itself is never pushed)."""
         ctx, sim = self.ctx, self.sim
         sim.restore(self.state_id)
+        dv = ctx.start_velocity(params)
+        if dv is not None:
+            sim.add_base_velocity(*dv)
         kp, kd = ctx.balance
         if not (kp or kd) and on_frame is None:
             return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .optimize import (Cancelled, OptimizeConfig, PhysicsProblem, WindowResult, initial_state, optimize_windows,
+from .optimize import (Cancelled, OptimizeConfig, PhysicsProblem, WindowResult, initial_state, optimize_windows, parse_dofs,
                        plan_windows, replay_windows, spline_basis, substeps_for)
 from .result import physics_arrays, self_metrics, track_dict
 from .rotation import quat_angle, rotvec_to_matrix
@@ -322,8 +322,10 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
         (ka, a), (kb, b) = sorted(own, key=lambda t: t[0])
         f0, f1 = segs[kb].start, windows[segs[ka].shared[-1]][2]
         w = np.clip((control_positions(cfg, prob.fps, win) - f0) / max(f1 - f0, 1e-9), 0.0, 1.0)
-        C = len(w)
-        xa, xb = a.x.reshape(C, -1), b.x.reshape(C, -1)
+        C, D = len(w), len(parse_dofs(cfg.opt_dofs, prob.body.skeleton.joint_names)[0])
+        # the spline parts; a later segment's first window also searched its start velocity, which the
+        # continuous replay (starting there from the simulated state) does not use
+        xa, xb = a.x[:C * D].reshape(C, D), b.x[:C * D].reshape(C, D)
         params[win[0]] = ((1 - w)[:, None] * xa + w[:, None] * xb).ravel()
     return params
 
@@ -411,7 +413,7 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
             own.setdefault(w.index, w)
             evals[w.index] = evals.get(w.index, 0) + w.evaluations
     joined = [WindowResult(r.index, r.start, r.end, r.keep_end, r.record, own[r.index].loss_history, evals[r.index],
-                           own[r.index].wall_s + r.wall_s, r.x, r.handover) for r in replay]
+                           own[r.index].wall_s + r.wall_s, r.x, r.handover, r.start_velocity) for r in replay]
 
     replay_track = _Track(prob, initial_state(prob, windows[0][0]), replay)
     stitched = [w for seg, run in zip(segs, runs) for w in run

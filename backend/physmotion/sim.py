@@ -199,6 +199,13 @@ class Sim:
         self.drop_contacts()
         pb.restoreState(stateId=state_id, physicsClientId=self.cid)
 
+    def add_base_velocity(self, linear: np.ndarray, angular: np.ndarray) -> None:
+        """Add to the root's linear (m/s) and angular (rad/s) velocity, world frame: the whole body moves
+        with it (the links' velocities are the root's plus the joints')."""
+        lin, ang = pb.getBaseVelocity(self.uid, physicsClientId=self.cid)
+        pb.resetBaseVelocity(self.uid, (np.asarray(lin) + linear).tolist(), (np.asarray(ang) + angular).tolist(),
+                             physicsClientId=self.cid)
+
     def drop_contacts(self) -> None:
         c = self.cid
         pb.resetBasePositionAndOrientation(self.uid, [0, 1000.0, 0], [0, 0, 0, 1], physicsClientId=c)

@@ -38,8 +38,9 @@ def test_windows_cover_every_frame_once():
         plan_windows(20, config_for_budget("fast", window_frames=8, overlap_frames=8))
 
 
-def standing_problem(T=12, fps=30.0):
-    """A standing body waving an arm, seen by a camera 4 m in front; detections are exact."""
+def standing_problem(T=12, fps=30.0, fly_vx=None):
+    """A standing body waving an arm, seen by a camera 4 m in front; detections are exact. With
+    `fly_vx`: lifted 2 m and thrown, the track flies ballistic at fly_vx m/s."""
     body = build_body(height_m=1.75)
     sk = body.skeleton
     sim = Sim(body)
@@ -47,6 +48,8 @@ def standing_problem(T=12, fps=30.0):
     sim.close()
     t = np.arange(T) / fps
     root_pos = np.stack([0 * t, y0 + 0 * t, 0 * t], 1)
+    if fly_vx is not None:
+        root_pos += np.stack([fly_vx * t, 2.0 - 0.5 * 9.81 * t**2, 0 * t], 1)
     root_R = np.tile(np.eye(3), (T, 1, 1))
     jr = np.zeros((T, sk.n_joints, 3))
     jr[:, sk.joint_names.index("l_shoulder"), 2] = 0.6 * np.sin(2 * np.pi * t)
@@ -74,13 +77,46 @@ TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0
 
 def test_cma_lowers_the_loss_of_a_perturbed_window():
     prob = standing_problem(T=9)
-    # start far from the kinematic targets: CMA-ES must find its way back
-    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8})
+    # start far from the kinematic targets: CMA-ES must find its way back (the spline alone)
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=())
     n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
     res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)})
     h = res[0].loss_history
     assert h[-1] < 0.9 * h[0]
     assert res[0].evaluations == 1 + 20 * 8
+
+
+def test_the_start_velocity_is_searched_where_only_it_can_fix_the_motion():
+    """In flight no joint target changes the COM's path: only the start velocity can. The body starts at
+    rest while the kinematic track flies at 1 m/s; with the start velocity searched CMA-ES finds it."""
+    prob = standing_problem(T=8, fly_vx=1.0)
+    s0 = initial_state(prob, 0)
+    s0.base_lin_vel[:] = 0.0
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 25, "popsize": 8}, opt_dofs=("spine:x",))
+    off = _run(prob, replace(cfg, start_velocity_sigma=()), start_state=s0)[0]
+    on = _run(prob, cfg, start_state=s0)[0]
+    assert len(on.x) == len(off.x) + 6
+    assert on.record.loss < 0.5 * off.record.loss
+    vx_end = [w.record.states[-1].base_lin_vel[0] for w in (on, off)]  # the root's forward velocity at the end
+    assert abs(vx_end[0] - 1.0) < 0.1 and abs(vx_end[1]) < 0.1
+    assert off.start_velocity is None and abs(on.start_velocity[0][0] - 1.0) < 0.1  # reported with the window
+
+
+def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state():
+    """A replay after an edit may re-anchor elsewhere: its windows gain or lose the 6 start-velocity values."""
+    from physmotion.optimize import window_context
+    prob = standing_problem(T=9)
+    cfg = config_for_budget("fast", **TINY)
+    s0 = initial_state(prob, 0)
+    kin = window_context(prob, cfg, 0, 0, 8, s0, np.stack([prob.joints[0]] * 2), kinematic_start=True)
+    sim = window_context(prob, cfg, 0, 0, 8, s0, np.stack([prob.joints[0]] * 2))
+    assert kin.n_params == sim.n_params + 6 == kin.n_spline + 6
+    x = np.arange(kin.n_params, dtype=float)
+    assert np.array_equal(sim.fit_params(x), x[:sim.n_params])
+    assert np.array_equal(kin.fit_params(x[:sim.n_params]), np.concatenate([x[:sim.n_params], np.zeros(6)]))
+    assert np.array_equal(kin.fit_params(x), x)
+    with pytest.raises(ValueError, match="re-optimize"):
+        kin.fit_params(x[:5])
 
 
 def test_same_seed_same_result_and_workers_do_not_change_it():

@@ -110,7 +110,9 @@ def test_the_crossfade_goes_from_the_earlier_to_the_later_segment(rec, cfg, inli
     windows, segs = plan_segments(prob.T, cfg, 2)
     params = join_params(prob, cfg, windows, segs, run.runs)
     a, b = run.runs[0][-1].x, run.runs[1][0].x  # window 2 (frames 8-13), by each segment
-    assert not np.allclose(a, b)
+    n = len(a)  # the later segment started there from the kinematic state: 6 start-velocity values more
+    assert len(b) == n + 6 and not np.allclose(a, b[:n])
+    b = b[:n]  # the joined controls keep the spline part (the replay runs on from the simulated state)
     pos = control_positions(cfg, prob.fps, windows[2])  # frames of its optimized control points
     assert pos[0] > 8 and pos[-1] >= 12
     w = np.clip((pos - 8) / (12 - 8), 0, 1)  # 0 at the later segment's first frame, 1 at the seam

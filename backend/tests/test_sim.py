@@ -133,3 +133,17 @@ def test_inertia_floor_lets_the_solver_hold_light_links():
     off, on = _hold_crouch_error(0.0)[light], _hold_crouch_error(0.01)[light]
     assert off.mean() > 1.0
     assert on.mean() < 0.6 * off.mean()
+
+
+def test_add_base_velocity_moves_the_whole_body_with_it(body):
+    """The searched start velocity: added to the root, every link takes it (no gravity, no ground in reach)."""
+    sim = Sim(body, {"gravity_mps2": 0.0}, dt_s=0.01)
+    sim.set_state(sim.rest_state(height=3.0))
+    before = sim.get_state()
+    sim.add_base_velocity(np.array([0.5, 0.0, -0.2]), np.zeros(3))
+    after = sim.get_state()
+    assert np.allclose(after.base_lin_vel - before.base_lin_vel, [0.5, 0.0, -0.2], atol=1e-9)
+    assert np.allclose(after.joint_vel, before.joint_vel)
+    pos, _, _ = _hold_rest(sim, 20)
+    assert np.allclose(pos[-1] - before.base_pos, [0.1, 0.0, -0.04], atol=2e-3)  # 20 steps of 0.01 s
+    sim.close()

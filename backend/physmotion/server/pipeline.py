@@ -153,6 +153,7 @@ def window_doc(rec: Reconstruction, w: WindowResult) -> dict:
                    "contacts": _plain(r.contacts), "terms": {k: float(v) for k, v in r.terms.items()}, "loss": float(r.loss)},
         "joints_world": record_joints(rec, r)[:n].tolist(),
         "handover": w.handover.to_dict() if w.handover is not None else None,
+        "start_velocity": None if w.start_velocity is None else [np.asarray(v, dtype=float).tolist() for v in w.start_velocity],
     }
 
 
@@ -164,7 +165,8 @@ def window_result(doc: dict) -> WindowResult:
                           r["contacts"], dict(r["terms"]), float(r["loss"]))
     return WindowResult(doc["index"], doc["start"], doc["end"], doc["keep_end"], record, list(doc["loss_history"]),
                         doc["evaluations"], doc["wall_s"], np.asarray(doc["x"], dtype=float),
-                        Handover.from_dict(doc["handover"]) if doc.get("handover") else None)
+                        Handover.from_dict(doc["handover"]) if doc.get("handover") else None,
+                        None if doc.get("start_velocity") is None else tuple(np.asarray(v, dtype=float) for v in doc["start_velocity"]))
 
 
 def _plain(x):

@@ -78,6 +78,21 @@ export interface ReconstructionResult {
     loss_history?: number[];
     evaluations?: number;
     wall_s?: number;
+    /**
+     * a window that started from the kinematic state (the first, or after a re-anchoring): what was added to its finite-difference root velocity, world frame (found with its controls)
+     */
+    start_velocity?: {
+      /**
+       * @minItems 3
+       * @maxItems 3
+       */
+      linear_m_s: [number, number, number];
+      /**
+       * @minItems 3
+       * @maxItems 3
+       */
+      angular_rad_s: [number, number, number];
+    } | null;
   }[];
   metrics: {};
   /**
