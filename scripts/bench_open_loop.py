@@ -9,7 +9,8 @@ Each clip's kinematic track (first N frames of the benchmark clip) drives the mo
 of zero target offsets, from the kinematic state at frame 0, re-anchoring off. Per configuration
 (JSON overrides of OptimizeConfig; several give several columns) it prints the COM distance and the
 pelvis angle from the kinematic track at frames 4, 10, 20 and 30, and the mean joint error against
-the targets over the first 10 frames (simulated joints; and the joint that is worst on average), the COM height
+the targets over the first 10 frames (simulated joints; and the joint that is worst on average), the mean
+rotation acceleration of the simulated joints over all frames (and its ratio to the kinematic track's), the COM height
 error at frame 6 (sag) and the cost of a bare physics step. --noise none with --known-ground takes estimation errors away
 (what is left is the physics); --no-gravity / --no-ground take the world's forces away.
 """
@@ -24,10 +25,16 @@ import kinematic_cache
 from physmotion.executor import InlineExecutor
 from physmotion.optimize import _state_com, config_for_budget, initial_state, replay_windows, tracking_error, window_context
 from physmotion.rollout import measure_rollout_overhead
-from physmotion.rotation import quat_angle
+from physmotion.rotation import matrix_to_rotvec, quat_angle, quat_to_matrix
 from physmotion.synth import TRAIN_CLIPS, make_clip
 
 AT = (4, 10, 20, 30)
+
+
+def _rotation_acceleration(q: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """(T, J, 4) joint quaternions -> (T - 2, J) rotation acceleration, rad/s² (second difference of rotation vectors)."""
+    rv = matrix_to_rotvec(quat_to_matrix(q))
+    return np.linalg.norm(rv[2:] - 2 * rv[1:-1] + rv[:-2], axis=-1) * fps**2
 
 
 def run(rec, over: dict, scene: dict) -> str:
@@ -48,11 +55,13 @@ def run(rec, over: dict, scene: dict) -> str:
     moving = np.flatnonzero(~rec.body.skeleton.joint_fixed)  # the toes are locked in the simulation
     worst = int(moving[np.argmax(err.mean(0)[moving])])
     sag = 100 * (_state_com(rec.prob, r.states[5]) - rec.prob.com[6])[1]
+    acc = _rotation_acceleration(np.concatenate([rec.prob.joint_quat[:1], r.joint_quat]))[:, moving].mean()
+    acc_kin = _rotation_acceleration(rec.prob.joint_quat[:len(r.joint_quat) + 1])[:, moving].mean()
     s0 = initial_state(rec.prob, 0)
     ctx = window_context(rec.prob, cfg, 0, 0, min(T, 16), s0, np.stack([rec.prob.joints[0]] * 2))
     step = measure_rollout_overhead(rec.body, scene, rec.dt_s(cfg), ctx, cfg.solver_iterations)["step_us"]
     return (" ".join(cells) + f" | joints {err[:, moving].mean():.1f}°, worst {rec.body.skeleton.joint_names[worst]} "
-            f"{err.mean(0)[worst]:.1f}° | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs")
+            f"{err.mean(0)[worst]:.1f}° | joint acc {acc:.0f} rad/s² ({acc / acc_kin:.2f}× kin) | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs")
 
 
 def main() -> int:

@@ -7,12 +7,12 @@ against the ground truth.
 
 Prints, for the kinematic and the physics track:
 - the velocity error (m/s, camera coordinates, as the benchmark) of every frame pair, and the joints
-  with the largest;
+  with the largest; split into the pelvis's and that of the joints relative to the pelvis;
 - the mean acceleration of every joint's rotation (rad/s^2; the simulated body against the kinematic
   track it follows: a joint far above its kinematic value jitters);
 - which frame pairs of each planted ground-truth foot point the track slides in (the benchmark's
   foot-skate rule);
-and, for each re-anchoring, how far the simulated body was from the kinematic track (cm per joint)
+and the COM of the physics track from the kinematic one in every frame; for each re-anchoring, how far the simulated body was from the kinematic track (cm per joint)
 in the frame before the jump. Windows and re-anchorings last.
 """
 import argparse
@@ -41,8 +41,15 @@ def velocity_lines(result: dict, gt: dict, fps: float, track: str) -> list[str]:
     G = np.asarray(gt["joints_cam"])[: len(P), gi]
     dv = np.linalg.norm((P[1:] - P[:-1]) - (G[1:] - G[:-1]), axis=-1) * fps  # (T-1, J)
     worst = np.argsort(-dv.mean(0))[:5]
-    return [f"  velocity error {dv.mean():.3f} m/s; per frame pair: " + " ".join(f"{x:.2f}" for x in dv.mean(1)),
-            "  worst joints: " + ", ".join(f"{common[i]} {dv.mean(0)[i]:.2f}" for i in worst)]
+    out = [f"  velocity error {dv.mean():.3f} m/s; per frame pair: " + " ".join(f"{x:.2f}" for x in dv.mean(1)),
+           "  worst joints: " + ", ".join(f"{common[i]} {dv.mean(0)[i]:.2f}" for i in worst)]
+    if "pelvis" in common:  # split: the pelvis's own velocity error, and the error of the joints relative to it
+        k = common.index("pelvis")
+        rel = np.linalg.norm(((P[1:] - P[1:, k:k + 1]) - (P[:-1] - P[:-1, k:k + 1]))
+                             - ((G[1:] - G[1:, k:k + 1]) - (G[:-1] - G[:-1, k:k + 1])), axis=-1) * fps
+        out.append(f"  pelvis velocity error {dv[:, k].mean():.3f} m/s, relative to the pelvis {rel.mean():.3f}; "
+                   "pelvis per frame pair: " + " ".join(f"{x:.2f}" for x in dv[:, k]))
+    return out
 
 
 def joint_acceleration_line(result: dict, track: str, fps: float) -> str:
@@ -67,6 +74,14 @@ def skate_line(result: dict, gt: dict, track: str) -> str:
             planted, slid = metrics.planted_and_slid(G[:-1], G[1:], P[:-1], P[1:])
             cells.append(f"{side} {part}: {int(planted.sum())} planted, slides at {np.flatnonzero(slid).tolist()}")
     return "  skate (frame pair t means t -> t+1): " + "; ".join(cells)
+
+
+def com_line(result: dict) -> str:
+    K = np.asarray(result["tracks"]["kinematic"]["com_world"])
+    P = np.asarray(result["tracks"]["physics"]["com_world"])
+    d = 100 * (P - K)
+    return ("COM of the physics track from the kinematic one per frame, cm (|d| horizontal/vertical): "
+            + " ".join(f"{np.linalg.norm(x[[0, 2]]):.0f}/{x[1]:+.0f}" for x in d))
 
 
 def reanchor_lines(result: dict) -> list[str]:
@@ -109,6 +124,7 @@ def main() -> int:
             print(line)
         print(joint_acceleration_line(result, track, fps))
         print(skate_line(result, gt, track))
+    print(com_line(result))
     for line in reanchor_lines(result):
         print(line)
     print("windows (start, end, re-anchored at):",
