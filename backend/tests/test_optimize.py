@@ -102,6 +102,26 @@ def test_the_start_velocity_is_searched_where_only_it_can_fix_the_motion():
     assert off.start_velocity is None and abs(on.start_velocity[0][0] - 1.0) < 0.1  # reported with the window
 
 
+def test_a_planted_start_turns_the_velocity_change_into_a_rotation_about_the_foot():
+    """Standing on both feet, the searched start velocity is a rigid rotation about the planted sole points:
+    the pivot does not move, and the COM gets the asked change less its part along the pivot-COM line."""
+    from physmotion.optimize import window_context
+    prob = standing_problem(T=9)
+    cfg = config_for_budget("fast", **TINY)
+    ctx = window_context(prob, cfg, 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), kinematic_start=True)
+    assert ctx.start_pivot is not None and ctx.start_pivot[1] < 0.1  # on the floor
+    x = np.zeros(ctx.n_params)
+    x[ctx.n_spline:ctx.n_spline + 3] = np.array([0.5, 0.2, 0.0]) / ctx.start_velocity_scale[0]
+    lin, ang = ctx.start_velocity(x)
+    assert np.allclose(lin + np.cross(ang, ctx.start_pivot - ctx.start_base_com), 0, atol=1e-9)  # the pivot stays
+    r = ctx.com_prev - ctx.start_pivot
+    want = np.array([0.5, 0.2, 0.0]) - (np.array([0.5, 0.2, 0.0]) @ r) / (r @ r) * r
+    assert np.allclose(lin + np.cross(ang, ctx.com_prev - ctx.start_base_com), want, atol=1e-9)
+    free = window_context(prob, replace(cfg, start_velocity_pivot=False), 0, 0, 8, initial_state(prob, 0),
+                          np.stack([prob.joints[0]] * 2), kinematic_start=True)
+    assert np.allclose(free.start_velocity(x)[0], [0.5, 0.2, 0.0]) and not np.any(free.start_velocity(x)[1])
+
+
 def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state():
     """A replay after an edit may re-anchor elsewhere: its windows gain or lose the 6 start-velocity values."""
     from physmotion.optimize import window_context
