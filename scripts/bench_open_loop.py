@@ -31,7 +31,7 @@ from physmotion.synth import TRAIN_CLIPS, make_clip
 AT = (4, 10, 20, 30)
 
 
-def _rotation_acceleration(q: np.ndarray, fps: float = 30.0) -> np.ndarray:
+def _rotation_acceleration(q: np.ndarray, fps: float) -> np.ndarray:
     """(T, J, 4) joint quaternions -> (T - 2, J) rotation acceleration, rad/s² (second difference of rotation vectors)."""
     rv = matrix_to_rotvec(quat_to_matrix(q))
     return np.linalg.norm(rv[2:] - 2 * rv[1:-1] + rv[:-2], axis=-1) * fps**2
@@ -55,8 +55,8 @@ def run(rec, over: dict, scene: dict) -> str:
     moving = np.flatnonzero(~rec.body.skeleton.joint_fixed)  # the toes are locked in the simulation
     worst = int(moving[np.argmax(err.mean(0)[moving])])
     sag = 100 * (_state_com(rec.prob, r.states[5]) - rec.prob.com[6])[1]
-    acc = _rotation_acceleration(np.concatenate([rec.prob.joint_quat[:1], r.joint_quat]))[:, moving].mean()
-    acc_kin = _rotation_acceleration(rec.prob.joint_quat[:len(r.joint_quat) + 1])[:, moving].mean()
+    acc = _rotation_acceleration(np.concatenate([rec.prob.joint_quat[:1], r.joint_quat]), rec.prob.fps)[:, moving].mean()
+    acc_kin = _rotation_acceleration(rec.prob.joint_quat[:len(r.joint_quat) + 1], rec.prob.fps)[:, moving].mean()
     s0 = initial_state(rec.prob, 0)
     ctx = window_context(rec.prob, cfg, 0, 0, min(T, 16), s0, np.stack([rec.prob.joints[0]] * 2))
     step = measure_rollout_overhead(rec.body, scene, rec.dt_s(cfg), ctx, cfg.solver_iterations)["step_us"]

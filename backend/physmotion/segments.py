@@ -313,6 +313,7 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
     for seg, run in zip(segs, runs):
         for w in run:
             by_window.setdefault(w.index, []).append((seg.index, w))
+    D = len(parse_dofs(cfg.opt_dofs, prob.body.skeleton.joint_names)[0])
     params = {}
     for i, win in enumerate(windows):
         own = by_window[i]
@@ -322,7 +323,7 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
         (ka, a), (kb, b) = sorted(own, key=lambda t: t[0])
         f0, f1 = segs[kb].start, windows[segs[ka].shared[-1]][2]
         w = np.clip((control_positions(cfg, prob.fps, win) - f0) / max(f1 - f0, 1e-9), 0.0, 1.0)
-        C, D = len(w), len(parse_dofs(cfg.opt_dofs, prob.body.skeleton.joint_names)[0])
+        C = len(w)
         # the spline parts; a later segment's first window also searched its start velocity, which the
         # continuous replay (starting there from the simulated state) does not use
         xa, xb = a.x[:C * D].reshape(C, D), b.x[:C * D].reshape(C, D)
