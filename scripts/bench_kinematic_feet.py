@@ -1,9 +1,9 @@
 #!/usr/bin/env python
 """The kinematic stage alone, per clip, with how much its planted feet move.
 
-    .venv/bin/python scripts/bench_kinematic_feet.py ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N]
+    .venv/bin/python scripts/bench_kinematic_feet.py ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N] [--noise detector] [--seed 0]
 
-Fits each benchmark clip's detections (KinematicConfig overrides as JSON; seed 0, noise `default`)
+Fits each benchmark clip's detections (KinematicConfig overrides as JSON; seed and noise preset as given)
 and prints MPJPE-G, MPJPE-PA, velocity error and foot skate as the benchmark scores them, plus the
 mean frame-to-frame motion of the track's ankles over the frames where the truth has that heel
 planted (mm a frame; the truth's own ankle moves too, when the foot turns about a planted heel),
@@ -33,11 +33,13 @@ def main() -> int:
     ap.add_argument("overrides", nargs="?", default="{}", help="JSON: KinematicConfig fields")
     ap.add_argument("--clips", default=",".join(TRAIN_CLIPS))
     ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--noise", default="default", help="noise preset of the synthetic detections (synth.NOISE_PRESETS)")
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     cfg = KinematicConfig(**json.loads(args.overrides))
     rows = []
     for name in args.clips.split(","):
-        det, gt = make_clip(name, seed=0, noise="default", max_frames=args.frames)
+        det, gt = make_clip(name, seed=args.seed, noise=args.noise, max_frames=args.frames)
         t0 = time.perf_counter()
         kin = fit_kinematic(det, cfg)
         wall = time.perf_counter() - t0

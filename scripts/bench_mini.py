@@ -3,7 +3,7 @@
 configuration given as JSON overrides of `config_for_budget`, scored like `physmotion bench`.
 
     .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
-        [--clips walk,run,...] [--seed 0] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
+        [--clips walk,run,...] [--seed 0] [--noise detector] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
         [--cache DIR] [--body '{"inertia_floor_kgm2": 0}'] [--scene '{"ground": {"spinning_friction": 0.05}}']
 
 --cache keeps each clip's kinematic stage (pickled, keyed by the detections, ground and kinematic
@@ -38,6 +38,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--clips", default=",".join(TRAIN_CLIPS))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise", default="default", help="noise preset of the synthetic detections (synth.NOISE_PRESETS)")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--kinematic", default="{}", help="JSON: KinematicConfig fields")
     ap.add_argument("--known-ground", action="store_true")
@@ -61,7 +62,7 @@ def main() -> int:
 
     rows = []
     for name in args.clips.split(","):
-        r = run_clip(name, args.budget, args.workers, args.seed, max_frames=args.frames, known_ground=args.known_ground,
+        r = run_clip(name, args.budget, args.workers, args.seed, noise=args.noise, max_frames=args.frames, known_ground=args.known_ground,
                      reconstruct=run)
         if r["error"]:
             print(f"{name}: FAILED {r['error']}", flush=True)

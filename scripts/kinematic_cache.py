@@ -16,7 +16,10 @@ def reconstruction(det: dict, ground: dict | None, kinematic: dict, cache: str |
     kin = KinematicConfig(**kinematic)
     if not cache:
         return Reconstruction(det, ground=ground, kinematic=kin)
-    key = hashlib.sha1(json.dumps([det, ground, asdict(kin)], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    # det["source"] only describes where the detections came from (the synthetic noise settings, say);
+    # the fit never reads it, so it is not part of the key.
+    fitted = {k: v for k, v in det.items() if k != "source"}
+    key = hashlib.sha1(json.dumps([fitted, ground, asdict(kin)], sort_keys=True, default=str).encode()).hexdigest()[:16]
     path = Path(cache) / f"{key}.pkl"
     if path.exists():
         return pickle.loads(path.read_bytes())

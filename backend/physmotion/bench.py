@@ -56,7 +56,7 @@ def add_args(parser) -> None:
                         help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
                              "the mean over seeds and how far the headline means move from seed to seed (default: 1)")
     parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
-    parser.add_argument("--noise", default="default", help="noise preset: default or none")
+    parser.add_argument("--noise", default="default", help="noise preset: default (independent per frame), detector (errors that persist over frames, synth.NOISE_PRESETS) or none")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
     parser.add_argument("--independent-windows", action="store_true",

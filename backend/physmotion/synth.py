@@ -22,6 +22,13 @@ Noise model (``NoiseModel``; every draw from one generator seeded by (seed, clip
   metres; each frame scaled by 1 + N(0, 0.02) (a detector's global scale error), then per-axis
   Gaussian noise of sigma 3 cm per landmark.
 
+In the ``default`` preset every frame's noise is drawn afresh, so a temporal smoother removes most
+of it. A detector's error is not like that: it sees nearly the same image in consecutive frames and
+makes nearly the same mistake. ``pixel_corr`` and ``landmark_corr`` make the pixel and landmark
+noise (and the landmark scale error) a first-order autoregressive process over the frames,
+x_t = rho x_t-1 + sqrt(1 - rho^2) e_t, which keeps each frame's standard deviation and correlates
+frame t with frame t + k by rho^k. The ``detector`` preset uses them (see ``NOISE_PRESETS``).
+
 Coordinates: world +y up, ground plane y = 0; camera OpenCV (x right, y down, z forward).
 No quaternions in this module.
 """
@@ -66,12 +73,27 @@ class NoiseModel:
     """per-axis Gaussian noise of each 3d landmark, metres"""
     landmark_scale_sigma: float = 0.02
     """per-frame global scale error of the 3d landmarks: scale = 1 + N(0, this)"""
+    pixel_corr: float = 0.0
+    """frame-to-frame correlation of the pixel noise (AR(1) coefficient in [0, 1); 0: independent)"""
+    landmark_corr: float = 0.0
+    """frame-to-frame correlation of the 3d landmark noise and scale error (AR(1) coefficient)"""
+
+    def __post_init__(self):
+        for name in ("pixel_corr", "landmark_corr"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"noise {name} must be in [0, 1) (frame-to-frame correlation); got {getattr(self, name)}")
 
 
 NOISE_PRESETS = {
     "default": NoiseModel(),
     "none": NoiseModel(pixel_sigma_px=0.0, score_range=(1.0, 1.0), outlier_fraction=0.0,
                        occluded_frame_fraction=0.0, landmark_sigma_m=0.0, landmark_scale_sigma=0.0),
+    # Errors that persist over frames, as a detector's do (2d: correlation time ~5 frames; 3d
+    # landmarks: ~10 frames), at the levels below: the kinematic stage can no longer smooth them
+    # away. Calibrated on the six training clips so that the kinematic track's MPJPE-PA is near
+    # what published monocular pipelines reach on Human3.6M (the paper's HUND+SO+GT: 56 mm).
+    "detector": NoiseModel(pixel_sigma_px=4.0, pixel_corr=0.8, landmark_sigma_m=0.06, landmark_corr=0.9,
+                           landmark_scale_sigma=0.03),
 }
 
 
@@ -179,10 +201,22 @@ def place_camera(motion: MocapMotion, setup: CameraSetup = CameraSetup()) -> np.
 
 # --- detections -------------------------------------------------------------------------------
 
+def _ar1(rng: np.random.Generator, sigma: float, rho: float, shape) -> np.ndarray:
+    """Gaussian noise of std sigma, correlated over axis 0 (frames) by rho per frame. rho = 0 is one
+    plain draw (the same numbers as rng.normal(0, sigma, shape))."""
+    e = rng.normal(0.0, sigma, size=shape)
+    if rho <= 0:
+        return e
+    x, c = e.copy(), np.sqrt(1.0 - rho * rho)
+    for t in range(1, len(x)):
+        x[t] = rho * x[t - 1] + c * e[t]
+    return x
+
+
 def _noisy_keypoints(uv: np.ndarray, rng: np.random.Generator, noise: NoiseModel, image_size) -> np.ndarray:
     """(T, K, 2) true pixels -> (T, K, 3) x, y, score with the noise model applied."""
     T, K, _ = uv.shape
-    xy = uv + rng.normal(0.0, noise.pixel_sigma_px, size=uv.shape) if noise.pixel_sigma_px > 0 else uv.copy()
+    xy = uv + _ar1(rng, noise.pixel_sigma_px, noise.pixel_corr, uv.shape) if noise.pixel_sigma_px > 0 else uv.copy()
     score = rng.uniform(*noise.score_range, size=(T, K))
     out_mask = rng.random((T, K)) < noise.outlier_fraction
     n_out = int(out_mask.sum())
@@ -208,10 +242,11 @@ def _noisy_landmarks(p_cam: np.ndarray, hip_cam: np.ndarray, rng: np.random.Gene
     """(T, K, 3) camera points, (T, 3) hip centre -> (T, K, 3) hip-centred, scaled, noisy landmarks."""
     T = p_cam.shape[0]
     rel = p_cam - hip_cam[:, None]
-    scale = 1.0 + rng.normal(0.0, noise.landmark_scale_sigma, size=(T, 1, 1)) if noise.landmark_scale_sigma > 0 else 1.0
+    rho = noise.landmark_corr
+    scale = 1.0 + _ar1(rng, noise.landmark_scale_sigma, rho, (T, 1, 1)) if noise.landmark_scale_sigma > 0 else 1.0
     rel = rel * scale
     if noise.landmark_sigma_m > 0:
-        rel = rel + rng.normal(0.0, noise.landmark_sigma_m, size=rel.shape)
+        rel = rel + _ar1(rng, noise.landmark_sigma_m, rho, rel.shape)
     return rel
 
 

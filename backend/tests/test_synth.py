@@ -59,6 +59,31 @@ def test_noise_model_statistics():
     assert 0.02 < np.std(wl - wl0) < 0.045
 
 
+def _lag1(x: np.ndarray, ok: np.ndarray | None = None) -> float:
+    """Lag-1 autocorrelation along axis 0 of zero-mean noise x (T, ...), over the frame pairs where
+    ok (T, ...) holds at both frames."""
+    pair = np.ones(x[1:].shape, bool) if ok is None else np.broadcast_to(ok[1:] & ok[:-1], x[1:].shape)
+    a, b = x[1:][pair], x[:-1][pair]
+    return float(np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b)))
+
+
+def test_detector_noise_persists_over_frames_with_the_stated_size():
+    clean, _ = synth.make_clip("spin", seed=3, noise="none")
+    model = synth.NOISE_PRESETS["detector"]
+    for preset, rho_px, rho_lm in (("default", 0.0, 0.0), ("detector", model.pixel_corr, model.landmark_corr)):
+        det, _ = synth.make_clip("spin", seed=3, noise=preset)
+        kp, kp0 = _kp(det), _kp(clean)
+        ok = (kp[..., 2] >= 0.6)[..., None]  # neither an outlier nor occluded
+        d = kp[..., :2] - kp0[..., :2]
+        assert _lag1(d, ok) == pytest.approx(rho_px, abs=0.1)
+        sigma = synth.NOISE_PRESETS[preset].pixel_sigma_px
+        assert np.std(d[np.broadcast_to(ok, d.shape)]) == pytest.approx(sigma, rel=0.25)  # the per-frame size is kept
+        wl = np.array([f["world_landmarks"] for f in det["frames"]]) - np.array([f["world_landmarks"] for f in clean["frames"]])
+        assert _lag1(wl) == pytest.approx(rho_lm, abs=0.1)
+    with pytest.raises(ValueError, match="landmark_corr must be in"):
+        synth.make_clip("walk", noise={"landmark_corr": 1.0}, max_frames=2)
+
+
 def test_same_seed_same_clip_other_seed_other_noise():
     a, _ = synth.make_clip("run", seed=1)
     b, _ = synth.make_clip("run", seed=1)
