@@ -16,6 +16,7 @@ the window (so weights do not depend on window length). Quaternions: x, y, z, w.
         skate    mean_t sum_p π_tp ||Δ_xz f_tp||, horizontal motion of the points the kinematic
                  track has planted (π = 1) over the frame before (m per frame)
         joints   mean_t mean_j ||x_tj - x^k_tj||^2, result joints in the world (m^2)
+        joint_vel mean_t mean_j ||ẋ_tj - ẋ^k_tj||^2, their frame-to-frame velocities ((m/s)^2)
     The (+) terms are not in the paper. Its long CMA-ES budget finds foot timing from (1)-(3)
     alone; a small budget does not: the simulated foot lands late and the metric counts it as
     sliding. They pull on where the feet are, not on how the body gets there.
@@ -55,6 +56,14 @@ class LossWeights:
     """(+) sliding of the feet the kinematic track has planted, per m per frame."""
     joints: float = 0.0
     """(+) all result joints' world positions against the kinematic track's, per m^2."""
+    joint_vel: float = 1.0
+    """(+) result joints' frame-to-frame velocities against the kinematic track's, per (m/s)^2. The
+    velocity error sat at the window seams: a window that starts from a state a little off its track
+    was free to yank the body back in its first frames (cartwheel, first 40 frames: 0.45-1.0 m/s in
+    the frame pairs after each seam against 0.2-0.3 before; with this term 0.34-0.80). Mini bench
+    (first 40 frames, six clips, `fast`), mean of seeds 0-3, MPJPE-G / velocity error / skate /
+    jitter: 0 73.7 mm / 0.564 m/s / 9.9 % / 1.21; 1 70.2 / 0.513 / 7.2 / 1.14 (each better on every
+    seed); 3 74.7 / 0.496 / 8.1 / 1.11; 0.5 (seed 0 only) 60.6 / 0.538 / 11.7 against 1's 58.0 / 0.492 / 5.4."""
     terminal: float = 0.0
     """The window's last frame again (COM position m^2, COM velocity (m/s)^2 x 0.1, root angle rad):
     the state the next window inherits; a terminal cost as in receding-horizon control."""
@@ -144,8 +153,14 @@ def joints_term(joints: np.ndarray, joints_ref: np.ndarray) -> float:
     return float(np.mean(np.sum((joints - joints_ref) ** 2, -1)))
 
 
+def joint_vel_term(joints: np.ndarray, joints_prev: np.ndarray, vel_ref: np.ndarray, fps: float) -> float:
+    """joints (F, R, 3), joints_prev (R, 3) at the frame before, vel_ref (F, R, 3) m/s."""
+    vel = np.diff(np.concatenate([joints_prev[None], joints], 0), axis=0) * fps
+    return float(np.mean(np.sum((vel - vel_ref) ** 2, -1)))
+
+
 def total(terms: dict, w: LossWeights) -> float:
     return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
             + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"]
             + w.feet * terms.get("feet", 0.0) + w.skate * terms.get("skate", 0.0)
-            + w.joints * terms.get("joints", 0.0) + w.terminal * terms.get("terminal", 0.0))
+            + w.joints * terms.get("joints", 0.0) + w.joint_vel * terms.get("joint_vel", 0.0) + w.terminal * terms.get("terminal", 0.0))

@@ -280,7 +280,7 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
         prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev,
         feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=feet_prev, start_pivot=pivot,
         start_base_com=state.base_pos + quat_to_matrix(state.base_quat) @ prob.body.link_com[0],
-        joints_ref=prob.joints[fr],
+        joints_ref=prob.joints[fr], joints_vel_ref=np.diff(prob.joints[start:end], axis=0) * prob.fps,
         start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None)
 
 

@@ -63,6 +63,7 @@ class WindowContext:
     feet_planted: np.ndarray  # (F, P) 1 where the kinematic track has them planted
     feet_prev: np.ndarray  # (P, 3) the start state's heel and toe points
     joints_ref: np.ndarray  # (F, R, 3) kinematic result joints
+    joints_vel_ref: np.ndarray  # (F, R, 3) their velocities, m/s (frame f minus frame f-1)
     balance: tuple = (0.0, 0.0)  # (kp rad/m, kd rad/(m/s)) ankle feedback on the COM error; (0, 0): open loop
     c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
     start_velocity_scale: tuple | None = None
@@ -225,6 +226,8 @@ class Evaluator:
             t["feet"], t["skate"] = losses.feet_terms(pts[:, sk.sole_points], ctx.feet_ref, ctx.feet_prev, ctx.feet_planted)
         if w.joints:
             t["joints"] = losses.joints_term(pts[:, sk.result_idx], ctx.joints_ref)
+        if w.joint_vel:
+            t["joint_vel"] = losses.joint_vel_term(pts[:, sk.result_idx], ctx.joints_prev[-1], ctx.joints_vel_ref, ctx.fps)
         if w.terminal:
             t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
                                                  ctx.root_quat_ref, ctx.fps)

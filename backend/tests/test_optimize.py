@@ -283,6 +283,42 @@ def test_feet_terms_measure_distance_and_sliding_of_planted_points():
     assert feet_terms(feet, ref, np.zeros((2, 3)), np.zeros((3, 2)))[1] == 0.0  # not planted: sliding is free
 
 
+def test_joint_velocity_term_compares_frame_to_frame_motion_with_the_reference():
+    from physmotion.losses import joint_vel_term
+    prev = np.zeros((2, 3))
+    joints = np.zeros((3, 2, 3))
+    joints[:, 0, 0] = [0.01, 0.02, 0.03]  # joint 0 moves 1 cm a frame along x (0.3 m/s at 30 fps); joint 1 stays
+    ref = np.zeros((3, 2, 3))
+    assert joint_vel_term(joints, prev, ref, 30.0) == pytest.approx(0.3**2 / 2)  # mean over frames and joints
+    ref[:, 0, 0] = 0.3
+    assert joint_vel_term(joints, prev, ref, 30.0) == pytest.approx(0.0, abs=1e-12)
+    # the first frame's velocity is measured from the frame before the window (the handover's joints)
+    moved = prev.copy()
+    moved[0, 0] = 0.01  # joint 0 was already at 1 cm: it stands still into the first frame
+    assert joint_vel_term(joints, moved, ref, 30.0) == pytest.approx(0.3**2 / 6)
+
+
+def test_the_joint_velocity_term_reaches_the_rollout_loss():
+    prob = standing_problem(T=9)
+    base = config_for_budget("fast", **TINY)
+    cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, joint_vel=1.0))
+    from physmotion.optimize import control_base, window_context
+    from physmotion.rollout import Evaluator
+    prob.control_base = control_base(prob, cfg)
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    ev = Evaluator(prob.body, None, dt)
+    try:
+        s0 = initial_state(prob, 0)
+        ctx = window_context(prob, cfg, 0, 0, 9, s0, np.repeat(prob.joints[:1], 2, 0))
+        ev.set_context(ctx)
+        terms = ev.detail(np.zeros(ctx.n_params)).terms
+        assert terms["joint_vel"] < 0.05  # the body moves as the track does (it waves an arm)
+        ctx.joints_vel_ref = ctx.joints_vel_ref + np.array([1.0, 0.0, 0.0])  # a track walking off at 1 m/s
+        assert ev.detail(np.zeros(ctx.n_params)).terms["joint_vel"] == pytest.approx(1.0, abs=0.15)
+    finally:
+        ev.close()
+
+
 def test_the_feet_terms_reach_the_rollout_loss():
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)
