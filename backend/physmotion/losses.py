@@ -59,8 +59,9 @@ class LossWeights:
     joint_vel: float = 1.0
     """(+) result joints' frame-to-frame velocities against the kinematic track's, per (m/s)^2. The
     velocity error sat at the window seams: a window that starts from a state a little off its track
-    was free to yank the body back in its first frames (cartwheel, first 40 frames: 0.45-1.0 m/s in
-    the frame pairs after each seam against 0.2-0.3 before; with this term 0.34-0.80). Mini bench
+    was free to yank the body back in its first frames (cartwheel, first 40 frames, `fast`: 0.45-0.53
+    m/s in the frame pairs after the first seam against 0.21 just before it, 0.58-0.86 after the
+    second, 1.02 after the third; with this term 0.32-0.35, 0.38-0.46 and 0.80). Mini bench
     (first 40 frames, six clips, `fast`), mean of seeds 0-3, MPJPE-G / velocity error / skate /
     jitter: 0 73.7 mm / 0.564 m/s / 9.9 % / 1.21; 1 70.2 / 0.513 / 7.2 / 1.14 (each better on every
     seed); 3 74.7 / 0.496 / 8.1 / 1.11; 0.5 (seed 0 only) 60.6 / 0.538 / 11.7 against 1's 58.0 / 0.492 / 5.4."""

@@ -89,9 +89,9 @@ NOISE_PRESETS = {
     "none": NoiseModel(pixel_sigma_px=0.0, score_range=(1.0, 1.0), outlier_fraction=0.0,
                        occluded_frame_fraction=0.0, landmark_sigma_m=0.0, landmark_scale_sigma=0.0),
     # Errors that persist over frames, as a detector's do (2d: correlation time ~5 frames; 3d
-    # landmarks: ~10 frames), at the levels below: the kinematic stage can no longer smooth them
-    # away. Calibrated on the six training clips so that the kinematic track's MPJPE-PA is near
-    # what published monocular pipelines reach on Human3.6M (the paper's HUND+SO+GT: 56 mm).
+    # landmarks: ~10 frames): the kinematic stage can no longer smooth them away. Its MPJPE-PA here
+    # is 34 mm on the first 40 frames of the training clips (seed 0; 17 mm at `default`), closer
+    # to what monocular pipelines reach on Human3.6M (the paper's HUND+SO+GT: 56 mm).
     "detector": NoiseModel(pixel_sigma_px=4.0, pixel_corr=0.8, landmark_sigma_m=0.06, landmark_corr=0.9,
                            landmark_scale_sigma=0.03),
 }
