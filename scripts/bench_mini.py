@@ -23,7 +23,6 @@ import kinematic_cache
 
 from physmotion.bench import run_clip
 from physmotion.kinematic import KinematicConfig
-from physmotion.losses import LossWeights
 from physmotion.optimize import config_for_budget
 from physmotion.reconstruct import reconstruct
 from physmotion.synth import TRAIN_CLIPS
@@ -47,8 +46,7 @@ def main() -> int:
     ap.add_argument("--scene", default=None, help="JSON: a physmotion.scene/1 document (without its schema key)")
     args = ap.parse_args()
     over = json.loads(args.overrides)
-    weights = LossWeights(**over.pop("weights", {}))
-    cfg = config_for_budget(args.budget, seed=args.seed, weights=weights, **over)
+    cfg = config_for_budget(args.budget, seed=args.seed, **over)
     kin = KinematicConfig(**json.loads(args.kinematic))
 
     def run(det, budget, workers, ground, seed):

@@ -21,7 +21,6 @@ import numpy as np
 
 import kinematic_cache
 
-from physmotion.losses import LossWeights
 from physmotion.optimize import config_for_budget, control_base, initial_state, window_context
 from physmotion.rollout import Evaluator, measure_rollout_overhead
 from physmotion.synth import make_clip
@@ -41,8 +40,7 @@ def main() -> int:
     offsets = np.random.default_rng(0).standard_normal((args.batch, 1000))
     setups = []
     for text in args.configs:
-        over = json.loads(text)
-        cfg = config_for_budget("fast", weights=LossWeights(**over.pop("weights", {})), **over)
+        cfg = config_for_budget("fast", **json.loads(text))
         prob.control_base = control_base(prob, cfg)
         dt = rec.dt_s(cfg)
         s0 = initial_state(prob, 0)

@@ -24,7 +24,6 @@ import numpy as np
 import kinematic_cache
 
 from physmotion import metrics
-from physmotion.losses import LossWeights
 from physmotion.optimize import config_for_budget
 from physmotion.synth import make_clip
 
@@ -112,7 +111,7 @@ def main() -> int:
     ap.add_argument("--body", default="{}", help="JSON: Body fields to set (inertia_floor_kgm2)")
     args = ap.parse_args()
     over = json.loads(args.overrides)
-    cfg = config_for_budget(args.budget, seed=args.seed, weights=LossWeights(**over.pop("weights", {})), **over)
+    cfg = config_for_budget(args.budget, seed=args.seed, **over)
     det, gt = make_clip(args.clip, seed=args.seed, max_frames=args.frames)
     rec = kinematic_cache.reconstruction(det, None, {}, args.cache)
     kinematic_cache.set_body(rec, json.loads(args.body))

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import METRIC_KEYS, score_track
-from .synth import TRAIN_CLIPS, clip_names, make_clip
+from .synth import NOISE_PRESETS, TRAIN_CLIPS, clip_names, make_clip
 
 BUDGETS = ("fast", "default", "paper")
 TRACKS = ("kinematic", "physics")
@@ -56,7 +56,7 @@ def add_args(parser) -> None:
                         help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
                              "the mean over seeds and how far the headline means move from seed to seed (default: 1)")
     parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
-    parser.add_argument("--noise", default="default", help="noise preset: default (independent per frame), detector (errors that persist over frames, synth.NOISE_PRESETS) or none")
+    parser.add_argument("--noise", default="default", help=f"noise preset: {', '.join(NOISE_PRESETS)} (synth.NOISE_PRESETS; `detector`: errors that persist over frames)")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
     parser.add_argument("--independent-windows", action="store_true",

@@ -124,8 +124,12 @@ BUDGETS = {
 
 
 def config_for_budget(budget: str, **overrides) -> OptimizeConfig:
+    """The preset `budget` with `overrides` (OptimizeConfig fields). `weights` may be a LossWeights or a dict
+    of some of its fields over the default weights, as settings files and the engine scripts give them."""
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {', '.join(BUDGETS)}")
+    if isinstance(overrides.get("weights"), dict):
+        overrides["weights"] = replace(losses.LossWeights(), **overrides["weights"])
     return replace(OptimizeConfig(**BUDGETS[budget]), **overrides)
 
 

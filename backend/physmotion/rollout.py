@@ -218,16 +218,16 @@ class Evaluator:
         t["pose"] = losses.pose_term(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref, ctx.weights.root)
         t["reproj"] = losses.reproj_term(pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera)
         t["prior"] = losses.prior_term(joint_quat, self.prior)
-        joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)
+        joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)  # the two frames before, then the window's
         t["tv"] = losses.tv_term(joints, ctx.fps)
         t["limit"] = losses.limit_term(joint_quat, sk.joint_limits)
         w = ctx.weights
         if w.feet or w.skate:
             t["feet"], t["skate"] = losses.feet_terms(pts[:, sk.sole_points], ctx.feet_ref, ctx.feet_prev, ctx.feet_planted)
         if w.joints:
-            t["joints"] = losses.joints_term(pts[:, sk.result_idx], ctx.joints_ref)
+            t["joints"] = losses.joints_term(joints[2:], ctx.joints_ref)
         if w.joint_vel:
-            t["joint_vel"] = losses.joint_vel_term(pts[:, sk.result_idx], ctx.joints_prev[-1], ctx.joints_vel_ref, ctx.fps)
+            t["joint_vel"] = losses.joint_vel_term(joints[2:], joints[1], ctx.joints_vel_ref, ctx.fps)
         if w.terminal:
             t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
                                                  ctx.root_quat_ref, ctx.fps)

@@ -8,7 +8,6 @@ killed resumes from its last file as if it had never stopped.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import hashlib
 import inspect
 import json
@@ -18,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..losses import LossWeights
 from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget, optimize_windows
 from ..reconstruct import Reconstruction, make_executor
 from ..rollout import WindowRecord
@@ -36,7 +34,7 @@ def optimize_config(settings: dict) -> OptimizeConfig:
     """Settings document (shared/schemas/settings.schema.json) -> OptimizeConfig."""
     overrides = {k: settings[k] for k in SETTINGS_KEYS if k in settings}
     if "weights" in settings:
-        overrides["weights"] = dataclasses.replace(LossWeights(), **settings["weights"])
+        overrides["weights"] = settings["weights"]  # a dict of LossWeights fields (config_for_budget)
     return config_for_budget(settings.get("budget", "fast"), **overrides)
 
 
