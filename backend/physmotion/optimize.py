@@ -85,6 +85,15 @@ class OptimizeConfig:
     windows) 74 mm (16). Fewer jumps against a body that stays on the video: 0.08 m / 15 deg."""
     reanchor_root_deg: float = 15.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
+    reanchor_retry: bool = True
+    """When a window that started from its predecessor's simulated end state (within the bound above) ends
+    lost, optimize it once more from the kinematic state at its own first frame, and keep that if it then
+    ends within the bound: the state jump falls where the body was still close to its track (a few cm)
+    rather than where it had already drifted away (8-20 cm). Mini bench (first 40 frames, six clips,
+    `fast`), seeds 0-3, MPJPE-G / velocity error / foot skate: off 58.0 / 84.5 / 68.5 / 69.7 mm (70.2),
+    0.492 / 0.521 / 0.496 / 0.543 m/s (0.513), 5.4 / 7.9 / 8.0 / 7.5 % (7.2), 14 re-anchorings; on 51.5 /
+    85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every seed), 6.5 / 6.4 / 7.2 /
+    5.0 (6.2), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized twice."""
     reanchor_blend_frames: int = 3
     """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame
     jump): the frames after the jump, which the lost window also simulated, show its pose fading
@@ -387,6 +396,7 @@ class WindowResult:
     x: np.ndarray
     handover: Handover | None = None
     start_velocity: tuple | None = None  # (linear, angular) added to the start state's root velocity, if searched
+    restart: Handover | None = None  # optimized again from the kinematic state (reanchor_retry): the window before's new handover
 
 
 def _kinematic_start(prev: Handover) -> bool:
@@ -403,16 +413,21 @@ def _start(prob: PhysicsProblem, windows, start_state: SimState | None, after: H
 
 def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: np.ndarray, rec: WindowRecord,
               keep: int, prev: Handover) -> Handover:
-    kept = _record_joints(prob, rec)[: keep - ctx.start]
-    h = Handover(ctx.start, rec.states[keep - ctx.start - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:],
-                 ctx.offsets(x))
+    n = keep - ctx.start
+    kept = _record_joints(prob, rec)[:n]
+    # the poses after the kept part: what a re-anchoring at `keep` (now, or by a retry of the next window) fades from
+    tail = {"base_pos": rec.base_pos[n:], "base_quat": rec.base_quat[n:], "joint_quat": rec.joint_quat[n:]}
+    h = Handover(ctx.start, rec.states[n - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:], ctx.offsets(x),
+                 tail=tail)
     if keep >= prob.T - 1 or not (cfg.reanchor_com_m > 0 or cfg.independent_windows):
         return h
-    h = _reanchor(prob, cfg, h, keep)
-    if h.reanchored is not None:
-        n = keep - ctx.start
-        h.tail = {"base_pos": rec.base_pos[n:], "base_quat": rec.base_quat[n:], "joint_quat": rec.joint_quat[n:]}
-    return h
+    return _reanchor(prob, cfg, h, keep)
+
+
+def crossfade_after(rec: WindowRecord, prev: Handover, frames: int) -> None:
+    """Crossfade a window's record from the lost window's poses when it starts from a re-anchoring."""
+    if prev.reanchored is not None:
+        crossfade(rec, prev.tail, frames)
 
 
 def crossfade(rec: WindowRecord, tail: dict | None, frames: int) -> None:
@@ -440,12 +455,26 @@ def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, fl
 def _reanchor(prob: PhysicsProblem, cfg: OptimizeConfig, h: Handover, keep: int) -> Handover:
     """The handover itself, or, when the body has lost track at frame `keep`, the kinematic state
     there (the targets stay continuous: offsets are kept)."""
-    com_m, root_deg = tracking_error(prob, h.state, keep)
-    if not cfg.independent_windows and com_m < cfg.reanchor_com_m and root_deg < cfg.reanchor_root_deg:
+    if not cfg.independent_windows and not lost(prob, cfg, h.state, keep):
         return h
-    state = initial_state(prob, keep)
-    jumps = {"frame": keep, "com_m": round(com_m, 4), "root_deg": round(root_deg, 2)}
-    return Handover(h.start, state, np.stack([prob.joints[max(0, keep - 1)], _state_joints(prob, state)]), h.offsets, jumps)
+    return restart(prob, h, keep)
+
+
+def lost(prob: PhysicsProblem, cfg: OptimizeConfig, s: SimState, f: int) -> bool:
+    """Whether a simulated state at frame f is past the re-anchoring bound (cfg.reanchor_com_m > 0)."""
+    com_m, root_deg = tracking_error(prob, s, f)
+    return com_m >= cfg.reanchor_com_m or root_deg >= cfg.reanchor_root_deg
+
+
+def restart(prob: PhysicsProblem, h: Handover, f: int) -> Handover:
+    """The handover `h` (its window kept frames up to f) with the kinematic state at f in place of the simulated
+    one: a re-anchoring, reported with how far the simulated state was off (the targets stay continuous: the
+    offsets are kept, and so are the poses after f, which the next window fades from)."""
+    com_m, root_deg = tracking_error(prob, h.state, f)
+    state = initial_state(prob, f)
+    jumps = {"frame": f, "com_m": round(com_m, 4), "root_deg": round(root_deg, 2)}
+    return Handover(h.start, state, np.stack([prob.joints[max(0, f - 1)], _state_joints(prob, state)]), h.offsets, jumps,
+                    h.tail)
 
 
 def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_progress=None, on_window=None,
@@ -480,19 +509,49 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
                              "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
                              "eta_s": elapsed / done * (len(windows) - done)})
 
-        best_x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel,
-                                                  f"window {k + 1} of {len(index)}")
-        crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
-        if rec.loss >= 1e6:
-            raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
-                                     "check the ground plane and the body size, or raise the budget")
+        where, restarted = f"window {k + 1} of {len(index)}", None
+        best_x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
+        _check_diverged(rec, k, s, e)
+        h = _handover(prob, cfg, ctx, best_x, rec, keep, prev)
+        if h.reanchored is not None and cfg.reanchor_retry and not _kinematic_start(prev) and not cfg.independent_windows:
+            n_evals, kept = _retry(prob, executor, cfg, k, (s, e, keep), prev, warm, progress, cancel, where)
+            evals += n_evals
+            if kept:  # the jump moves to this window's start: the window before hands over again
+                ctx, best_x, rec, history, h, prev = kept
+                restarted = prev
+                if results and results[-1].keep_end == s:
+                    results[-1].handover = prev
+                    if on_window:
+                        on_window(results[-1])
+        crossfade_after(rec, prev, cfg.reanchor_blend_frames)
         evals_total += evals
-        prev = _handover(prob, cfg, ctx, best_x, rec, keep, prev)
-        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x))
+        prev = h
+        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x),
+                           restarted)
         results.append(res)
         if on_window:
             on_window(res)
     return results
+
+
+def _retry(prob, executor, cfg, k, window, prev, warm, progress, cancel, where):
+    """The window optimized once more, from the kinematic state at its first frame (reanchor_retry): (evaluations,
+    (context, x, record, loss history, handover, the restarted handover it started from) if it now ends within the
+    re-anchoring bound, else None)."""
+    s, e, keep = window
+    again = restart(prob, prev, s)
+    ctx = window_context(prob, cfg, k, s, e, again.state, again.joints_prev, True)
+    ctx.c0 = _seam_offset(ctx, again)
+    x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, again, warm, progress, cancel, where)
+    _check_diverged(rec, k, s, e)
+    h = _handover(prob, cfg, ctx, x, rec, keep, again)
+    return evals, (None if h.reanchored is not None else (ctx, x, rec, history, h, again))
+
+
+def _check_diverged(rec: WindowRecord, k: int, s: int, e: int) -> None:
+    if rec.loss >= 1e6:
+        raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
+                                 "check the ground plane and the body size, or raise the budget")
 
 
 def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
@@ -540,11 +599,17 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
+        stored = params.get(s)
+        if (stored is not None and len(stored) == ctx.n_spline + 6 and not _kinematic_start(prev) and cfg.reanchor_retry
+                and results and results[-1].keep_end == s):
+            # controls optimized from the kinematic state here (a retry): replayed from it, as they ran
+            prev = results[-1].handover = restart(prob, prev, s)
+            ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, True)
         ctx.c0 = _seam_offset(ctx, prev)
-        x = ctx.fit_params(params.get(s, np.zeros(ctx.n_params)))
+        x = ctx.fit_params(stored if stored is not None else np.zeros(ctx.n_params))
         executor.set_context(ctx)
         rec = executor.detail(x)
-        crossfade(rec, prev.tail, cfg.reanchor_blend_frames)
+        crossfade_after(rec, prev, cfg.reanchor_blend_frames)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
         results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev, ctx.start_velocity(x)))
     return results

@@ -222,6 +222,44 @@ def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
     assert np.allclose(h2.state.base_pos, initial_state(prob, 5).base_pos)
 
 
+def test_a_window_lost_after_a_chained_start_is_optimized_again_from_the_kinematic_state_at_its_start():
+    """reanchor_retry: the jump moves from where the lost window ended to where it began (the body was
+    still close there), the window before hands over again, and a replay of the stored controls runs
+    the same way. The bound is set between the first two windows' errors of a run that never re-anchors."""
+    from physmotion.executor import InlineExecutor
+    from physmotion.optimize import replay_windows, tracking_error
+
+    prob = standing_problem(T=20)
+    free = _run(prob, config_for_budget("fast", **TINY, reanchor_com_m=10.0))
+    err = [tracking_error(prob, w.handover.state, w.keep_end)[0] for w in free]
+    assert err[1] > err[0], f"the test needs the second window to drift further than the first: {err}"
+    cfg = config_for_budget("fast", **TINY, reanchor_com_m=(err[0] + err[1]) / 2, reanchor_root_deg=90.0)
+    seen = []
+    res = _run(prob, cfg, on_window=lambda w: seen.append((w.start, w.handover)))
+    first, second = res[0], res[1]
+    assert first.handover.reanchored["frame"] == second.start == first.keep_end
+    assert abs(first.handover.reanchored["com_m"] - err[0]) < 1e-3  # the jump is the first window's small error
+    assert second.restart is first.handover and second.start_velocity is not None  # started as a kinematic window
+    end = second.record.states[second.keep_end - second.start - 1]  # the retry was kept: it ended on track
+    assert tracking_error(prob, end, second.keep_end)[0] < cfg.reanchor_com_m
+    assert [(f, h.reanchored) for f, h in seen[:3]] == [(0, None), (0, first.handover.reanchored), (5, None)]
+    # a job resumed after window 0's first handover retries the same way (the handover keeps what it fades from)
+    rest = _run(prob, cfg, after=seen[0][1])
+    assert rest[0].restart.reanchored == first.handover.reanchored
+    assert np.array_equal(rest[0].record.base_pos, second.record.base_pos)
+    assert second.evaluations == 2 * (1 + TINY["iterations"] * TINY["popsize"])  # both tries counted
+    off = _run(prob, replace(cfg, reanchor_retry=False))
+    assert off[0].handover.reanchored is None and off[1].handover.reanchored["frame"] == off[1].keep_end
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    ex = InlineExecutor(prob.body, None, dt)
+    try:
+        again = replay_windows(prob, ex, cfg, {w.start: w.x for w in res})
+    finally:
+        ex.close()
+    assert [w.handover.reanchored for w in again] == [w.handover.reanchored for w in res]
+    assert all(np.array_equal(a.record.base_pos, b.record.base_pos) for a, b in zip(again, res))
+
+
 def test_crossfade_blends_from_the_lost_tail_into_the_restarted_window():
     """Frame j of n after a re-anchoring shows (1 - a) of the lost window and a of the new one,
     a = j / (n + 1): positions linear, rotations normalized (and sign-aligned) quaternions."""

@@ -41,7 +41,9 @@ def rec():
 
 @pytest.fixture(scope="module")
 def cfg():
-    return config_for_budget("fast", **TINY)
+    # one CMA-ES run per window (no retry of a lost window, OptimizeConfig.reanchor_retry): the evaluation
+    # counts below are exact
+    return config_for_budget("fast", **TINY, reanchor_retry=False)
 
 
 @pytest.fixture(scope="module")

@@ -231,6 +231,11 @@ class JobRunner:
             after = done[-1].handover
 
         def on_window(w) -> None:
+            if w.restart is not None and done and done[-1].keep_end == w.start:
+                # a resumed job's first window was optimized again from the kinematic state at its start
+                # (OptimizeConfig.reanchor_retry): the stored window before it now hands over that state
+                done[-1].handover = w.restart
+                on_window(done[-1])
             w.index = index[w.start]
             doc = pipeline.window_doc(rec, w)
             storage.write_json(storage.window_path(pid, jid, w.start, self.root), doc)

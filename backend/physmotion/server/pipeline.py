@@ -26,7 +26,7 @@ from ..sim import SimState
 from . import storage
 
 SETTINGS_KEYS = ("window_frames", "overlap_frames", "knot_every_frames", "popsize", "iterations", "sigma0", "seed",
-                 "solver_iterations", "reanchor_com_m", "reanchor_root_deg", "reanchor_blend_frames", "independent_windows")
+                 "solver_iterations", "reanchor_com_m", "reanchor_root_deg", "reanchor_retry", "reanchor_blend_frames", "independent_windows")
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 
 

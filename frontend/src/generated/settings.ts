@@ -45,6 +45,10 @@ export interface OptimizationSettings {
    */
   reanchor_root_deg?: number;
   /**
+   * re-anchoring: a window that ends lost after a chained start is optimized once more from the kinematic state at its own first frame, and kept if it then stays on track (the jump moves to where the body was still close)
+   */
+  reanchor_retry?: boolean;
+  /**
    * re-anchoring: crossfade the shown poses from the lost window into the restarted one over this many frames (0: a one-frame jump)
    */
   reanchor_blend_frames?: number;
