@@ -88,12 +88,13 @@ class OptimizeConfig:
     reanchor_retry: bool = True
     """When a window that started from its predecessor's simulated end state (within the bound above) ends
     lost, optimize it once more from the kinematic state at its own first frame, and keep that if it then
-    ends within the bound: the state jump falls where the body was still close to its track (a few cm)
-    rather than where it had already drifted away (8-20 cm). Mini bench (first 40 frames, six clips,
-    `fast`), seeds 0-3, MPJPE-G / velocity error / foot skate: off 58.0 / 84.5 / 68.5 / 69.7 mm (70.2),
-    0.492 / 0.521 / 0.496 / 0.543 m/s (0.513), 5.4 / 7.9 / 8.0 / 7.5 % (7.2), 14 re-anchorings; on 51.5 /
-    85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every seed), 6.5 / 6.4 / 7.2 /
-    5.0 (6.2), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized twice."""
+    ends within the bound: the state jump falls where the body was still close to its track (0.8-6.0 cm
+    on the mini bench) rather than where it had already drifted away (8-20 cm). Mini bench (first 40
+    frames, six clips, `fast`), seeds 0-3, MPJPE-G / velocity error / foot skate: off 58.0 / 84.5 / 68.5 /
+    69.7 mm (70.2), 0.492 / 0.521 / 0.496 / 0.543 m/s (0.513), 5.4 / 7.9 / 8.0 / 7.5 % (7.2), 14
+    re-anchorings; on 51.5 / 85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every
+    seed), 6.5 / 6.4 / 7.2 / 5.0 (6.3), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized
+    twice (docs/engine.md, "Session 9")."""
     reanchor_blend_frames: int = 3
     """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame
     jump): the frames after the jump, which the lost window also simulated, show its pose fading
