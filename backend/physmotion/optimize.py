@@ -499,8 +499,6 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     for i, (s, e, keep) in enumerate(windows):
         k = index[s]
         t0 = time.time()
-        ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
-        ctx.c0 = _seam_offset(ctx, prev)
 
         def progress(it, n_it, best_f, evals):
             if on_progress:
@@ -511,16 +509,17 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
                              "eta_s": elapsed / done * (len(windows) - done)})
 
         where, restarted = f"window {k + 1} of {len(index)}", None
-        best_x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
-        _check_diverged(rec, k, s, e)
-        h = _handover(prob, cfg, ctx, best_x, rec, keep, prev)
+        ctx, best_x, rec, history, evals, h = _attempt(prob, executor, cfg, k, (s, e, keep), prev, warm, progress,
+                                                       cancel, where)
         if h.reanchored is not None and cfg.reanchor_retry and not _kinematic_start(prev) and not cfg.independent_windows:
-            n_evals, kept = _retry(prob, executor, cfg, k, (s, e, keep), prev, warm, progress, cancel, where)
-            evals += n_evals
-            if kept:  # the jump moves to this window's start: the window before hands over again
-                ctx, best_x, rec, history, h, prev = kept
-                restarted = prev
-                if results and results[-1].keep_end == s:
+            # lost from a chained start: once more from the kinematic state at this window's first frame
+            again = restart(prob, prev, s)
+            ctx2, x2, rec2, history2, evals2, h2 = _attempt(prob, executor, cfg, k, (s, e, keep), again, warm,
+                                                            progress, cancel, where)
+            evals += evals2
+            if h2.reanchored is None:  # kept: the jump moves to this window's start, the window before hands over again
+                ctx, best_x, rec, history, h, prev, restarted = ctx2, x2, rec2, history2, h2, again, again
+                if results:
                     results[-1].handover = prev
                     if on_window:
                         on_window(results[-1])
@@ -535,18 +534,15 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     return results
 
 
-def _retry(prob, executor, cfg, k, window, prev, warm, progress, cancel, where):
-    """The window optimized once more, from the kinematic state at its first frame (reanchor_retry): (evaluations,
-    (context, x, record, loss history, handover, the restarted handover it started from) if it now ends within the
-    re-anchoring bound, else None)."""
+def _attempt(prob, executor, cfg, k, window, prev, warm, progress, cancel, where):
+    """One CMA-ES optimization of window k from the handover `prev`: (context, x, record, loss history,
+    evaluations, the handover it passes on)."""
     s, e, keep = window
-    again = restart(prob, prev, s)
-    ctx = window_context(prob, cfg, k, s, e, again.state, again.joints_prev, True)
-    ctx.c0 = _seam_offset(ctx, again)
-    x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, again, warm, progress, cancel, where)
+    ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
+    ctx.c0 = _seam_offset(ctx, prev)
+    x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
     _check_diverged(rec, k, s, e)
-    h = _handover(prob, cfg, ctx, x, rec, keep, again)
-    return evals, (None if h.reanchored is not None else (ctx, x, rec, history, h, again))
+    return ctx, x, rec, history, evals, _handover(prob, cfg, ctx, x, rec, keep, prev)
 
 
 def _check_diverged(rec: WindowRecord, k: int, s: int, e: int) -> None:
@@ -602,7 +598,7 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
         stored = params.get(s)
         if (stored is not None and len(stored) == ctx.n_spline + 6 and not _kinematic_start(prev) and cfg.reanchor_retry
-                and results and results[-1].keep_end == s):
+                and results):
             # controls optimized from the kinematic state here (a retry): replayed from it, as they ran
             prev = results[-1].handover = restart(prob, prev, s)
             ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, True)
