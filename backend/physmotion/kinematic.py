@@ -28,15 +28,14 @@ Rotations are rotation vectors (axis * angle, radians) or 3x3 matrices; no quate
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-from scipy.optimize._numdiff import approx_derivative, group_columns
 
 from .metrics import planted_between
 from .observations import Detections, estimate_camera, load_detections
@@ -106,8 +105,8 @@ class KinematicConfig:
     """Levenberg-Marquardt iterations of the seed-frame (shape) fit."""
     max_iter: int = 20
     """Levenberg-Marquardt iterations of each all-frames fit (+O, +G/+T); one finite-difference
-    Jacobian of all frames costs about 57 (no temporal term) or 114 (temporal term) residual
-    evaluations of all frames at once."""
+    Jacobian is one batched evaluation of 61 poses of each frame (x, and each of its 60 parameters
+    stepped; `_Problem.normal_equations`), counted as 61 evaluations of all frames."""
     max_iter_refine: int = 10
     """Iterations of the last fit of "SO+GT" (ground + temporal), which starts from the +T result."""
     foot_lock_sigma_m: float = 0.005
@@ -483,6 +482,8 @@ class _Problem:
         if self.lock is not None:  # a foot with a locked point stands: its sole is level (no roll)
             per_foot = self.lock.reshape(self.T - 1, 2, -1).max(-1)
             self.level = np.maximum(np.concatenate([per_foot, per_foot[-1:]]), np.concatenate([per_foot[:1], per_foot]))
+        if free_shape and (temporal or self.lock is not None):
+            raise ValueError("a free shape is fitted on independent frames only (no temporal or lock term)")
         self.S = len(shape) if free_shape else 0
         d = data
         self.uv, self.w2d = d.uv[self.idx], d.w2d[self.idx]
@@ -498,20 +499,25 @@ class _Problem:
         shape = x[: self.S] if self.free_shape else self.shape0
         return shape, x[self.S:].reshape(self.T, self.n_pf)
 
-    def frame_residuals(self, shape, st: _State):
-        """(T, n_frame) residuals of each frame, the body points (T, P, 3) and the link
-        orientations (T, L, 3, 3)."""
+    def frame_residuals(self, shape, st: _State, rows: np.ndarray | None = None, joint_R: np.ndarray | None = None):
+        """(N, n_frame) residuals of each frame, the body points (N, P, 3) and the link
+        orientations (N, L, 3, 3). rows: which of the problem's frames each of st's N poses is
+        (default: st holds the T frames in order); the Jacobian evaluates many poses per frame.
+        joint_R: st's joint rotations as matrices (N, J, 3, 3) when the caller has them."""
         d, cfg, skel = self.d, self.d.cfg, self.d.skel
-        R, p = skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
+        rows = slice(None) if rows is None else rows
+        N = len(st.root_pos)
+        joint_R = rotvec_to_matrix(st.joint_rv) if joint_R is None else joint_R
+        R, p = skel.fk(shape, st.root_pos, st.root_R, joint_R)
         pts = skel.points(shape, R, p)
         obs = pts[:, d.pt_idx]
-        e2 = (_project(d.cam, obs) - self.uv) / d.sigma_2d
-        parts = [(_robust(e2, cfg.robust_scale) * self.w2d[..., None]).reshape(self.T, -1)]
+        e2 = (_project(d.cam, obs) - self.uv[rows]) / d.sigma_2d
+        parts = [(_robust(e2, cfg.robust_scale) * self.w2d[rows][..., None]).reshape(N, -1)]
         if d.has_3d:
             rel = obs - (obs[:, d.hip_cols].mean(axis=1, keepdims=True) if len(d.hip_cols) == 2 else p[:, None, 0])
-            e3 = (rel - self.xyz) / cfg.sigma_3d_m
-            parts.append((_robust(e3, cfg.robust_scale) * self.w3d[..., None]).reshape(self.T, -1))
-        parts.append(st.joint_rv.reshape(self.T, -1) / cfg.pose_prior_sigma_rad)
+            e3 = (rel - self.xyz[rows]) / cfg.sigma_3d_m
+            parts.append((_robust(e3, cfg.robust_scale) * self.w3d[rows][..., None]).reshape(N, -1))
+        parts.append(st.joint_rv.reshape(N, -1) / cfg.pose_prior_sigma_rad)
         if self.plane is not None:
             n, off = self.plane
             local, radius = self._caps_local if not self.free_shape else _capsule_local(skel, d.caps, shape)
@@ -547,12 +553,13 @@ class _Problem:
         q = pts[:, self.d.lock_pts]
         return (self.lock[..., None] * np.diff(q, axis=0) / self.d.cfg.foot_lock_sigma_m).reshape(self.T - 1, -1)
 
-    def level_residuals(self, R: np.ndarray) -> np.ndarray:
+    def level_residuals(self, R: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """(T, 2) roll of each standing foot (R: link orientations): its lateral axis along the
-        ground normal, in sigmas."""
+        ground normal, in sigmas. rows: as in `frame_residuals`."""
         n = self.plane[0] / np.linalg.norm(self.plane[0])
         lateral = R[:, self.d.foot_links][..., 0]  # (T, 2, 3) the feet's x axes
-        return self.level * (lateral @ n) / self.d.cfg.foot_level_sigma
+        level = self.level if rows is None else self.level[rows]
+        return level * (lateral @ n) / self.d.cfg.foot_level_sigma
 
     def shape_residuals(self, shape) -> np.ndarray:
         """Height prior and proportion prior (free shape only)."""
@@ -577,58 +584,191 @@ class _Problem:
             out.append(self.shape_residuals(shape))
         return np.concatenate(out)
 
-    def sparsity(self, n_frame: int, n_temp: int) -> sp.csr_matrix:
-        """Which residuals depend on which parameters (frames couple only through (8) and shape)."""
-        T, n_pf = self.T, self.n_pf
-        blocks = [sp.kron(sp.eye(T), np.ones((n_frame, n_pf)))]
-        if self.order > 0:
-            k, c = self.order, self.n_ctx
-            E = sum(sp.eye(T + c - k, T + c, k=j) for j in range(k + 1))
-            E = sp.csr_matrix(E)[:, c:]
-            blocks.append(sp.kron(E, np.ones((n_temp, n_pf))))
-        if self.lock is not None:
-            E1 = sp.eye(T - 1, T) + sp.eye(T - 1, T, k=1)
-            blocks.append(sp.kron(E1, np.ones((3 * self.lock.shape[1], n_pf))))
-            blocks.append(sp.kron(sp.eye(T), np.ones((2, n_pf))))
-        A = sp.vstack(blocks)
+    def normal_equations(self, x: np.ndarray):
+        """J^T J and J^T r at x (fixed shape only) from a forward-difference Jacobian taken frame by frame.
+
+        Every residual depends on one frame's parameters (the frame terms, the sole level) or is a fixed
+        linear combination of per-frame quantities of a few consecutive frames (the temporal term (8) on
+        body points and joint rotations, the lock term on foot points). So the T x n_pf perturbed poses
+        go through `frame_residuals` in one vectorised call, and differencing those per-frame quantities
+        gives every block of the Jacobian. Frames couple at most `order` (or 1, for the lock) apart, so
+        J^T J is a block band. Returns (_BandSystem, g (T * n_pf,), evaluations in passes over the T
+        frames: n_pf + 1)."""
+        T, n, cfg = self.T, self.n_pf, self.d.cfg
+        shape, X = self.split(x)
+        h = _step(X)
+        Xb = np.repeat(X[:, None, :], n + 1, axis=1)  # pose 0 of each frame at x, pose 1 + i: parameter i stepped
+        Xb[:, 1 + np.arange(n), np.arange(n)] += h
+        rows = np.repeat(np.arange(T), n + 1)
+        st = _unpack(Xb.reshape(-1, n), self.R_ref[rows])
+        fr, pts, R = self.frame_residuals(shape, st, rows, self._stepped_joint_R(X, h))
+
+        def split(a):  # per-pose quantity (T (n + 1), m) -> value at x (T, m), transposed Jacobian (T, n, m)
+            a = a.reshape(T, n + 1, -1)
+            return a[:, 0], (a[:, 1:] - a[:, :1]) / h[..., None]
+
+        local = [fr] if self.lock is None else [fr, self.level_residuals(R, rows)]
+        r_loc, D_loc = split(np.concatenate(local, axis=1))
         if self.free_shape:
-            A = sp.hstack([np.ones((A.shape[0], self.S)), A])
-            shape_rows = sp.hstack([np.ones((1 + self.S, self.S)), sp.csr_matrix((1 + self.S, T * n_pf))])
-            A = sp.vstack([A, shape_rows])
-        return sp.csr_matrix(A)
+            return self._normal_free_shape(shape, _unpack(X, self.R_ref), r_loc, D_loc)
+        K = max(self.order, 1 if self.lock is not None else 0)
+        band = np.zeros((T, K + 1, n, n))
+        band[:, 0] = D_loc @ D_loc.transpose(0, 2, 1)
+        g = np.einsum("tnm,tm->tn", D_loc, r_loc)
+        if self.order > 0:
+            k = self.order
+            y = np.concatenate([pts[:, self.d.temporal_pts].reshape(len(rows), -1) / cfg.temporal_sigma_m,
+                                st.joint_rv.reshape(len(rows), -1) / cfg.temporal_sigma_rad], axis=1)
+            y0, Dy = split(y)
+            if self.ctx is not None:
+                ctx = np.concatenate([self.ctx[0][:, self.d.temporal_pts].reshape(self.n_ctx, -1) / cfg.temporal_sigma_m,
+                                      self.ctx[1].reshape(self.n_ctx, -1) / cfg.temporal_sigma_rad], axis=1)
+                y0 = np.concatenate([ctx, y0])
+            coef = np.diff(np.eye(k + 1), n=k, axis=0)[0]  # np.diff's weights: [-1, 1], [1, -2, 1]
+            _add_differences(band, g, Dy, np.diff(y0, n=k, axis=0), coef, self.n_ctx)
+        if self.lock is not None:
+            q0, Dq = split(pts[:, self.d.lock_pts].reshape(len(rows), -1) / cfg.foot_lock_sigma_m)
+            W = np.repeat(self.lock, 3, axis=1)  # (T - 1, 3F) each point's weight, on its x, y, z
+            _add_differences(band, g, Dq, W * np.diff(q0, axis=0), np.array([-1.0, 1.0]), 0, W)
+        return _BandSystem(band), g.ravel(), n + 1
+
+    def _stepped_joint_R(self, X: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """(T (n_pf + 1), J, 3, 3) the joint rotations of `normal_equations`' poses: a stepped parameter
+        changes one joint's rotation, so only those T x 3J matrices are computed besides each frame's own."""
+        T, n = X.shape
+        J = (n - 6) // 3
+        rv = X[:, 6:].reshape(T, J, 3)
+        out = np.repeat(rotvec_to_matrix(rv)[:, None], n + 1, axis=1)  # (T, n + 1, J, 3, 3)
+        stepped = rv[:, :, None, :] + h[:, 6:].reshape(T, J, 3)[..., None] * np.eye(3)  # (T, J, axis, 3)
+        j, a = np.divmod(np.arange(3 * J), 3)
+        out[:, 7 + 3 * j + a, j] = rotvec_to_matrix(stepped)[:, j, a]
+        return out.reshape(T * (n + 1), J, 3, 3)
+
+    def _normal_free_shape(self, shape: np.ndarray, st: _State, r_loc: np.ndarray, D_loc: np.ndarray):
+        """`normal_equations` with the shape free (the seed fit: a few independent frames). The shape's
+        columns touch every frame, so the Jacobian is assembled dense: the frames' blocks (D_loc) on
+        the diagonal, the shape's columns by stepping each shape parameter over all frames at once."""
+        T, n, S = self.T, self.n_pf, self.S
+        hs = _step(shape)
+        cols = []
+        for i in range(S):
+            stepped = shape.copy()
+            stepped[i] += hs[i]
+            cols.append(np.concatenate([(self.frame_residuals(stepped, st)[0] - r_loc).ravel(),
+                                        self.shape_residuals(stepped) - self.shape_residuals(shape)]) / hs[i])
+        nf = r_loc.shape[1]
+        J = np.zeros((T * nf + 1 + S, S + T * n))
+        J[:, :S] = np.stack(cols, axis=1)
+        for t in range(T):
+            J[t * nf:(t + 1) * nf, S + t * n:S + (t + 1) * n] = D_loc[t].T
+        r = np.concatenate([r_loc.ravel(), self.shape_residuals(shape)])
+        return _DenseSystem(J.T @ J), J.T @ r, n + 1 + S
+
+
+def _step(x: np.ndarray) -> np.ndarray:
+    """Forward-difference steps: 1e-6 relative (at least 1e-6), as represented in floating point."""
+    return (x + 1e-6 * np.maximum(1.0, np.abs(x))) - x
+
+
+def _add_differences(band: np.ndarray, g: np.ndarray, D: np.ndarray, r: np.ndarray, coef: np.ndarray, c: int,
+                     W: np.ndarray | None = None) -> None:
+    """Add to J^T J (band) and J^T r (g) the residual rows r_i = W_i * sum_j coef_j y_(i - c + j), where
+    y_t is a per-frame quantity with transposed Jacobian D[t] (n, m); frames before 0 are the fixed
+    context (no parameters). Row i's block at frame t is coef_j W_i D[t]^T, so frames t < s share
+    coef_j coef_l D[t] W_i^2 D[s]^T; each row index i maps to one t per j, so no index repeats."""
+    T = D.shape[0]
+    i = np.arange(len(r))
+    Wr = r if W is None else W * r
+    for j, cj in enumerate(coef):
+        t = i - c + j
+        ok = (t >= 0) & (t < T)
+        g[t[ok]] += cj * np.einsum("tnm,tm->tn", D[t[ok]], Wr[ok])
+    if W is None:  # the product of frames t, t + d is the same for every row: form it once per d
+        for d in range(len(coef)):
+            w = np.zeros(T - d)  # sum over the rows that hold both frames of coef_j coef_(j + d)
+            for j in range(len(coef) - d):
+                t = i - c + j
+                ok = (t >= 0) & (t + d < T)
+                w[t[ok]] += coef[j] * coef[j + d]
+            band[:T - d, d] += w[:, None, None] * (D[:T - d] @ D[d:].transpose(0, 2, 1))
+        return
+    for j, cj in enumerate(coef):
+        t = i - c + j
+        for l in range(j, len(coef)):
+            both = (t >= 0) & (t + l - j < T)
+            Dt = D[t[both]] * (W[both] ** 2)[:, None, :]
+            band[t[both], l - j] += cj * coef[l] * (Dt @ D[t[both] + l - j].transpose(0, 2, 1))
+
+
+class _BandSystem:
+    """A symmetric positive semi-definite block band (T, K + 1, n, n), band[t, d] the block of frames
+    (t, t + d), in LAPACK's lower band storage; solved by banded Cholesky (cost T n^3 K^2, against a
+    general sparse LU's fill-in)."""
+
+    def __init__(self, band: np.ndarray):
+        T, K1, n, _ = band.shape
+        u, col, src = _band_index(T, K1, n)
+        self.ab = np.zeros((K1 * n, T * n))
+        self.ab[u, col] = band.reshape(-1)[src]
+
+    def diagonal(self) -> np.ndarray:
+        return self.ab[0]
+
+    def solve(self, damping: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """(H + diag(damping))^-1 rhs."""
+        ab = self.ab.copy()
+        ab[0] += damping
+        return scipy.linalg.solveh_banded(ab, rhs, lower=True, check_finite=False)
+
+
+class _DenseSystem:
+    """J^T J as a dense matrix (the seed fit's few frames and the shape), Cholesky."""
+
+    def __init__(self, H: np.ndarray):
+        self.H = H
+
+    def diagonal(self) -> np.ndarray:
+        return np.diag(self.H).copy()
+
+    def solve(self, damping: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        return scipy.linalg.solve(self.H + np.diag(damping), rhs, assume_a="pos", check_finite=False)
+
+
+@functools.lru_cache(maxsize=8)
+def _band_index(T: int, K1: int, n: int):
+    """Where each entry of a (T, K1, n, n) block band goes in lower band storage: H[(t + d) n + a, t n + b]
+    = band[t, d, b, a] is ab[d n + a - b, t n + b]; only entries on or below the diagonal, inside the matrix.
+    Returns (row in ab, column in ab, flat index into band)."""
+    t, d, b, a = np.meshgrid(np.arange(T), np.arange(K1), np.arange(n), np.arange(n), indexing="ij")
+    u = d * n + a - b
+    keep = (u >= 0) & (t + d < T)
+    src = np.ravel_multi_index((t, d, b, a), (T, K1, n, n))
+    return u[keep], (t * n + b)[keep], src[keep]
 
 
 def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int):
     """Minimise |prob(x)|^2 within bounds. Returns (x, cost = 0.5 |r|^2, residual evaluations)."""
-    shape, X = prob.split(x0)
-    st = _unpack(X, prob.R_ref)
-    fr, pts, _ = prob.frame_residuals(shape, st)
-    n_temp = prob.temporal_residuals(st, pts).shape[1] if prob.order > 0 else 0
-    A = prob.sparsity(fr.shape[1], n_temp)
-    return _levenberg_marquardt(prob, np.clip(x0, lo, hi), lo, hi, A, max_iter)
+    return _levenberg_marquardt(prob, prob.normal_equations, np.clip(x0, lo, hi), lo, hi, max_iter)
 
 
-def _levenberg_marquardt(fun, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, A: sp.csr_matrix, max_iter: int,
+def _levenberg_marquardt(fun, normal, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int,
                          ftol: float = 1e-4):
-    """Projected Levenberg-Marquardt with a sparse finite-difference Jacobian and a sparse direct solve.
-
-    A (m, n) sparsity of the Jacobian; columns that never share a row are differenced together
-    (scipy's column grouping), so one Jacobian of T independent frames costs about n / T
-    evaluations. Steps are clipped to the bounds [lo, hi]. Returns (x, cost, evaluations).
-    """
-    groups = group_columns(A)
+    """Projected Levenberg-Marquardt. normal(x) -> (system with .diagonal() and .solve(damping, rhs)
+    of J^T J, J^T r, evaluations it took). Steps are clipped to the bounds [lo, hi]. Returns (x, cost,
+    evaluations)."""
     r = fun(x)
     cost, n_eval, lam = 0.5 * float(r @ r), 1, 1e-3
-    step = 1e-6 * np.maximum(1.0, np.abs(x))
     for _ in range(max_iter):
-        J = sp.csr_matrix(approx_derivative(fun, x, method="2-point", abs_step=step, f0=r, sparsity=(A, groups)))
-        n_eval += int(groups.max()) + 1
-        g = J.T @ r
-        H = (J.T @ J).tocsc()
+        H, g, n = normal(x)
+        n_eval += n
         d = H.diagonal() + 1e-9
         improved = False
         while lam < 1e10:
-            dx = spla.spsolve(H + sp.diags(lam * d, format="csc"), -g)
+            try:
+                dx = H.solve(lam * d, -g)
+            except (np.linalg.LinAlgError, ValueError):  # not positive definite (or not finite): damp more
+                lam *= 4.0
+                continue
             x_new = np.clip(x + dx, lo, hi)
             r_new = fun(x_new)
             n_eval += 1

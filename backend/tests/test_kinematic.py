@@ -284,3 +284,42 @@ def test_per_frame_fit_in_blocks_matches_one_problem():
     assert blocks.info["loss"]["pose"]["chunks"] == 3
     diff_mm = 1000 * np.linalg.norm(blocks.joints_cam - one.joints_cam, axis=-1).mean()
     assert diff_mm < 2.0, diff_mm
+
+
+@pytest.mark.parametrize("term", ["per_frame", "temporal", "temporal_context", "ground_and_lock", "free_shape"])
+def test_normal_equations_match_a_dense_jacobian(term):
+    """The solver's J^T J and J^T r, assembled frame by frame from one batched evaluation, equal those
+    of scipy's plain finite-difference Jacobian of the whole residual vector, for every kind of term."""
+    from scipy.optimize._numdiff import approx_derivative
+    from physmotion import kinematic as K
+
+    doc, _ = make_synthetic_clip(T=7)
+    det = load_detections(doc)
+    cfg, skel = KinematicConfig(), load_skeleton()
+    data = K._Data(skel, det, K._camera(det, None), cfg)
+    shape = skel.default_shape(1.7)
+    st = K._direct_estimate(data, shape, np.arange(det.n_frames))
+    plane = (np.array([0.0, -0.995, 0.0998]), 1.2)
+    lock = (np.random.default_rng(0).random((6, 8)) > 0.5).astype(float)
+    idx, free, kw = np.arange(7), False, {}
+    if term == "temporal":
+        kw = dict(temporal=True)
+    elif term == "temporal_context":
+        idx, kw = np.arange(2, 7), dict(temporal=True, context=st.take(np.arange(2)))
+    elif term == "ground_and_lock":
+        kw = dict(temporal=True, plane=plane, lock=lock)
+    elif term == "free_shape":
+        idx, free, kw = np.arange(4), True, dict(plane=plane, height=(1.7, 0.1))
+    sub = st.take(idx)
+    prob = K._Problem(data, idx, sub.root_R, shape, free, **kw)
+    x = K._pack(sub).ravel() + 0.01 * np.random.default_rng(1).standard_normal(len(idx) * prob.n_pf)
+    if free:
+        x = np.concatenate([1.05 * shape, x])
+    r = prob(x)
+    J = approx_derivative(prob, x, method="2-point", abs_step=1e-6 * np.maximum(1.0, np.abs(x)), f0=r)
+    system, g, _ = prob.normal_equations(x)
+    assert np.abs(g - J.T @ r).max() < 1e-6 * np.abs(J.T @ r).max()
+    assert np.abs(system.diagonal() - np.diag(J.T @ J)).max() < 1e-6 * np.diag(J.T @ J).max()
+    damping = np.full(len(x), 0.1)
+    want = np.linalg.solve(J.T @ J + np.diag(damping), -g)
+    assert np.abs(system.solve(damping, -g) - want).max() < 1e-4 * np.abs(want).max()
