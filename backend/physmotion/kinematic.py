@@ -28,7 +28,6 @@ Rotations are rotation vectors (axis * angle, radians) or 3x3 matrices; no quate
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -585,7 +584,7 @@ class _Problem:
         return np.concatenate(out)
 
     def normal_equations(self, x: np.ndarray):
-        """J^T J and J^T r at x (fixed shape only) from a forward-difference Jacobian taken frame by frame.
+        """J^T J and J^T r at x from a forward-difference Jacobian taken frame by frame.
 
         Every residual depends on one frame's parameters (the frame terms, the sole level) or is a fixed
         linear combination of per-frame quantities of a few consecutive frames (the temporal term (8) on
@@ -593,7 +592,7 @@ class _Problem:
         go through `frame_residuals` in one vectorised call, and differencing those per-frame quantities
         gives every block of the Jacobian. Frames couple at most `order` (or 1, for the lock) apart, so
         J^T J is a block band. Returns (_BandSystem, g (T * n_pf,), evaluations in passes over the T
-        frames: n_pf + 1)."""
+        frames: n_pf + 1); with the shape free, `_normal_free_shape`'s dense system instead."""
         T, n, cfg = self.T, self.n_pf, self.d.cfg
         shape, X = self.split(x)
         h = _step(X)
@@ -706,10 +705,16 @@ class _BandSystem:
     general sparse LU's fill-in)."""
 
     def __init__(self, band: np.ndarray):
+        # H[(t + d) n + a, t n + b] = band[t, d, b, a] goes to ab[d n + a - b, t n + b]: for each d the same
+        # (a, b) pattern in every frame t (on or below the diagonal). The blocks of the last frames reach
+        # past the matrix; they are zero, and LAPACK does not read those entries.
         T, K1, n, _ = band.shape
-        u, col, src = _band_index(T, K1, n)
-        self.ab = np.zeros((K1 * n, T * n))
-        self.ab[u, col] = band.reshape(-1)[src]
+        ab = np.zeros((K1 * n, T, n))
+        a, b = np.divmod(np.arange(n * n), n)
+        for d in range(K1):
+            A, B = (a[a >= b], b[a >= b]) if d == 0 else (a, b)
+            ab[d * n + A - B, :, B] = band[:, d, B, A].T
+        self.ab = ab.reshape(K1 * n, T * n)
 
     def diagonal(self) -> np.ndarray:
         return self.ab[0]
@@ -732,18 +737,6 @@ class _DenseSystem:
 
     def solve(self, damping: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return scipy.linalg.solve(self.H + np.diag(damping), rhs, assume_a="pos", check_finite=False)
-
-
-@functools.lru_cache(maxsize=8)
-def _band_index(T: int, K1: int, n: int):
-    """Where each entry of a (T, K1, n, n) block band goes in lower band storage: H[(t + d) n + a, t n + b]
-    = band[t, d, b, a] is ab[d n + a - b, t n + b]; only entries on or below the diagonal, inside the matrix.
-    Returns (row in ab, column in ab, flat index into band)."""
-    t, d, b, a = np.meshgrid(np.arange(T), np.arange(K1), np.arange(n), np.arange(n), indexing="ij")
-    u = d * n + a - b
-    keep = (u >= 0) & (t + d < T)
-    src = np.ravel_multi_index((t, d, b, a), (T, K1, n, n))
-    return u[keep], (t * n + b)[keep], src[keep]
 
 
 def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int):
