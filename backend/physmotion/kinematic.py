@@ -489,10 +489,10 @@ class _Problem:
         self._caps_local = _capsule_local(d.skel, d.caps, self.shape0)
         if d.has_3d:
             self.xyz, self.w3d = d.xyz[self.idx], d.w3d[self.idx]
-        self.ctx = None
+        self.ctx = None  # (C, m) the context frames' temporal quantities
         if context is not None and temporal and len(context.root_pos):
             R, p = d.skel.fk(self.shape0, context.root_pos, context.root_R, rotvec_to_matrix(context.joint_rv))
-            self.ctx = (d.skel.points(self.shape0, R, p), context.joint_rv)  # (C, P, 3), (C, J, 3)
+            self.ctx = self.temporal_quantities(d.skel.points(self.shape0, R, p), context.joint_rv)
 
     def split(self, x: np.ndarray):
         shape = x[: self.S] if self.free_shape else self.shape0
@@ -532,20 +532,29 @@ class _Problem:
 
     @property
     def n_ctx(self) -> int:
-        return 0 if self.ctx is None else len(self.ctx[1])
+        return 0 if self.ctx is None else len(self.ctx)
+
+    def temporal_quantities(self, pts: np.ndarray, rv: np.ndarray) -> np.ndarray:
+        """(N, m) what (8) differences, per pose: the result joints' points, then the joint rotation vectors."""
+        N = len(rv)
+        return np.concatenate([pts[:, self.d.temporal_pts].reshape(N, -1), rv.reshape(N, -1)], axis=1)
+
+    def temporal_differences(self, y: np.ndarray) -> np.ndarray:
+        """(T + C - order, m) eq. (8) from the T frames' temporal quantities y (after the context's): first or
+        second differences over consecutive frames (`KinematicConfig.temporal_order`), in sigmas."""
+        if self.ctx is not None:
+            y = np.concatenate([self.ctx, y])
+        return np.diff(y, n=self.order, axis=0) / self._temporal_sigma()
+
+    def _temporal_sigma(self) -> np.ndarray:
+        """(m,) the sigma of each temporal quantity: metres for the points, radians for the rotations."""
+        cfg, d = self.d.cfg, self.d
+        return np.concatenate([np.full(3 * len(d.temporal_pts), cfg.temporal_sigma_m),
+                               np.full(3 * d.skel.n_joints, cfg.temporal_sigma_rad)])
 
     def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
-        """(T - order, n_temporal) eq. (8): differences of body points and joint rotations over
-        consecutive frames (first or second differences, `KinematicConfig.temporal_order`)."""
-        cfg, k = self.d.cfg, self.order
-        pts, rv = pts[:, self.d.temporal_pts], st.joint_rv
-        if self.ctx is not None:
-            pts = np.concatenate([self.ctx[0][:, self.d.temporal_pts], pts])
-            rv = np.concatenate([self.ctx[1], rv])
-        n = len(rv) - k
-        dp = np.diff(pts, n=k, axis=0) / cfg.temporal_sigma_m
-        dq = np.diff(rv, n=k, axis=0) / cfg.temporal_sigma_rad
-        return np.concatenate([dp.reshape(n, -1), dq.reshape(n, -1)], axis=1)
+        """(T - order, n_temporal) eq. (8) of the poses st (body points pts)."""
+        return self.temporal_differences(self.temporal_quantities(pts, st.joint_rv))
 
     def lock_residuals(self, pts: np.ndarray) -> np.ndarray:
         """(T - 1, 3F) motion of the locked foot points between consecutive frames, in sigmas."""
@@ -615,16 +624,14 @@ class _Problem:
         band[:, 0] = D_loc @ D_loc.transpose(0, 2, 1)
         g = np.einsum("tnm,tm->tn", D_loc, r_loc)
         if self.order > 0:
-            k = self.order
-            y = np.concatenate([pts[:, self.d.temporal_pts].reshape(len(rows), -1) / cfg.temporal_sigma_m,
-                                st.joint_rv.reshape(len(rows), -1) / cfg.temporal_sigma_rad], axis=1)
-            y0, Dy = split(y)
+            # scaled before differencing, as this Jacobian was when the figures were made (temporal_differences
+            # divides after: the same terms, rounded differently)
+            sigma = self._temporal_sigma()
+            y0, Dy = split(self.temporal_quantities(pts, st.joint_rv) / sigma)
             if self.ctx is not None:
-                ctx = np.concatenate([self.ctx[0][:, self.d.temporal_pts].reshape(self.n_ctx, -1) / cfg.temporal_sigma_m,
-                                      self.ctx[1].reshape(self.n_ctx, -1) / cfg.temporal_sigma_rad], axis=1)
-                y0 = np.concatenate([ctx, y0])
-            coef = np.diff(np.eye(k + 1), n=k, axis=0)[0]  # np.diff's weights: [-1, 1], [1, -2, 1]
-            _add_differences(band, g, Dy, np.diff(y0, n=k, axis=0), coef, self.n_ctx)
+                y0 = np.concatenate([self.ctx / sigma, y0])
+            coef = np.diff(np.eye(self.order + 1), n=self.order, axis=0)[0]  # np.diff's weights: [-1, 1], [1, -2, 1]
+            _add_differences(band, g, Dy, np.diff(y0, n=self.order, axis=0), coef, self.n_ctx)
         if self.lock is not None:
             q0, Dq = split(pts[:, self.d.lock_pts].reshape(len(rows), -1) / cfg.foot_lock_sigma_m)
             W = np.repeat(self.lock, 3, axis=1)  # (T - 1, 3F) each point's weight, on its x, y, z
