@@ -8,12 +8,15 @@ against the ground truth.
 Prints, for the kinematic and the physics track:
 - the velocity error (m/s, camera coordinates, as the benchmark) of every frame pair, and the joints
   with the largest; split into the pelvis's and that of the joints relative to the pelvis;
+- the velocity error of each bone vector (which part of the chain the joints' error comes from);
 - the mean acceleration of every joint's rotation (rad/s^2; the simulated body against the kinematic
   track it follows: a joint far above its kinematic value jitters);
 - which frame pairs of each planted ground-truth foot point the track slides in (the benchmark's
   foot-skate rule);
-and the COM of the physics track from the kinematic one in every frame; for each re-anchoring, how far the simulated body was from the kinematic track (cm per joint)
-in the frame before the jump. Windows and re-anchorings last.
+then each joint's simulated rotation against the kinematic one (how well the motors track, and how far
+the CMA-ES offsets take the optimized joints), the COM of the physics track from the kinematic one in
+every frame, and for each re-anchoring how far the simulated body was from the kinematic track (cm
+per joint) in the frame before the jump. Windows and re-anchorings last.
 """
 import argparse
 import json
@@ -24,6 +27,8 @@ import numpy as np
 import kinematic_cache
 
 from physmotion import metrics
+from physmotion.rotation import matrix_to_rotvec, rotvec_to_matrix
+from physmotion.skeleton import load_skeleton
 from physmotion.optimize import config_for_budget
 from physmotion.synth import make_clip
 
@@ -49,6 +54,50 @@ def velocity_lines(result: dict, gt: dict, fps: float, track: str) -> list[str]:
         out.append(f"  pelvis velocity error {dv[:, k].mean():.3f} m/s, relative to the pelvis {rel.mean():.3f}; "
                    "pelvis per frame pair: " + " ".join(f"{x:.2f}" for x in dv[:, k]))
     return out
+
+
+# Bones whose direction the velocity error is split along (parent joint -> child joint).
+BONES = (("pelvis", "chest"), ("chest", "neck"), ("neck", "head_top"), ("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"),
+         ("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist"), ("l_hip", "l_knee"), ("l_knee", "l_ankle"),
+         ("r_hip", "r_knee"), ("r_knee", "r_ankle"))
+
+
+def bone_velocity_line(result: dict, gt: dict, fps: float, track: str) -> str:
+    """Velocity error of each bone vector (child joint minus parent joint, camera coordinates, m/s):
+    a bone's error is its world angular velocity error times its length, so it shows which part of the
+    chain the joints' velocity error comes from."""
+    names, gn = list(result["joint_names"]), list(gt["joint_names"])
+    P = np.asarray(result["tracks"][track]["joints_cam"])
+    G = np.asarray(gt["joints_cam"])[: len(P)]
+    cells = []
+    for a, b in BONES:
+        if {a, b} <= set(names) and {a, b} <= set(gn):
+            dp = np.diff(P[:, names.index(b)] - P[:, names.index(a)], axis=0)
+            dg = np.diff(G[:, gn.index(b)] - G[:, gn.index(a)], axis=0)
+            cells.append(f"{a}->{b} {np.linalg.norm(dp - dg, axis=-1).mean() * fps:.2f}")
+    return "  bone velocity error m/s: " + " ".join(cells)
+
+
+def tracking_line(result: dict, fps: float) -> str:
+    """Each joint's simulated rotation against the kinematic one it is driven towards: mean angle (deg)
+    and mean difference of the frame-to-frame rotation (rad/s). Joints marked * carry CMA-ES offsets
+    (opt_dofs), so their difference is the optimizer's doing; the others show how well the motors track
+    (the locked ones, the toes, do not move in the simulation)."""
+    joints = [link["joint"] for link in result["body"]["links"][1:]]
+    sk = load_skeleton()
+    locked = dict(zip(sk.link_names[1:], sk.joint_fixed))
+    opt = {d.split(":")[0] for d in result["config"]["optimize"].get("opt_dofs", ())}
+    Rk = rotvec_to_matrix(np.asarray(result["tracks"]["kinematic"]["joint_rotvecs"]))
+    Rp = rotvec_to_matrix(np.asarray(result["tracks"]["physics"]["joint_rotvecs"]))
+    angle = np.degrees(np.linalg.norm(matrix_to_rotvec(np.swapaxes(Rk, -1, -2) @ Rp), axis=-1)).mean(0)
+
+    def step(R):  # rotation from each frame to the next, as a rotation vector in the joint's parent frame
+        return matrix_to_rotvec(R[1:] @ np.swapaxes(R[:-1], -1, -2))
+    dw = np.linalg.norm(step(Rp) - step(Rk), axis=-1).mean(0) * fps
+    links = [link["name"] for link in result["body"]["links"][1:]]
+    mark = ["*" if j in opt else " (locked)" if locked.get(n) else "" for j, n in zip(joints, links)]
+    return ("  tracking, physics against kinematic rotation (deg, rad/s; * = optimized): "
+            + " ".join(f"{j}{m}:{a:.1f}/{w:.2f}" for j, m, a, w in zip(joints, mark, angle, dw)))
 
 
 def joint_acceleration_line(result: dict, track: str, fps: float) -> str:
@@ -121,8 +170,10 @@ def main() -> int:
         print(track)
         for line in velocity_lines(result, gt, fps, track):
             print(line)
+        print(bone_velocity_line(result, gt, fps, track))
         print(joint_acceleration_line(result, track, fps))
         print(skate_line(result, gt, track))
+    print(tracking_line(result, fps))
     print(com_line(result))
     for line in reanchor_lines(result):
         print(line)
