@@ -126,9 +126,15 @@ class OptimizeConfig:
     """Seed of CMA-ES (each window adds its index)."""
 
 
+# `default` was 20 x 80 until session 11. Mini bench (first 40 frames of the six training clips),
+# seeds 0-3, MPJPE-G / velocity error / skate / jitter: 20 x 80 45.2 / 77.2 / 58.6 / 55.4 mm (59.1),
+# 0.391 / 0.412 / 0.428 / 0.407 m/s (0.410), 2.9 / 4.0 / 8.0 / 3.0 % (4.5), 1.00 / 1.00 / 0.99 / 0.98;
+# 24 x 120 (1.8x the rollouts) 40.3 / 74.7 / 54.1 / 48.1 (54.3), 0.388 / 0.393 / 0.395 / 0.388 (0.391),
+# 3.4 / 7.0 / 2.4 / 2.3 (3.8), 0.96 / 0.97 / 0.95 / 0.95: MPJPE-G, velocity and jitter lower on every
+# seed, skate mixed (docs/engine.md, "Session 11").
 BUDGETS = {
     "fast": dict(popsize=12, iterations=30),
-    "default": dict(popsize=20, iterations=80),
+    "default": dict(popsize=24, iterations=120),
     "paper": dict(popsize=100, iterations=2000),
 }
 
