@@ -27,7 +27,7 @@ KEYS = ("mpjpe_g_mm", "vel_err_m_s", "foot_skate_pct")
 def _without(track: dict, drop: np.ndarray) -> dict:
     """The track with the frames at `drop` (a boolean row mask) removed."""
     out = dict(track)
-    for k in ("joints_cam", "joints_world", "lowest_height_world", "lowest_point_world"):
+    for k in ("joints_cam", "joints_world", "lowest_height_world", "lowest_point_world"):  # per-frame arrays score_track reads
         if track.get(k) is not None:
             out[k] = np.asarray(track[k])[~drop]
     frames = np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"])

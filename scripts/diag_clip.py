@@ -27,9 +27,9 @@ import numpy as np
 import kinematic_cache
 
 from physmotion import metrics
+from physmotion.optimize import config_for_budget
 from physmotion.rotation import matrix_to_rotvec, rotvec_to_matrix
 from physmotion.skeleton import load_skeleton
-from physmotion.optimize import config_for_budget
 from physmotion.synth import make_clip
 
 
