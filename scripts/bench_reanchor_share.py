@@ -24,14 +24,18 @@ from physmotion.synth import make_clip
 KEYS = ("mpjpe_g_mm", "vel_err_m_s", "foot_skate_pct")
 
 
+def _frames(track: dict) -> np.ndarray:
+    """The frame number of each row of the track (all frames when it names none)."""
+    return np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"])
+
+
 def _without(track: dict, drop: np.ndarray) -> dict:
     """The track with the frames at `drop` (a boolean row mask) removed."""
     out = dict(track)
     for k in ("joints_cam", "joints_world", "lowest_height_world", "lowest_point_world"):  # per-frame arrays score_track reads
         if track.get(k) is not None:
             out[k] = np.asarray(track[k])[~drop]
-    frames = np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"])
-    out["frames"] = frames[~drop]
+    out["frames"] = _frames(track)[~drop]
     return out
 
 
@@ -42,7 +46,7 @@ def score_clip(result: dict, gt: dict) -> tuple[list[int], dict]:
     scores = {}
     for name in ("kinematic", "physics"):
         track = result["tracks"][name]
-        frames = np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"])
+        frames = _frames(track)
         drop = np.zeros(len(frames), bool)
         for f in jumps:
             drop |= (frames >= f - 1) & (frames <= f + blend)
