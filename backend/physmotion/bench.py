@@ -62,6 +62,9 @@ def add_args(parser) -> None:
     parser.add_argument("--independent-windows", action="store_true",
                         help="the paper's protocol for its Human3.6M table: every window starts from the kinematic "
                              "track, the windows are joined by a crossfade (default: windows chain through their states)")
+    parser.add_argument("--optimize", default=None, metavar="JSON",
+                        help='physics settings over the budget preset, as OptimizeConfig fields in JSON, e.g. '
+                             '\'{"iterations": 180}\' or \'{"weights": {"joint_vel": 2}}\' (the report records them)')
     parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT, +SO+GTC)")
     parser.add_argument("--save-results", action="store_true",
                         help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
@@ -76,10 +79,15 @@ def main(args) -> int:
     if args.seeds < 1:
         print(f"error: --seeds {args.seeds}: expected 1 or more")
         return 2
+    try:
+        overrides = parse_overrides(args.optimize, args.budget)
+    except ValueError as e:
+        print(f"error: --optimize: {e}")
+        return 2
     report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed, seeds=args.seeds,
                        layout=args.layout, noise=args.noise, max_frames=args.max_frames,
                        known_ground=args.known_ground, save_results=args.save_results, on_log=print,
-                       independent_windows=args.independent_windows)
+                       independent_windows=args.independent_windows, optimize=overrides)
     if args.ablation:
         report["ablation"] = run_ablation(clips, seed=args.seed, layout=args.layout, noise=args.noise,
                                           max_frames=args.max_frames, on_log=print)
@@ -96,13 +104,35 @@ def _default_reconstruct():
     return reconstruct
 
 
-def _independent(fn):
-    """A reconstruction function with every window started from the kinematic track."""
+def parse_overrides(text: str | None, budget: str) -> dict:
+    """`--optimize` JSON -> a dict of OptimizeConfig fields, checked against the preset now (a typo fails
+    before the first clip, not after an hour of benchmark)."""
+    from .optimize import config_for_budget
+
+    if not text:
+        return {}
+    try:
+        overrides = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not JSON ({e.msg} at character {e.pos}): {text!r}") from None
+    if not isinstance(overrides, dict):
+        raise ValueError(f'expected a JSON object of settings, e.g. {{"iterations": 180}}; got {text!r}')
+    if "seed" in overrides:
+        raise ValueError("the optimizer's seed is --seed")
+    try:
+        config_for_budget(budget, **overrides)
+    except TypeError as e:  # dataclasses.replace names the unknown field
+        raise ValueError(f"{e}; the fields are those of physmotion.optimize.OptimizeConfig") from None
+    return overrides
+
+
+def _with_settings(fn, overrides: dict):
+    """A reconstruction function whose physics runs the budget preset with `overrides` (OptimizeConfig fields)."""
     from .optimize import config_for_budget
 
     def run(det, budget, workers, ground, seed):
         return fn(det, budget=budget, workers=workers, ground=ground, seed=seed,
-                  optimize=config_for_budget(budget, seed=seed, independent_windows=True))
+                  optimize=config_for_budget(budget, seed=seed, **overrides))
     return run
 
 
@@ -181,22 +211,25 @@ def _timing(metrics: dict) -> dict:
 def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
               layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
               reconstruct=None, save_results: bool = False, on_log=None, seeds: int = 1,
-              independent_windows: bool = False) -> dict:
+              independent_windows: bool = False, optimize: dict | None = None) -> dict:
     """Every clip in turn (for each of `seeds` seeds from `seed`); writes out_dir/bench.json and
     bench.md after each clip; returns the report. Each clip record carries its "seed".
     reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct).
     Why seeds: the physics is chaotic (one window that re-anchors or not moves a clip by tens of mm),
     so a change is only real when it is larger than the seed-to-seed spread the report shows.
     independent_windows: the paper's protocol (OptimizeConfig.independent_windows) with the default
-    reconstruction."""
+    reconstruction. optimize: OptimizeConfig fields over the preset (`parse_overrides`)."""
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
+    overrides = dict(optimize or {})
     if independent_windows:
-        reconstruct = _independent(reconstruct or _default_reconstruct())
+        overrides["independent_windows"] = True
+    if overrides:
+        reconstruct = _with_settings(reconstruct or _default_reconstruct(), overrides)
     report = {"schema": "physmotion.bench/1",
               "config": {"clips": list(clips), "budget": budget, "workers": workers, "seed": seed, "layout": layout,
                          "seeds": seeds, "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
-                         "windows": "independent" if independent_windows else "chained",
+                         "windows": "independent" if independent_windows else "chained", "optimize": dict(optimize or {}),
                          "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}"},
               "clips": []}
     for s in range(seed, seed + seeds):
@@ -305,7 +338,8 @@ _DIGITS = {"vel_err_m_s": 2, "jitter_ratio": 2}
 def render_markdown(report: dict) -> str:
     """The benchmark as markdown: accuracy and plausibility per clip and track, means, ratios, speed, targets."""
     cfg = report["config"]
-    lines = [f"# physmotion bench — budget `{cfg['budget']}`", "",
+    lines = [f"# physmotion bench — budget `{cfg['budget']}`"
+             + (f" with `{json.dumps(cfg['optimize'])}`" if cfg.get("optimize") else ""), "",
              f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, "
              + (f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, " if cfg.get("seeds", 1) > 1 else f"seed {cfg['seed']}, ")
              + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}, "

@@ -103,3 +103,35 @@ def test_several_seeds_give_means_over_seeds_and_their_spread(tmp_path):
     assert "seeds 3–4" in md and "| walk (2 seeds) | physics |" in md and "| walk seed 4 |" in md
     assert "Means of each seed" in md and "| **max − min** |" in md
     assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "walk", "--seeds", "0"])) == 2
+
+
+def test_optimize_settings_reach_the_reconstruction_and_the_report(tmp_path):
+    from physmotion.losses import LossWeights
+    from physmotion.optimize import BUDGETS
+
+    seen = []
+
+    def recording(det, optimize=None, **kw):
+        seen.append(optimize)
+        return fake_reconstruct(det, **kw)
+
+    bench.run_bench(["walk"], budget="default", out_dir=tmp_path, max_frames=6, reconstruct=recording,
+                    optimize={"iterations": 7, "weights": {"joint_vel": 2}}, seed=5)
+    cfg = seen[0]
+    assert cfg.iterations == 7 and cfg.popsize == BUDGETS["default"]["popsize"] and cfg.seed == 5
+    assert cfg.weights.joint_vel == 2 and cfg.weights.com == LossWeights().com  # the rest of the weights stay
+    data = json.loads((tmp_path / "bench.json").read_text())
+    assert data["config"]["optimize"] == {"iterations": 7, "weights": {"joint_vel": 2}}
+    assert '# physmotion bench — budget `default` with `{"iterations": 7' in (tmp_path / "bench.md").read_text()
+    bench.run_bench(["walk"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=recording,
+                    optimize={"iterations": 7}, independent_windows=True)
+    assert seen[1].independent_windows and seen[1].iterations == 7 and not seen[0].independent_windows
+
+
+@pytest.mark.parametrize("text, says", [('{"iterations": ', "not JSON"), ("[1]", "JSON object"),
+                                        ('{"itterations": 5}', "itterations"), ('{"seed": 3}', "--seed"),
+                                        ('{"weights": {"happiness": 1}}', "happiness")])
+def test_bad_optimize_settings_fail_before_the_first_clip(text, says):
+    with pytest.raises(ValueError, match=says):
+        bench.parse_overrides(text, "fast")
+    assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "walk", "--optimize", text])) == 2
