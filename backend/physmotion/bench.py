@@ -107,8 +107,6 @@ def _default_reconstruct():
 def parse_overrides(text: str | None, budget: str) -> dict:
     """`--optimize` JSON -> a dict of OptimizeConfig fields, checked against the preset now (a typo fails
     before the first clip, not after an hour of benchmark)."""
-    from .optimize import config_for_budget
-
     if not text:
         return {}
     try:
@@ -117,13 +115,20 @@ def parse_overrides(text: str | None, budget: str) -> dict:
         raise ValueError(f"not JSON ({e.msg} at character {e.pos}): {text!r}") from None
     if not isinstance(overrides, dict):
         raise ValueError(f'expected a JSON object of settings, e.g. {{"iterations": 180}}; got {text!r}')
+    check_overrides(overrides, budget)
+    return overrides
+
+
+def check_overrides(overrides: dict, budget: str) -> None:
+    """ValueError unless `overrides` are OptimizeConfig fields (and weights LossWeights fields) other than the seed."""
+    from .optimize import config_for_budget
+
     if "seed" in overrides:
-        raise ValueError("the optimizer's seed is --seed")
+        raise ValueError("the optimizer's seed is --seed (run_bench's seed)")
     try:
         config_for_budget(budget, **overrides)
     except TypeError as e:  # dataclasses.replace names the unknown field
         raise ValueError(f"{e}; the fields are those of physmotion.optimize.OptimizeConfig") from None
-    return overrides
 
 
 def _with_settings(fn, overrides: dict):
@@ -222,6 +227,7 @@ def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", wo
     if budget not in BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {BUDGETS}")
     overrides = dict(optimize or {})
+    check_overrides(overrides, budget)
     if independent_windows:
         overrides["independent_windows"] = True
     if overrides:

@@ -135,3 +135,6 @@ def test_bad_optimize_settings_fail_before_the_first_clip(text, says):
     with pytest.raises(ValueError, match=says):
         bench.parse_overrides(text, "fast")
     assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "walk", "--optimize", text])) == 2
+    if text.startswith("{") and text.endswith("}"):  # the Python API checks the same before the first clip
+        with pytest.raises(ValueError, match=says):
+            bench.run_bench(["walk"], optimize=json.loads(text), reconstruct=fake_reconstruct)
