@@ -67,7 +67,14 @@ class LossWeights:
     seed); 3 74.7 / 0.496 / 8.1 / 1.11; 0.5 (seed 0 only) 60.6 / 0.538 / 11.7 against 1's 58.0 / 0.492 / 5.4."""
     terminal: float = 0.0
     """The window's last frame again (COM position m^2, COM velocity (m/s)^2 x 0.1, root angle rad):
-    the state the next window inherits; a terminal cost as in receding-horizon control."""
+    the state the next window inherits; a terminal cost as in receding-horizon control. Mini bench at
+    `default`, seeds 0-3, MPJPE-G / velocity error / skate / jitter: 1 54.9 mm / 0.393 m/s / 4.0 % / 0.97
+    against 0's 54.3 / 0.391 / 3.8 / 0.96 (skate 2.0 and 2.9 % on seeds 0-1, 8.8 on seed 3)."""
+    offset: float = 0.0
+    """(+) size of the CMA-ES target offsets: mean square of the window's free control points, per rad^2
+    (control effort). It would pull the offsets CMA-ES leaves in directions the loss does not care about back
+    to zero. Mini bench at `default`, seeds 0/1: 10 gives 40.5 / 79.3 mm, 0.390 / 0.389 m/s, 3.2 / 3.5 %
+    against 0's 40.3 / 74.7, 0.388 / 0.393, 3.4 / 7.0."""
 
 
 @dataclass
@@ -160,8 +167,14 @@ def joint_vel_term(joints: np.ndarray, joints_prev: np.ndarray, vel_ref: np.ndar
     return float(np.mean(np.sum((vel - vel_ref) ** 2, -1)))
 
 
+def offset_term(control_points: np.ndarray) -> float:
+    """control_points (C, D), the first one fixed (the seam) -> mean square of the others, rad^2."""
+    return float(np.mean(control_points[1:] ** 2))
+
+
 def total(terms: dict, w: LossWeights) -> float:
     return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
             + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"]
             + w.feet * terms.get("feet", 0.0) + w.skate * terms.get("skate", 0.0)
-            + w.joints * terms.get("joints", 0.0) + w.joint_vel * terms.get("joint_vel", 0.0) + w.terminal * terms.get("terminal", 0.0))
+            + w.joints * terms.get("joints", 0.0) + w.joint_vel * terms.get("joint_vel", 0.0) + w.terminal * terms.get("terminal", 0.0)
+            + w.offset * terms.get("offset", 0.0))

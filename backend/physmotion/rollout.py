@@ -233,19 +233,21 @@ class Evaluator:
                                                  ctx.root_quat_ref, ctx.fps)
         return t
 
-    def _loss(self, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
+    def _loss(self, params, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
         if not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):
             return DIVERGED_LOSS, {"diverged": 1.0}
         if np.max(np.abs(base_pos - self.ctx.com_ref)) > 5.0:  # flung away: no need to score it
             return DIVERGED_LOSS, {"diverged": 1.0}
         t = self._terms(base_pos, base_quat, joint_quat)
+        if self.ctx.weights.offset:
+            t["offset"] = losses.offset_term(self.ctx.control_points(params))
         return losses.total(t, self.ctx.weights), t
 
     def evaluate(self, params_batch: np.ndarray) -> np.ndarray:
         """(B, n_params) -> (B,) losses."""
         out = np.empty(len(params_batch))
         for i, x in enumerate(params_batch):
-            out[i] = self._loss(*self._simulate(np.asarray(x)))[0]
+            out[i] = self._loss(x, *self._simulate(np.asarray(x)))[0]
         return out
 
     def detail(self, params: np.ndarray) -> WindowRecord:
@@ -257,7 +259,7 @@ class Evaluator:
             contacts.append(self.sim.contacts())
 
         bp, bq, jq = self._simulate(np.asarray(params), on_frame=on_frame)
-        loss, terms = self._loss(bp, bq, jq)
+        loss, terms = self._loss(params, bp, bq, jq)
         return WindowRecord(bp, bq, jq, states, contacts, terms, loss)
 
     def close(self):

@@ -357,6 +357,34 @@ def test_the_joint_velocity_term_reaches_the_rollout_loss():
         ev.close()
 
 
+def test_the_offset_term_scores_the_free_control_points_and_reaches_the_rollout_loss():
+    from physmotion.losses import offset_term
+    cp = np.array([[0.5, 0.5], [0.1, 0.0], [0.1, 0.2]])  # the first (fixed at the seam) does not count
+    assert offset_term(cp) == pytest.approx((0.01 + 0.01 + 0.04) / 4)
+    prob = standing_problem(T=9)
+    base = config_for_budget("fast", **TINY)
+    from physmotion.optimize import control_base, window_context
+    from physmotion.rollout import Evaluator
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, base.sim_hz))
+    ev = Evaluator(prob.body, None, dt)
+    try:
+        losses_at = {}
+        for w in (0.0, 10.0):
+            cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, offset=w))
+            prob.control_base = control_base(prob, cfg)
+            ctx = window_context(prob, cfg, 0, 0, 9, initial_state(prob, 0), np.repeat(prob.joints[:1], 2, 0))
+            ev.set_context(ctx)
+            x = np.full(ctx.n_params, 0.1)
+            rec = ev.detail(x)
+            assert ("offset" in rec.terms) == (w > 0)
+            losses_at[w] = float(ev.evaluate(x[None])[0])
+            assert rec.loss == pytest.approx(losses_at[w])
+        assert rec.terms["offset"] == pytest.approx(0.01)  # every free control point 0.1 rad
+        assert losses_at[10.0] == pytest.approx(losses_at[0.0] + 10.0 * 0.01)
+    finally:
+        ev.close()
+
+
 def test_the_feet_terms_reach_the_rollout_loss():
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)

@@ -61,7 +61,7 @@ export interface OptimizationSettings {
    */
   seed?: number;
   /**
-   * loss weights by term (physmotion.losses.LossWeights: com, com_vel, pose, root, reproj, prior, tv, limit, feet, skate, joints, joint_vel, terminal); 0 switches a term off
+   * loss weights by term (physmotion.losses.LossWeights: com, com_vel, pose, root, reproj, prior, tv, limit, feet, skate, joints, joint_vel, terminal, offset); 0 switches a term off
    */
   weights?: {
     [k: string]: number;
