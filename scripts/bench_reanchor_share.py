@@ -5,8 +5,10 @@ on all frames and with the frames around each re-anchoring left out.
     .venv/bin/physmotion bench --clips train --budget default --save-results --out DIR [--noise detector]
     .venv/bin/python scripts/bench_reanchor_share.py DIR
 
-DIR is a `physmotion bench --save-results` folder (bench.json and <clip>.result.json); the ground
-truth is made again from the clip name with the noise preset and seed bench.json names. Left out
+DIR is a `physmotion bench --save-results` folder (bench.json and <clip>.result.json, or with
+`--seeds N` one seed<S>/ folder of them per seed); the ground truth is made again from the clip name
+with the noise preset and seed bench.json names. Several seeds: each clip once per seed, and the
+means over every clip and seed. Left out
 around a re-anchoring at frame f: frames f - 1 .. f + reanchor_blend_frames (the jump and its
 crossfade), for both tracks, so that a frame pair touching them counts for neither. Prints per clip
 velocity error, foot skate and MPJPE-G of both tracks, all frames / jumps left out, then the means.
@@ -61,21 +63,22 @@ def main() -> int:
     args = ap.parse_args()
     bench = json.loads((args.folder / "bench.json").read_text())
     cfg = bench["config"]
-    if cfg.get("seeds", 1) != 1:
-        print("bench_reanchor_share: the folder holds a multi-seed run; its result files are the last seed's", file=sys.stderr)
-        return 2
+    n_seeds = cfg.get("seeds", 1)
     rows = []
-    for clip in cfg["clips"]:
-        path = args.folder / f"{clip}.result.json"
-        if not path.exists():
-            print(f"bench_reanchor_share: {path} is missing; run the bench with --save-results", file=sys.stderr)
-            return 2
-        result = json.loads(path.read_text())
-        _, gt = make_clip(clip, seed=cfg["seed"], layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames"))
-        jumps, s = score_clip(result, gt)
-        rows.append(s)
-        cells = " | ".join(f"{t} " + " ".join(f"{s[t][0][k]:.3g}/{s[t][1][k]:.3g}" for k in KEYS) for t in s)
-        print(f"{clip:10s} re-anchored at {jumps or '-'}: {cells}")
+    for seed in range(cfg["seed"], cfg["seed"] + n_seeds):
+        folder = args.folder / f"seed{seed}" if n_seeds > 1 else args.folder  # as bench.run_bench saves them
+        for clip in cfg["clips"]:
+            path = folder / f"{clip}.result.json"
+            if not path.exists():
+                print(f"bench_reanchor_share: {path} is missing; run the bench with --save-results", file=sys.stderr)
+                return 2
+            result = json.loads(path.read_text())
+            _, gt = make_clip(clip, seed=seed, layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames"))
+            jumps, s = score_clip(result, gt)
+            rows.append(s)
+            cells = " | ".join(f"{t} " + " ".join(f"{s[t][0][k]:.3g}/{s[t][1][k]:.3g}" for k in KEYS) for t in s)
+            tag = f" seed {seed}" if n_seeds > 1 else ""
+            print(f"{clip:10s}{tag} re-anchored at {jumps or '-'}: {cells}")
     print("columns: MPJPE-G mm, velocity error m/s, foot skate %; each as all frames / re-anchorings left out")
     for i, label in ((0, "all frames"), (1, "re-anchorings left out")):
         means = {t: {k: float(np.nanmean([r[t][i][k] for r in rows])) for k in KEYS} for t in ("kinematic", "physics")}
