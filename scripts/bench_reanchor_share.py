@@ -14,14 +14,13 @@ crossfade), for both tracks, so that a frame pair touching them counts for neith
 velocity error, foot skate and MPJPE-G of both tracks, all frames / jumps left out, then the means.
 """
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from physmotion import metrics
-from physmotion.synth import make_clip
+from saved_bench import saved_clips
 
 KEYS = ("mpjpe_g_mm", "vel_err_m_s", "foot_skate_pct")
 
@@ -61,24 +60,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path)
     args = ap.parse_args()
-    bench = json.loads((args.folder / "bench.json").read_text())
-    cfg = bench["config"]
-    n_seeds = cfg.get("seeds", 1)
     rows = []
-    for seed in range(cfg["seed"], cfg["seed"] + n_seeds):
-        folder = args.folder / f"seed{seed}" if n_seeds > 1 else args.folder  # as bench.run_bench saves them
-        for clip in cfg["clips"]:
-            path = folder / f"{clip}.result.json"
-            if not path.exists():
-                print(f"bench_reanchor_share: {path} is missing; run the bench with --save-results", file=sys.stderr)
-                return 2
-            result = json.loads(path.read_text())
-            _, gt = make_clip(clip, seed=seed, layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames"))
-            jumps, s = score_clip(result, gt)
-            rows.append(s)
-            cells = " | ".join(f"{t} " + " ".join(f"{s[t][0][k]:.3g}/{s[t][1][k]:.3g}" for k in KEYS) for t in s)
-            tag = f" seed {seed}" if n_seeds > 1 else ""
-            print(f"{clip:10s}{tag} re-anchored at {jumps or '-'}: {cells}")
+    for seed, clip, result, gt in saved_clips(args.folder):
+        jumps, s = score_clip(result, gt)
+        rows.append(s)
+        cells = " | ".join(f"{t} " + " ".join(f"{s[t][0][k]:.3g}/{s[t][1][k]:.3g}" for k in KEYS) for t in s)
+        print(f"{clip:10s} seed {seed} re-anchored at {jumps or '-'}: {cells}")
     print("columns: MPJPE-G mm, velocity error m/s, foot skate %; each as all frames / re-anchorings left out")
     for i, label in ((0, "all frames"), (1, "re-anchorings left out")):
         means = {t: {k: float(np.nanmean([r[t][i][k] for r in rows])) for k in KEYS} for t in ("kinematic", "physics")}

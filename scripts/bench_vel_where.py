@@ -14,13 +14,12 @@ Two tables, over every clip (and seed):
   ground truth and physics / kinematic.
 """
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from physmotion.synth import make_clip
+from saved_bench import saved_clips
 
 
 def _joints(result: dict, gt: dict) -> tuple[dict, np.ndarray, int]:
@@ -44,30 +43,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder", type=Path)
     args = ap.parse_args()
-    cfg = json.loads((args.folder / "bench.json").read_text())["config"]
-    n_seeds = cfg.get("seeds", 1)
     by_pos = {"physics": {}, "kinematic": {}}
     print("clip seed: velocity difference m/s, all joints (pelvis, pelvis-relative) — physics/GT | kinematic/GT | physics/kinematic")
-    for seed in range(cfg["seed"], cfg["seed"] + n_seeds):
-        folder = args.folder / f"seed{seed}" if n_seeds > 1 else args.folder  # as bench.run_bench saves them
-        for clip in cfg["clips"]:
-            path = folder / f"{clip}.result.json"
-            if not path.exists():
-                print(f"bench_vel_where: {path} is missing; run the bench with --save-results", file=sys.stderr)
-                return 2
-            result = json.loads(path.read_text())
-            _, gt = make_clip(clip, seed=seed, layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames"))
-            tracks, g, pelvis = _joints(result, gt)
-            fps = result["fps"]
-            starts = sorted(w["start"] for w in result["windows"])
-            for t, p in tracks.items():
-                err = np.linalg.norm(np.diff(p, axis=0) * fps - np.diff(g, axis=0) * fps, axis=-1).mean(-1)
-                for f, e in enumerate(err):
-                    pos = f - max((s for s in starts if s <= f), default=0)
-                    by_pos[t].setdefault(pos, []).append(float(e))
-            cells = [split(tracks["physics"], g, fps, pelvis), split(tracks["kinematic"], g, fps, pelvis),
-                     split(tracks["physics"], tracks["kinematic"], fps, pelvis)]
-            print(f"{clip:10s} {seed}: " + " | ".join("%.3f (%.3f, %.3f)" % c for c in cells))
+    for seed, clip, result, gt in saved_clips(args.folder):
+        tracks, g, pelvis = _joints(result, gt)
+        fps = result["fps"]
+        starts = sorted(w["start"] for w in result["windows"])
+        for t, p in tracks.items():
+            err = np.linalg.norm(np.diff(p, axis=0) * fps - np.diff(g, axis=0) * fps, axis=-1).mean(-1)
+            for f, e in enumerate(err):
+                pos = f - max((s for s in starts if s <= f), default=0)
+                by_pos[t].setdefault(pos, []).append(float(e))
+        cells = [split(tracks["physics"], g, fps, pelvis), split(tracks["kinematic"], g, fps, pelvis),
+                 split(tracks["physics"], tracks["kinematic"], fps, pelvis)]
+        print(f"{clip:10s} {seed}: " + " | ".join("%.3f (%.3f, %.3f)" % c for c in cells))
     print("\nframe in window: frame pairs, velocity error m/s physics / kinematic, ratio")
     for pos in sorted(by_pos["physics"]):
         p, k = np.mean(by_pos["physics"][pos]), np.mean(by_pos["kinematic"][pos])
