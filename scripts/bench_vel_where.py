@@ -32,9 +32,14 @@ def _joints(result: dict, gt: dict) -> tuple[dict, np.ndarray, int]:
     return {t: p[:T] for t, p in tracks.items()}, np.asarray(gt["joints_cam"], float)[:T][:, gi], common.index("pelvis")
 
 
+def vel_diff(a: np.ndarray, b: np.ndarray, fps: float) -> np.ndarray:
+    """(T - 1, J, 3) frame-to-frame velocity of joint tracks a (T, J, 3) less b's, m/s."""
+    return (np.diff(a, axis=0) - np.diff(b, axis=0)) * fps
+
+
 def split(a: np.ndarray, b: np.ndarray, fps: float, pelvis: int) -> tuple[float, float, float]:
     """Velocity difference of joint tracks a from b (T, J, 3): (all joints, the pelvis, pelvis-relative), m/s."""
-    d = np.diff(a, axis=0) * fps - np.diff(b, axis=0) * fps
+    d = vel_diff(a, b, fps)
     return (float(np.linalg.norm(d, axis=-1).mean()), float(np.linalg.norm(d[:, pelvis], axis=-1).mean()),
             float(np.linalg.norm(d - d[:, pelvis:pelvis + 1], axis=-1).mean()))
 
@@ -50,7 +55,7 @@ def main() -> int:
         fps = result["fps"]
         starts = sorted(w["start"] for w in result["windows"])
         for t, p in tracks.items():
-            err = np.linalg.norm(np.diff(p, axis=0) * fps - np.diff(g, axis=0) * fps, axis=-1).mean(-1)
+            err = np.linalg.norm(vel_diff(p, g, fps), axis=-1).mean(-1)
             for f, e in enumerate(err):
                 pos = f - max((s for s in starts if s <= f), default=0)
                 by_pos[t].setdefault(pos, []).append(float(e))
