@@ -16,7 +16,8 @@ Prints, for the kinematic and the physics track:
 then each joint's simulated rotation against the kinematic one (how well the motors track, and how far
 the CMA-ES offsets take the optimized joints), the COM of the physics track from the kinematic one in
 every frame, and for each re-anchoring how far the simulated body was from the kinematic track (cm
-per joint) in the frame before the jump. Windows and re-anchorings last.
+per joint) in the frame before the jump; each window's loss split into its weighted terms. Windows and
+re-anchorings last.
 """
 import argparse
 import json
@@ -148,6 +149,17 @@ def reanchor_lines(result: dict) -> list[str]:
     return out
 
 
+def loss_lines(result: dict, cfg) -> list[str]:
+    """Each window's loss split into its weighted terms, largest first: what CMA-ES was trading off."""
+    lines = ["window loss by weighted term:"]
+    for w in result.get("windows", []):
+        raw = w.get("loss", {})
+        parts = {k: getattr(cfg.weights, k) * v for k, v in raw.items() if getattr(cfg.weights, k, 0)}
+        lines.append(f"  frames {w['start']}-{w['end'] - 1}: total {raw.get('total', float('nan')):.4f}  "
+                     + " ".join(f"{k} {v:.4f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1])))
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("clip")
@@ -176,6 +188,8 @@ def main() -> int:
     print(tracking_line(result, fps))
     print(com_line(result))
     for line in reanchor_lines(result):
+        print(line)
+    for line in loss_lines(result, cfg):
         print(line)
     print("windows (start, end, re-anchored at):",
           [(w["start"], w["end"], (w.get("reanchored") or {}).get("frame")) for w in result.get("windows", [])])
