@@ -5,9 +5,11 @@ configuration given as JSON overrides of `config_for_budget`, scored like `physm
     .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
         [--clips walk,run,...] [--seed 0] [--noise detector] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
         [--cache DIR] [--body '{"inertia_floor_kgm2": 0}'] [--scene '{"ground": {"spinning_friction": 0.05}}']
+        [--save DIR]
 
 --cache keeps each clip's kinematic stage (pickled, keyed by the detections, ground and kinematic
-settings) so that comparing physics settings does not redo it.
+settings) so that comparing physics settings does not redo it. --save writes each clip's detections and
+result there (<clip>.detections.json, <clip>.result.json), as `physmotion bench --save-results` does.
 
 Prints one line per clip and the mean of the physics and kinematic tracks (MPJPE-G, velocity
 error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with several --seed
@@ -44,6 +46,7 @@ def main() -> int:
     ap.add_argument("--cache", default=None, help="directory to keep the kinematic stage in between runs")
     ap.add_argument("--body", default="{}", help="JSON: Body fields to set (inertia_floor_kgm2)")
     ap.add_argument("--scene", default=None, help="JSON: a physmotion.scene/1 document (without its schema key)")
+    ap.add_argument("--save", default=None, help="directory to write each clip's detections and result to")
     args = ap.parse_args()
     over = json.loads(args.overrides)
     cfg = config_for_budget(args.budget, seed=args.seed, **over)
@@ -61,7 +64,7 @@ def main() -> int:
     rows = []
     for name in args.clips.split(","):
         r = run_clip(name, args.budget, args.workers, args.seed, noise=args.noise, max_frames=args.frames, known_ground=args.known_ground,
-                     reconstruct=run)
+                     reconstruct=run, save_dir=args.save)
         if r["error"]:
             print(f"{name}: FAILED {r['error']}", flush=True)
             continue
