@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
+from bench_vel_where import _joints as joints_against_truth
 from physmotion.synth import TRAIN_CLIPS, make_clip
 
 
@@ -60,14 +61,9 @@ def main() -> int:
             return 2
         result = json.loads(path.read_text())
         _, gt = make_clip(clip, seed=args.seed, noise=args.noise, max_frames=args.frames or None)
-        names, gt_names = result["joint_names"], list(gt["joint_names"])
-        common = [n for n in names if n in gt_names]
-        ri, gi = [names.index(n) for n in common], [gt_names.index(n) for n in common]
+        tracks, g, _ = joints_against_truth(result, gt)
         for t in rows:
-            p = np.asarray(result["tracks"][t]["joints_cam"], float)[:, ri]
-            frames = np.asarray(result["tracks"][t].get("frames") or np.arange(len(p)), int)
-            g = np.asarray(gt["joints_cam"], float)[frames][:, gi]
-            r = parts(p, g, float(result["fps"]), args.window)
+            r = parts(tracks[t], g, float(result["fps"]), args.window)
             rows[t].append(r)
             print(f"{clip:10s} {t:10s} " + "  ".join(f"{r[k]:5.3f}" for k in keys))
     for t, rs in rows.items():

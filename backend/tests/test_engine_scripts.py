@@ -1,5 +1,6 @@
 """The engine scripts' own arithmetic (scripts/ is not a package: loaded by path)."""
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,8 @@ SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 
 
 def _load(name: str):
+    if str(SCRIPTS) not in sys.path:  # the scripts import each other, as they do when run from scripts/
+        sys.path.insert(0, str(SCRIPTS))
     spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
