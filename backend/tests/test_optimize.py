@@ -404,3 +404,19 @@ def test_the_feet_terms_reach_the_rollout_loss():
         assert ev.detail(np.zeros(ctx.n_params)).terms["feet"] > 0.03
     finally:
         ev.close()
+
+
+def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track():
+    """`balance_kp` / `balance_kd` (off by default) lean the ankle targets towards the kinematic COM. A
+    standing body pushed forward at 0.3 m/s drifts off open loop; with the feedback it ends nearer."""
+    prob = standing_problem(T=31)
+    s0 = initial_state(prob, 0)
+    s0.base_lin_vel = s0.base_lin_vel + np.array([0.0, 0.0, 0.3])
+    base = config_for_budget("fast", window_frames=31, overlap_frames=3, iterations=0, start_velocity_sigma=(),
+                             reanchor_com_m=0.0)
+    drift = {}
+    for kp, kd in ((0.0, 0.0), (0.5, 0.3)):
+        rec = _run(prob, replace(base, balance_kp=kp, balance_kd=kd), start_state=s0)[0].record
+        drift[kp] = np.linalg.norm(rec.base_pos - prob.root_pos[1:], axis=1).mean()  # pelvis off its track, m
+    assert drift[0.0] > 0.04  # the push moves the open-loop body off its track ...
+    assert drift[0.5] < 0.6 * drift[0.0]  # ... and the ankles bring it back (leaning the wrong way, it falls)
