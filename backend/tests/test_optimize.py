@@ -408,7 +408,7 @@ def test_the_feet_terms_reach_the_rollout_loss():
 
 def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track():
     """`balance_kp` / `balance_kd` (off by default) lean the ankle targets towards the kinematic COM. A
-    standing body pushed forward at 0.3 m/s drifts off open loop; with the feedback it ends nearer."""
+    standing body pushed forward at 0.3 m/s drifts off open loop; with the feedback it stays nearer."""
     prob = standing_problem(T=31)
     s0 = initial_state(prob, 0)
     s0.base_lin_vel = s0.base_lin_vel + np.array([0.0, 0.0, 0.3])
