@@ -123,6 +123,28 @@ def add_event(conn: sqlite3.Connection, project_id: str, job_id: str | None, typ
     return int(cur.lastrowid)
 
 
+def transition(conn: sqlite3.Connection, job_id: str, from_states: tuple[str, ...], sets: dict,
+               event: tuple[str, str, str, dict] | None = None) -> bool:
+    """Move a job out of one of `from_states` in one UPDATE ... WHERE state IN (...): True when this call
+    made the change (rows affected 1), False when the job was no longer in those states (another
+    request or thread won). `event` = (project, job, type, data) is logged in the same transaction,
+    before the state in id order, so a stream that sees the new state has seen the event."""
+    cols = ", ".join(f"{k}=?" for k in sets)
+    marks = ",".join("?" * len(from_states))
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+        if event is not None:
+            add_event(conn, *event)
+        cur = conn.execute(f"UPDATE jobs SET {cols} WHERE id=? AND state IN ({marks})",
+                           (*sets.values(), job_id, *from_states))
+        conn.execute("COMMIT" if cur.rowcount == 1 else "ROLLBACK")
+        return cur.rowcount == 1
+    except BaseException:
+        if conn.in_transaction:
+            conn.execute("ROLLBACK")
+        raise
+
+
 def job_dict(row: sqlite3.Row) -> dict:
     return {"id": row["id"], "project_id": row["project_id"], "kind": row["kind"], "state": row["state"],
             "params": json.loads(row["params"]), "progress": json.loads(row["progress"]) if row["progress"] else None,

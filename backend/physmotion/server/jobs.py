@@ -24,6 +24,7 @@ from . import db, pipeline, storage
 log = logging.getLogger("physmotion.server.jobs")
 KINDS = ("detect", "kinematic", "physics")
 TERMINAL = ("done", "failed", "cancelled", "interrupted")
+RESUMABLE = ("interrupted", "failed", "cancelled")
 
 
 class JobRunner:
@@ -40,6 +41,7 @@ class JobRunner:
         self.busy: set[str] = set()  # projects with a running job
         self.stopping = False
         self.threads: list[threading.Thread] = []
+        self.listeners: list = []  # callables(project id) told of every new event (the evented streams)
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -64,12 +66,13 @@ class JobRunner:
         conn = db.connect(self.db_path)
         try:
             for row in conn.execute("SELECT id, project_id FROM jobs WHERE state='running'").fetchall():
-                conn.execute("UPDATE jobs SET state='interrupted', finished=? WHERE id=?", (db.now(), row["id"]))
-                n = len(storage.list_windows(row["project_id"], row["id"], self.root))
-                self._emit(conn, row["project_id"], row["id"], "interrupted",
-                           {"state": "interrupted", "windows_finished": n,
-                            "message": f"the server stopped while this job ran; {n} finished windows are kept; "
-                                       f"POST /api/jobs/{row['id']}/resume continues after the last one"})
+                pid, jid = row["project_id"], row["id"]
+                n = len(storage.list_windows(pid, jid, self.root))
+                data = {"state": "interrupted", "windows_finished": n,
+                        "message": f"the server stopped while this job ran; {n} finished windows are kept; "
+                                   f"POST /api/projects/{pid}/jobs/{jid}/resume continues after the last one"}
+                self._transition(conn, pid, jid, ("running",), {"state": "interrupted", "finished": db.now()},
+                                 ("interrupted", data))
         finally:
             conn.close()
 
@@ -83,19 +86,35 @@ class JobRunner:
             self.lock.notify_all()
         return jid
 
-    def cancel(self, conn, job: dict) -> None:
+    def cancel(self, conn, job: dict) -> bool:
+        """Cancel a queued job at once, or ask a running one to stop; False when it is neither (any more)."""
         with self.lock:
-            if job["state"] == "queued":
-                self._emit(conn, job["project_id"], job["id"], "cancelled", {"state": "cancelled", "windows_finished": 0})
-                conn.execute("UPDATE jobs SET state='cancelled', finished=? WHERE id=? AND state='queued'", (db.now(), job["id"]))
-            elif job["id"] in self.cancels:
-                self.cancels[job["id"]].set()
+            queued = self._transition(conn, job["project_id"], job["id"], ("queued",),
+                                      {"state": "cancelled", "finished": db.now()},
+                                      ("cancelled", {"state": "cancelled", "windows_finished": 0}))
+            if queued:
+                return True
+            ev = self.cancels.get(job["id"])
+            if ev is not None:
+                ev.set()
+            return ev is not None
 
-    def resume(self, conn, job: dict) -> None:
-        conn.execute("UPDATE jobs SET state='queued', error=NULL, finished=NULL WHERE id=?", (job["id"],))
-        self._emit(conn, job["project_id"], job["id"], "queued", {"state": "queued", "kind": job["kind"], "resumed": True})
-        with self.lock:
-            self.lock.notify_all()
+    def resume(self, conn, job: dict) -> bool:
+        """Queue a stopped job again; False when another request resumed it first (or it is not stopped)."""
+        ok = self._transition(conn, job["project_id"], job["id"], RESUMABLE,
+                              {"state": "queued", "error": None, "finished": None},
+                              ("queued", {"state": "queued", "kind": job["kind"], "resumed": True}))
+        if ok:
+            with self.lock:
+                self.lock.notify_all()
+        return ok
+
+    def _transition(self, conn, pid: str, jid: str, from_states: tuple, sets: dict, event: tuple | None) -> bool:
+        """db.transition with the event (type, data) logged with it; the streams are woken when it happened."""
+        ok = db.transition(conn, jid, from_states, sets, (pid, jid, *event) if event else None)
+        if ok and event:
+            self._notify(pid)
+        return ok
 
     # --- the loop ------------------------------------------------------------------------------
     def _next(self, conn):
@@ -116,7 +135,8 @@ class JobRunner:
                     if row is None:
                         self.lock.wait(1.0)
                         continue
-                    conn.execute("UPDATE jobs SET state='running', started=? WHERE id=?", (db.now(), row["id"]))
+                    if not db.transition(conn, row["id"], ("queued",), {"state": "running", "started": db.now()}):
+                        continue  # cancelled since it was read
                     self.busy.add(row["project_id"])
                     self.cancels[row["id"]] = threading.Event()
                 try:
@@ -147,14 +167,21 @@ class JobRunner:
             self._finish(conn, job, "done", None, extra)
 
     def _finish(self, conn, job: dict, state: str, error: str | None, data: dict) -> None:
-        self._emit(conn, job["project_id"], job["id"], state, {"state": state, "error": error, **data})
-        conn.execute("UPDATE jobs SET state=?, error=?, finished=? WHERE id=?", (state, error, db.now(), job["id"]))
+        self._transition(conn, job["project_id"], job["id"], ("running",),
+                         {"state": state, "error": error, "finished": db.now()},
+                         (state, {"state": state, "error": error, **data}))
 
     def _emit(self, conn, pid: str, jid: str | None, type_: str, data: dict) -> int:
         eid = db.add_event(conn, pid, jid, type_, data)
+        self._notify(pid)
+        return eid
+
+    def _notify(self, pid: str) -> None:
+        """Wake the streams: the threads waiting on `events`, and each listener (called with the project)."""
         with self.events:
             self.events.notify_all()
-        return eid
+        for listener in list(self.listeners):
+            listener(pid)
 
     def _progress(self, conn, job: dict):
         """on_progress callback: stores the job's progress and emits at most every PROGRESS_INTERVAL_S."""

@@ -9,7 +9,7 @@ from flask import Blueprint, Response, current_app, jsonify
 
 from . import data, db, pipeline, storage
 from .errors import APIError, json_body, not_found
-from .jobs import KINDS, window_event
+from .jobs import KINDS, RESUMABLE, window_event
 from .projects import get_project
 
 bp = Blueprint("jobs", __name__, url_prefix="/api/projects/<pid>/jobs")
@@ -124,9 +124,9 @@ def get(pid: str, jid: str):
 @bp.post("/<jid>/cancel")
 def cancel(pid: str, jid: str):
     job = get_job(pid, jid)
-    if job["state"] not in ("queued", "running"):
-        raise APIError(409, "not_active", f"job {jid} is {job['state']}; only queued or running jobs can be cancelled")
-    runner().cancel(db.get_db(), job)
+    if job["state"] not in ("queued", "running") or not runner().cancel(db.get_db(), job):
+        state = get_job(pid, jid)["state"]
+        raise APIError(409, "not_active", f"job {jid} is {state}; only queued or running jobs can be cancelled")
     resp = jsonify(job_json(get_job(pid, jid)))
     resp.status_code = 202
     return resp
@@ -134,12 +134,14 @@ def cancel(pid: str, jid: str):
 
 @bp.post("/<jid>/resume")
 def resume(pid: str, jid: str):
+    """Queue a stopped job again. The state change is one conditional UPDATE: of concurrent
+    resumes exactly one is accepted, the others get 409."""
     job = get_job(pid, jid)
-    if job["state"] not in ("interrupted", "failed", "cancelled"):
-        raise APIError(409, "not_resumable", f"job {jid} is {job['state']}; only interrupted, failed or cancelled jobs "
-                       "can be resumed")
     active = db.get_db().execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,)).fetchone()
-    runner().resume(db.get_db(), job)
+    if job["state"] not in RESUMABLE or not runner().resume(db.get_db(), job):
+        state = get_job(pid, jid)["state"]
+        raise APIError(409, "not_resumable", f"job {jid} is {state}; only interrupted, failed or cancelled jobs "
+                       "can be resumed")
     resp = jsonify(job_json(get_job(pid, jid)) | {"queued_behind": active["id"] if active else None})
     resp.status_code = 202
     return resp
