@@ -240,3 +240,36 @@ def test_a_known_ground_reaches_the_kinematic_stage(client):
     got = client.get(f"/api/projects/{pid}/result").json["ground"]
     n = np.asarray(ground["normal"]) / np.linalg.norm(ground["normal"])
     assert np.allclose(got["normal"], n, atol=1e-4)
+
+
+def test_a_window_handed_over_again_is_rewritten_and_sent_again_as_revised(client, project, monkeypatch):
+    """When the engine re-optimizes a window from the kinematic state at its start (reanchor retry),
+    the window before it hands over again: its file is rewritten with the new handover and its
+    event sent again with revised: true (docs/service.md, "Restart and resume")."""
+    import dataclasses
+    import json
+    from physmotion.server import pipeline
+    pid, _, _ = project
+    real, jump = pipeline.optimize, {"frame": 5, "com_m": 0.4, "root_deg": 12.0}
+
+    def optimize(rec, cfg, *, on_window, **kw):
+        seen = []
+
+        def engine_like(w):
+            if len(seen) == 1:  # the second window was retried: the first hands over the kinematic state
+                seen[0].handover = dataclasses.replace(seen[0].handover, reanchored=jump)
+                on_window(seen[0])
+            seen.append(w)
+            on_window(w)
+        return real(rec, cfg, on_window=engine_like, **kw)
+
+    monkeypatch.setattr(pipeline, "optimize", optimize)
+    jid = client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics"}).json["id"]
+    assert wait_job(client, pid, jid)["state"] == "done"
+    events = parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}").get_data(as_text=True))
+    sent = [(e["data"]["window"], e["data"]["revised"]) for e in events if e["event"] == "window"]
+    assert sent == [(0, False), (0, True), (1, False), (2, False)]
+    stored = json.loads((Path(client.application.config["DATA_DIR"]) / "projects" / pid / "jobs" / jid / "windows" /
+                         "w00000.json").read_text())
+    assert stored["handover"]["reanchored"] == jump
+    assert [w["window"] for w in client.get(f"/api/projects/{pid}/jobs/{jid}/windows").json["windows"]] == [0, 1, 2]

@@ -13,9 +13,14 @@ import os
 from pathlib import Path
 
 from flask import Flask, abort, request, send_from_directory
+from werkzeug.security import safe_join
 
 DEFAULTS = dict(
     MAX_CONTENT_LENGTH=512 * 2**20,  # bytes of one request (uploads); larger -> 413
+    JSON_MAX_BYTES=2**20,  # a JSON body (documents, jobs, rename); larger -> 413 before it is read
+    JSON_MAX_DEPTH=32,  # nesting of arrays/objects in a JSON body; deeper -> 400
+    DETECTIONS_MAX_BYTES=64 * 2**20,  # detections sent as JSON or as a file
+    DETECTIONS_MAX_FRAMES=18000,  # frames of uploaded detections (10 min at 30 fps)
     EXECUTOR="local",  # where rollouts run: local (process pool), inline, ray
     WORKERS=None,  # rollout workers (default: number of cores)
     JOB_THREADS=1,  # jobs running at once (over all projects; one per project)
@@ -40,9 +45,10 @@ def create_app(test_config: dict | None = None) -> Flask:
     Path(app.config["DATA_DIR"]).mkdir(parents=True, exist_ok=True)
     app.json.sort_keys = False
 
-    from . import data, db, documents, errors, exports, jobs, jobs_api, openapi, projects, stream
+    from . import data, db, documents, errors, exports, jobs, jobs_api, openapi, projects, storage, stream
     errors.init_app(app)
     db.init_app(app)
+    storage.sweep(app)
     jobs.init_app(app)
     for bp in (projects.bp, jobs_api.bp, documents.bp, data.bp, exports.bp, stream.bp, openapi.bp):
         app.register_blueprint(bp)
@@ -80,10 +86,12 @@ def _studio(app: Flask) -> None:
     @app.get("/")
     @app.get("/<path:path>")
     def studio(path: str = "index.html"):
+        """A built file, else index.html: the same answer for every other path, inside the folder or
+        not (no telling which files exist elsewhere)."""
         if path == "api" or path.startswith("api/"):
             abort(404)  # unknown API routes stay JSON 404s
-        full = Path(root) / path
-        return send_from_directory(root, path if full.is_file() else "index.html")
+        full = safe_join(root, path)
+        return send_from_directory(root, path if full is not None and os.path.isfile(full) else "index.html")
 
 
 # --- `physmotion serve` --------------------------------------------------------------------------

@@ -76,7 +76,7 @@ def track_entry(pid: str, name: str) -> tuple[dict, dict]:
         get_project(pid)
         path = storage.project_dir(pid) / "replay.json"
         if not path.exists():
-            raise APIError(404, "no_result", "no replay yet; POST /api/projects/{id}/replay first")
+            raise APIError(404, "no_result", f"no replay yet; POST /api/projects/{pid}/replay first")
         entry = cache().get(path)
         return entry, entry["doc"]["track"]
     entry = load_result(pid, "physics" if name == "physics" else None)
@@ -140,7 +140,9 @@ def frame_image(pid: str, i: int):
         try:
             img = v.frame(i, size=scaled_size(v.info, max_side))
         except VideoError as e:
-            raise APIError(422, "undecodable", f"frame {i} cannot be decoded ({e})") from None
+            current_app.logger.info("frame %d of project %s does not decode: %s", i, pid, e)
+            raise APIError(422, "undecodable", f"frame {i} of the video cannot be decoded; the studio plays the video "
+                           "itself (GET .../video), or upload the video again re-encoded (for example H.264 in MP4)") from None
     return Response(png_bytes(img), mimetype="image/png", headers={"Cache-Control": "max-age=3600"})
 
 

@@ -49,15 +49,27 @@ def validate(kind: str, doc: dict) -> None:
             raise APIError(422, "invalid", f"settings: {e}", "overlap_frames") from None
 
 
+GROUND_MAX_M = 1000.0  # a known plane's point this far from the camera at most
+
+
 def validate_ground(doc: dict) -> None:
-    """A known ground plane (physmotion.ground/1, camera coordinates), or {} for estimated."""
+    """A known ground plane (physmotion.ground/1, camera coordinates), or {} for estimated: a normal of
+    sane, non-zero length (the engine normalizes it) and a point within GROUND_MAX_M of the camera."""
     if not doc:
         return
     schema.validate("ground", doc)
-    n = np.asarray(doc["normal"], dtype=float)
-    if not np.linalg.norm(n) > 1e-9:
+    n, q = np.asarray(doc["normal"], dtype=float), np.asarray(doc["point"], dtype=float)
+    with np.errstate(over="ignore"):
+        length, dist = float(np.linalg.norm(n)), float(np.linalg.norm(q))
+    if not length > 1e-9:
         raise APIError(422, "invalid", f"ground.normal {n.tolist()} has zero length; give the floor's up direction in "
                        "camera coordinates, e.g. [0, -1, 0] for a level camera, or {} to estimate the ground", "ground.normal")
+    if not length <= 1e6:
+        raise APIError(422, "invalid", f"ground.normal has length {length:g}; give a direction of length about 1, "
+                       "e.g. [0, -1, 0] for a level camera", "ground.normal")
+    if not dist <= GROUND_MAX_M:
+        raise APIError(422, "invalid", f"ground.point is {dist:g} m from the camera; give a point on the floor in metres, "
+                       f"within {GROUND_MAX_M:g} m (e.g. [0, 1.5, 4])", "ground.point")
 
 
 def current(pid: str, kind: str) -> tuple[int, dict]:

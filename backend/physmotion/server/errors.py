@@ -24,24 +24,76 @@ def error_response(status: int, code: str, message: str, field: str | None = Non
     return resp
 
 
-def not_found(what: str, value: str):
-    return APIError(404, "not_found", f"no {what} {value!r}; list them with GET /api/projects (ids are 32 hex digits)")
+def not_found(what: str, value: str, listing: str = "/api/projects"):
+    return APIError(404, "not_found", f"no {what} {str(value)[:80]!r}; list them with GET {listing} (ids are 32 hex digits)")
 
 
-def json_body(required: bool = True) -> dict:
-    """The request's JSON object; 415/400 with a clear message when it is not one."""
-    data = request.get_data(cache=True)
+def read_body(limit: int | None = None, what: str = "the JSON body", hint: str = "send a smaller document") -> bytes:
+    """The request body, at most `limit` bytes (default JSON_MAX_BYTES): a larger Content-Length is a
+    413 before anything is read, and a body without one is read only up to the limit."""
+    limit = int(limit or current_app.config["JSON_MAX_BYTES"])
+    n = request.content_length
+    if n is not None and n > limit:
+        raise too_large(what, n, limit, hint)
+    data = request.stream.read(limit + 1)
+    if len(data) > limit:
+        raise too_large(what, None, limit, hint)
+    return data
+
+
+def too_large(what: str, size: int | None, limit: int, hint: str) -> APIError:
+    have = f" ({size} bytes)" if size is not None else ""
+    return APIError(413, "payload_too_large", f"{what}{have} is larger than the {mib(limit)} this route takes; {hint}")
+
+
+def mib(n: int) -> str:
+    return f"{n / 2**20:g} MiB" if n >= 2**20 else f"{n} bytes"
+
+
+def parse_json(data: bytes, what: str = "the body"):
+    """JSON text -> value; 400 for malformed JSON, NaN/Infinity and nesting deeper than JSON_MAX_DEPTH."""
+    max_depth = int(current_app.config["JSON_MAX_DEPTH"])
+    try:
+        doc = json.loads(data, parse_constant=_reject_constant)
+    except RecursionError:
+        doc = None
+    except ValueError as e:
+        raise APIError(400, "malformed_json", f"{what} is not valid JSON ({_short(e)}); send a JSON object") from None
+    if doc is None or not depth_within(doc, max_depth):
+        raise APIError(400, "too_deep", f"{what} nests arrays or objects more than {max_depth} deep; "
+                       "no document of this API needs that many levels")
+    return doc
+
+
+def _short(e: ValueError) -> str:
+    return str(e)[:200]
+
+
+def depth_within(doc, max_depth: int) -> bool:
+    """Whether no array or object in `doc` sits more than max_depth levels deep (iterative: no recursion)."""
+    stack = [(doc, 1)] if isinstance(doc, (dict, list)) else []
+    while stack:
+        x, d = stack.pop()
+        for v in (x.values() if isinstance(x, dict) else x):
+            if isinstance(v, (dict, list)):
+                if d >= max_depth:
+                    return False
+                stack.append((v, d + 1))
+    return True
+
+
+def json_body(required: bool = True, limit: int | None = None, hint: str = "send a smaller document") -> dict:
+    """The request's JSON object, read with a size limit and parsed with a depth limit; 413/415/400
+    with a clear message when it is not one."""
+    if request.content_length:
+        _require_json()
+    data = read_body(limit, "the JSON body", hint)
     if not data:
         if required:
             raise APIError(400, "missing_body", "the request has no body; send a JSON object with Content-Type: application/json")
         return {}
-    if not (request.mimetype or "").endswith("json"):
-        raise APIError(415, "unsupported_media_type",
-                       f"Content-Type is {request.mimetype or 'missing'!r}; send JSON with Content-Type: application/json")
-    try:
-        doc = json.loads(data, parse_constant=_reject_constant)
-    except ValueError as e:
-        raise APIError(400, "malformed_json", f"the body is not valid JSON ({e}); send a JSON object") from None
+    _require_json()
+    doc = parse_json(data)
     if not isinstance(doc, dict):
         raise APIError(400, "malformed_json", f"the body is a JSON {type(doc).__name__}; expected a JSON object")
     try:
@@ -49,6 +101,12 @@ def json_body(required: bool = True) -> dict:
     except schema.SchemaError as e:
         raise APIError(422, "invalid", str(e), e.field) from None
     return doc
+
+
+def _require_json() -> None:
+    if not (request.mimetype or "").endswith("json"):
+        raise APIError(415, "unsupported_media_type",
+                       f"Content-Type is {request.mimetype or 'missing'!r}; send JSON with Content-Type: application/json")
 
 
 def _reject_constant(name: str):

@@ -162,9 +162,13 @@ class JobRunner:
             if self.stopping:
                 return
             log.exception("job %s (%s) failed", jid, job["kind"])
-            self._finish(conn, job, "failed", f"{type(e).__name__}: {e}", {})
+            self._finish(conn, job, "failed", self._public_error(e), {})
         else:
             self._finish(conn, job, "done", None, extra)
+
+    def _public_error(self, e: Exception) -> str:
+        """The job's error as the API shows it: the data directory's path is not told."""
+        return f"{type(e).__name__}: {e}".replace(str(self.root), "DATA_DIR")[:2000]
 
     def _finish(self, conn, job: dict, state: str, error: str | None, data: dict) -> None:
         self._transition(conn, job["project_id"], job["id"], ("running",),
@@ -257,6 +261,8 @@ class JobRunner:
         if done:
             after = done[-1].handover
 
+        sent = {w.start for w in done}  # windows whose event went out (a resumed job's, before it stopped)
+
         def on_window(w) -> None:
             if w.restart is not None and done and done[-1].keep_end == w.start:
                 # a resumed job's first window was optimized again from the kinematic state at its start
@@ -266,7 +272,10 @@ class JobRunner:
             w.index = index[w.start]
             doc = pipeline.window_doc(rec, w)
             storage.write_json(storage.window_path(pid, jid, w.start, self.root), doc)
-            self._emit(conn, pid, jid, "window", window_event(pid, jid, doc, len(plan)))
+            # a window sent before is sent again (revised) when the next one was re-optimized from the
+            # kinematic state: its file now holds the new handover; its frames are unchanged
+            self._emit(conn, pid, jid, "window", window_event(pid, jid, doc, len(plan)) | {"revised": w.start in sent})
+            sent.add(w.start)
 
         new = pipeline.optimize(rec, cfg, executor=self.config["EXECUTOR"], workers=self.config["WORKERS"],
                                 on_progress=self._progress(conn, job), on_window=on_window, cancel=cancel,

@@ -24,10 +24,12 @@ def runner():
 def get_job(pid: str, jid: str) -> dict:
     """The job, which must belong to project `pid` (no reaching another project's job)."""
     get_project(pid)
-    storage.check_id(jid, "job")
+    listing = f"/api/projects/{pid}/jobs"
+    if not storage.ID_RE.match(jid or ""):
+        raise not_found("job", jid, listing)
     row = db.get_db().execute("SELECT * FROM jobs WHERE id=? AND project_id=?", (jid, pid)).fetchone()
     if row is None:
-        raise not_found("job", jid)
+        raise not_found("job", jid, listing)
     return db.job_dict(row)
 
 

@@ -3,6 +3,7 @@ get, rename, delete."""
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -10,10 +11,13 @@ from types import SimpleNamespace
 from flask import Blueprint, current_app, jsonify, request
 
 from .. import schema
+from ..observations import load_detections
+from ..skeleton import load_skeleton
 from . import db, storage
-from .errors import APIError, json_body, not_found
+from .errors import APIError, json_body, mib, not_found, parse_json, too_large
 
 bp = Blueprint("projects", __name__, url_prefix="/api/projects")
+log = logging.getLogger("physmotion.server.projects")
 
 # leading bytes -> (container, file extension)
 SIGNATURES = (
@@ -61,10 +65,19 @@ def project_json(row: dict) -> dict:
 
 def _name(value, default: str) -> str:
     name = default if value is None else value
-    if not isinstance(name, str) or not name.strip() or len(name) > NAME_MAX:
+    if not isinstance(name, str) or not name.strip() or len(name) > NAME_MAX or not _utf8(name):
         raise APIError(422, "invalid", f"name {str(name)[:40]!r} must be a non-empty string of at most {NAME_MAX} characters",
                        "name")
     return name.strip()
+
+
+def _utf8(s: str) -> bool:
+    """False for strings JSON can carry but UTF-8 cannot (lone surrogates such as \\ud800)."""
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _save_video(pid: str, upload) -> tuple[str, dict]:
@@ -72,8 +85,9 @@ def _save_video(pid: str, upload) -> tuple[str, dict]:
     from ..video import VideoError, probe  # optional install group `video`/`detect`
     head = upload.stream.read(16)
     ext = sniff_video(head)
+    shown = _shown_name(upload.filename)
     if ext is None:
-        raise APIError(415, "not_a_video", f"the upload {upload.filename!r} is not a video (its first bytes "
+        raise APIError(415, "not_a_video", f"the upload {shown} is not a video (its first bytes "
                        f"{head[:8].hex()} match no MP4/MOV, WebM/MKV or AVI container); upload a video file")
     d = storage.project_dir(pid)
     path = d / f"video.{ext}"
@@ -90,92 +104,142 @@ def _save_video(pid: str, upload) -> tuple[str, dict]:
     try:
         info = probe(path)
     except VideoError as e:
-        raise APIError(415, "not_a_video", f"the upload {upload.filename!r} looks like a {ext} file but cannot be decoded "
-                       f"({e}); upload a playable video") from None
+        log.info("upload %s of project %s does not decode: %s", shown, pid, e)  # the decoder's words stay in the log
+        raise APIError(415, "not_a_video", f"the upload {shown} starts like a {ext.upper()} file but cannot be decoded; "
+                       "upload a playable video (for example H.264 in MP4)") from None
     if info.frame_count < 2:
         raise APIError(422, "invalid", f"the video has {info.frame_count} frames; at least 2 are needed")
     return path.name, {"width": info.width, "height": info.height, "fps": round(info.fps, 6), "frame_count": info.frame_count,
                        "duration_s": round(info.duration_s, 4), "codec": info.codec, "container": info.container_format}
 
 
+def _shown_name(filename: str | None) -> str:
+    """The upload's file name as a message may show it: its last part, at most 60 characters."""
+    name = (filename or "").replace("\\", "/").rsplit("/", 1)[-1][:60]
+    return repr(name) if name else "(unnamed)"
+
+
+def _detections_hint() -> str:
+    cfg = current_app.config
+    return (f"detections may hold at most {cfg['DETECTIONS_MAX_FRAMES']} frames in {mib(cfg['DETECTIONS_MAX_BYTES'])}; "
+            "split a longer clip, or upload the video itself")
+
+
 def _read_detections(upload) -> dict:
-    try:
-        doc = json.loads(upload.stream.read(), parse_constant=lambda c: float("nan"))
-    except (ValueError, UnicodeDecodeError) as e:
-        raise APIError(400, "malformed_json", f"the detections file {upload.filename!r} is not valid JSON ({e}); "
-                       "upload a physmotion.detections/1 file (convert others with `physmotion import`)") from None
-    return doc
+    limit = int(current_app.config["DETECTIONS_MAX_BYTES"])
+    data = upload.stream.read(limit + 1)
+    if len(data) > limit:
+        raise too_large(f"the detections file {_shown_name(upload.filename)}", None, limit, _detections_hint())
+    return parse_json(data, f"the detections file {_shown_name(upload.filename)}")
 
 
 def _check_detections(doc) -> dict:
+    """The engine's own checks (physmotion.observations: schema, layout, keypoint counts, scores in
+    [0, 1], a person in some frame, gaps), after cheap size checks so that a huge frame costs nothing."""
     if not isinstance(doc, dict):
         raise APIError(422, "invalid", "detections must be a JSON object (physmotion.detections/1)", "detections")
-    schema.check_finite(doc)
-    schema.validate("detections", doc)
-    if len(doc["frames"]) < 2:
-        raise APIError(422, "invalid", f"the detections have {len(doc['frames'])} frames; at least 2 are needed", "frames")
+    _check_detection_sizes(doc)
+    try:
+        load_detections(doc)
+    except schema.SchemaError as e:
+        top = e.field in (None, "", "(top level)")
+        raise APIError(422, "invalid", str(e), "detections" if top else e.field) from None
     return doc
+
+
+def _check_detection_sizes(doc: dict) -> None:
+    frames, layout = doc.get("frames"), doc.get("layout")
+    if not isinstance(frames, list):
+        return  # the schema says what is wrong
+    cap = int(current_app.config["DETECTIONS_MAX_FRAMES"])
+    if len(frames) > cap:
+        raise APIError(422, "invalid", f"detections: frames: {len(frames)} frames, more than {cap}; {_detections_hint()}",
+                       "frames")
+    k = len(load_skeleton().layouts[layout]) if isinstance(layout, str) and layout in load_skeleton().layouts else None
+    for t, fr in enumerate(frames):
+        if k is None or not isinstance(fr, dict):
+            return
+        for key in ("keypoints", "world_landmarks"):
+            v = fr.get(key)
+            if isinstance(v, list) and len(v) != k:
+                raise APIError(422, "invalid", f"detections: frames[{t}].{key}: {len(v)} entries, but layout {layout!r} has "
+                               f"{k}; write one per keypoint in layout order (score 0 for a missing one)", f"frames[{t}].{key}")
 
 
 @bp.post("")
 def create():
     """multipart: `video` (a video file) or `detections` (a JSON file), optional `name`;
-    or JSON {"name", "detections": {...}}."""
+    or JSON {"name", "detections": {...}} or {"sample", "name"}."""
+    src = _multipart_source() if request.mimetype == "multipart/form-data" else _json_source()
+    name = _name(src.name, src.default_name.rsplit("/", 1)[-1][:NAME_MAX])
     pid = storage.new_id()
-    video_file = info = detections = upload = None
-    if request.mimetype == "multipart/form-data":
-        name_in = request.form.get("name")
-        if "video" in request.files:
-            upload = request.files["video"]
-            default_name = upload.filename or "video"
-        elif "detections" in request.files:
-            upload = request.files["detections"]
-            default_name = upload.filename or "detections"
-            detections = _check_detections(_read_detections(upload))
-        else:
-            raise APIError(400, "missing_file", "send the file in a multipart field named `video` or `detections`", "video")
-    else:
-        body = json_body()
-        unknown = set(body) - {"name", "detections", "sample"}
-        if unknown:
-            raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected name and detections, or sample",
-                           sorted(unknown)[0])
-        if "sample" in body:
-            if "detections" in body:
-                raise APIError(422, "invalid", "send either `sample` or `detections`, not both", "sample")
-            if body["sample"] not in SAMPLES:
-                raise APIError(422, "invalid", f"sample {str(body['sample'])[:40]!r} is not a built-in sample; expected one of "
-                               f"{', '.join(SAMPLES)}", "sample")
-            file_name, default_name = SAMPLES[body["sample"]]
-            upload = SimpleNamespace(stream=open(SAMPLE_DIR / file_name, "rb"), filename=file_name)
-        elif "detections" not in body:
-            raise APIError(422, "invalid", "JSON body needs `detections` (physmotion.detections/1) or `sample` "
-                           f"({', '.join(SAMPLES)}); upload a video as multipart field `video`", "detections")
-        name_in = body.get("name")
-        if "detections" in body:
-            default_name = "detections"
-            detections = _check_detections(body["detections"])
-    name = _name(name_in, default_name.rsplit("/", 1)[-1][:NAME_MAX])
+    video_file = info = None
     try:
-        if detections is None:
-            video_file, info = _save_video(pid, upload)
+        if src.detections is not None:
+            storage.write_json(storage.project_dir(pid) / "detections.json", src.detections)
+        elif src.sample is not None:
+            with open(SAMPLE_DIR / src.sample, "rb") as f:
+                video_file, info = _save_video(pid, SimpleNamespace(stream=f, filename=src.sample))
         else:
-            storage.write_json(storage.project_dir(pid) / "detections.json", detections)
+            video_file, info = _save_video(pid, src.upload)
     except BaseException:
         shutil.rmtree(storage.project_dir(pid), ignore_errors=True)
         raise
-    finally:
-        if isinstance(upload, SimpleNamespace):
-            upload.stream.close()
-    conn = db.get_db()
-    t = db.now()
-    conn.execute("INSERT INTO projects (id, name, created, updated, source, video_file, video_info) VALUES (?,?,?,?,?,?,?)",
-                 (pid, name, t, t, "video" if video_file else "detections", video_file, json.dumps(info) if info else None))
-    db.store_document(conn, pid, "settings", 0, dict(current_app.config["DEFAULT_SETTINGS"]))
+    _insert(pid, name, video_file, info)
     resp = jsonify(project_json(get_project(pid)))
     resp.status_code = 201
     resp.headers["Location"] = f"/api/projects/{pid}"
     return resp
+
+
+def _source(name, default_name: str, upload=None, sample: str | None = None, detections: dict | None = None):
+    return SimpleNamespace(name=name, default_name=default_name, upload=upload, sample=sample, detections=detections)
+
+
+def _multipart_source():
+    name = request.form.get("name")
+    if "video" in request.files:
+        upload = request.files["video"]
+        return _source(name, upload.filename or "video", upload=upload)
+    if "detections" in request.files:
+        upload = request.files["detections"]
+        return _source(name, upload.filename or "detections", detections=_check_detections(_read_detections(upload)))
+    raise APIError(400, "missing_file", "send the file in a multipart field named `video` or `detections`", "video")
+
+
+def _json_source():
+    body = json_body(limit=current_app.config["DETECTIONS_MAX_BYTES"], hint=_detections_hint())
+    unknown = set(body) - {"name", "detections", "sample"}
+    if unknown:
+        raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected name and detections, or sample",
+                       sorted(unknown)[0])
+    if "sample" in body:
+        if "detections" in body:
+            raise APIError(422, "invalid", "send either `sample` or `detections`, not both", "sample")
+        if not isinstance(body["sample"], str) or body["sample"] not in SAMPLES:
+            raise APIError(422, "invalid", f"sample {str(body['sample'])[:40]!r} is not a built-in sample; expected one of "
+                           f"{', '.join(SAMPLES)}", "sample")
+        file_name, default_name = SAMPLES[body["sample"]]
+        return _source(body.get("name"), default_name, sample=file_name)
+    if "detections" not in body:
+        raise APIError(422, "invalid", "JSON body needs `detections` (physmotion.detections/1) or `sample` "
+                       f"({', '.join(SAMPLES)}); upload a video as multipart field `video`", "detections")
+    return _source(body.get("name"), "detections", detections=_check_detections(body["detections"]))
+
+
+def _insert(pid: str, name: str, video_file: str | None, info: dict | None) -> None:
+    """The project's row and its first settings in one transaction (a kill between them leaves neither)."""
+    conn, t = db.get_db(), db.now()
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        conn.execute("INSERT INTO projects (id, name, created, updated, source, video_file, video_info) VALUES (?,?,?,?,?,?,?)",
+                     (pid, name, t, t, "video" if video_file else "detections", video_file, json.dumps(info) if info else None))
+        conn.execute("INSERT INTO documents (project_id, kind, version, body, created) VALUES (?,?,?,?,?)",
+                     (pid, "settings", 1, json.dumps(dict(current_app.config["DEFAULT_SETTINGS"])), t))
+        conn.execute("COMMIT")
+    except BaseException:
+        conn.execute("ROLLBACK")
+        raise
 
 
 @bp.get("")
@@ -208,7 +272,7 @@ def delete(pid: str):
     active = conn.execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,)).fetchone()
     if active is not None:
         raise APIError(409, "busy", f"job {active['id']} of this project is queued or running; cancel it "
-                       f"(POST /api/jobs/{active['id']}/cancel) and delete again")
+                       f"(POST /api/projects/{pid}/jobs/{active['id']}/cancel) and delete again")
     conn.execute("DELETE FROM events WHERE project_id=?", (pid,))
     conn.execute("DELETE FROM projects WHERE id=?", (pid,))
     current_app.extensions["physmotion.jobs"].cache.drop(pid)

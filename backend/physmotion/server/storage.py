@@ -5,7 +5,8 @@ file names), never taken from a request, and every id is checked before it becom
         video.<ext>            the upload (extension from its content)
         detections.json        physmotion.detections/1
         kinematic.json         physmotion.result/1 without the physics track
-        jobs/<job id>/windows/w<start>.json   one finished physics window (atomic, never rewritten)
+        jobs/<job id>/windows/w<start>.json   one finished physics window (atomic; rewritten only when the
+                                              engine re-optimizes the window after it, see docs/service.md)
         jobs/<job id>/result.json             the physics job's result
         replay.json            the last replay
 """
@@ -81,6 +82,40 @@ def write_json(path: Path, doc: dict) -> None:
 def write_bytes_atomic(path: Path, data_iter) -> int:
     """Stream chunks into a temporary file beside `path`, then rename; returns the size."""
     return write_atomic(path, data_iter)
+
+
+def sweep(app) -> list[str]:
+    """At start, what a killed process left: project folders that have no project row (an upload
+    killed before its row was written) and temporary files of atomic writes that never finished
+    (".<name>.<random>.tmp"). One server per data directory, so nothing of them is in use."""
+    from . import db
+    root = Path(app.config["DATA_DIR"]) / "projects"
+    if not root.is_dir():
+        return []
+    conn = db.connect(app.config["DATABASE"])
+    try:
+        known = {r["id"] for r in conn.execute("SELECT id FROM projects").fetchall()}
+    finally:
+        conn.close()
+    removed = []
+    for d in root.iterdir():
+        if d.is_dir() and ID_RE.match(d.name) and d.name not in known:
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d.name)
+        elif d.is_dir():
+            removed += [str(t.relative_to(root)) for t in _stale_temporaries(d)]
+    if removed:
+        app.logger.info("removed what an interrupted run left in %s: %s", root, ", ".join(removed[:20]))
+    return removed
+
+
+def _stale_temporaries(d: Path) -> list[Path]:
+    out = []
+    for t in d.rglob(".*.tmp"):
+        if t.is_file():
+            t.unlink(missing_ok=True)
+            out.append(t)
+    return out
 
 
 def remove_project(pid: str) -> None:

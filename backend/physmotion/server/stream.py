@@ -17,14 +17,19 @@ from .projects import get_project
 bp = Blueprint("stream", __name__, url_prefix="/api/projects/<pid>")
 
 
+MAX_EVENT_ID = 2**63 - 1  # SQLite's largest integer: event ids never pass it
+
+
 def _last_id() -> int:
     raw = request.headers.get("Last-Event-ID") or request.args.get("after") or "0"
     try:
-        v = int(raw)
+        v = int(raw[:40])
     except ValueError:
-        raise APIError(400, "bad_event_id", f"Last-Event-ID {raw!r} is not an event id; send the id of the last event received") from None
-    if v < 0:
-        raise APIError(400, "bad_event_id", f"Last-Event-ID {v} is negative; send the id of the last event received")
+        v = None
+    if v is None or len(raw) > 40 or not 0 <= v <= MAX_EVENT_ID:
+        raise APIError(400, "bad_event_id", f"Last-Event-ID {raw[:40]!r} is not an event id (a whole number from 0 to "
+                       f"{MAX_EVENT_ID}); send the id of the last event received, or none to start from the beginning",
+                       "Last-Event-ID")
     return v
 
 
