@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+from flask.testing import FlaskClient
+
 from physmotion.server import create_app
 from physmotion.synth import make_clip
 
@@ -23,8 +25,19 @@ def app_config(data_dir, **over) -> dict:
             "STREAM_KEEPALIVE_S": 0.5, "STREAM_MAX_S": 60.0, "DETECT_MAX_FRAMES": 4, **over}
 
 
+class ApiClient(FlaskClient):
+    """The test client as an API client sends: with the X-Requested-With header that state-changing
+    requests need unless they are JSON (physmotion.server.guard)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.environ_base["HTTP_X_REQUESTED_WITH"] = "physmotion"
+
+
 def make_app(data_dir, **over):
-    return create_app(app_config(data_dir, **over))
+    app = create_app(app_config(data_dir, **over))
+    app.test_client_class = ApiClient
+    return app
 
 
 def clip(max_frames: int = 14) -> dict:

@@ -31,13 +31,17 @@ async function errorOf(resp: Response): Promise<ApiError> {
 
 export interface JsonResult<T> { data: T; etag: string | null }
 
+/** Sent with every call: the server refuses state-changing requests without it (or JSON), which no
+ *  other web page can send here without a CORS preflight (docs/service.md, "Access"). */
+export const CLIENT_HEADER = { 'X-Requested-With': 'physmotion-studio' };
+
 export async function request<T = any>(method: string, path: string, body?: unknown,
   headers: Record<string, string> = {}): Promise<JsonResult<T>> {
   let resp: Response;
   try {
     resp = await fetch(apiUrl(path), {
       method,
-      headers: body !== undefined ? { 'Content-Type': 'application/json', ...headers } : headers,
+      headers: body !== undefined ? { 'Content-Type': 'application/json', ...CLIENT_HEADER, ...headers } : { ...CLIENT_HEADER, ...headers },
       body: body !== undefined ? JSON.stringify(body) : undefined,
     });
   } catch {
@@ -81,6 +85,7 @@ export function upload(path: string, field: string, file: File, onProgress: (fra
   const xhr = new XMLHttpRequest();
   const promise = new Promise<any>((resolve, reject) => {
     xhr.open('POST', apiUrl(path));
+    for (const [k, v] of Object.entries(CLIENT_HEADER)) xhr.setRequestHeader(k, v);
     xhr.responseType = 'text';
     xhr.upload.onprogress = (e) => { if (e.lengthComputable) onProgress(e.loaded / e.total); };
     xhr.onload = () => {

@@ -30,6 +30,9 @@ DEFAULTS = dict(
     STREAM_KEEPALIVE_S=15.0,  # SSE comment line this often while nothing happens
     STREAM_MAX_S=300.0,  # a stream ends after this long; the client reconnects with Last-Event-ID
     CORS_ORIGINS=(),  # origins allowed to call the API from a browser; empty: CORS off
+    TOKEN=None,  # access token (default $PHYSMOTION_TOKEN); required, and generated if missing, off loopback
+    BIND=None,  # the address served, "host:port" (default $PHYSMOTION_BIND; unknown: loopback)
+    ALLOWED_HOSTS=(),  # more names the Host header may carry (and $PHYSMOTION_HOSTS, comma-separated)
     STUDIO_DIR=None,  # the built studio (frontend/dist) served at /
     DEFAULT_SETTINGS={"budget": "fast"},  # optimization settings of a new project
 )
@@ -45,8 +48,9 @@ def create_app(test_config: dict | None = None) -> Flask:
     Path(app.config["DATA_DIR"]).mkdir(parents=True, exist_ok=True)
     app.json.sort_keys = False
 
-    from . import data, db, documents, errors, exports, jobs, jobs_api, openapi, projects, storage, stream
+    from . import data, db, documents, errors, exports, guard, jobs, jobs_api, openapi, projects, storage, stream
     errors.init_app(app)
+    guard.init_app(app)
     db.init_app(app)
     storage.sweep(app)
     jobs.init_app(app)
@@ -66,7 +70,7 @@ def _cors(app: Flask) -> None:
         origin = request.headers.get("Origin")
         if origin and origin in allowed:
             resp.headers["Access-Control-Allow-Origin"] = origin
-            resp.headers["Access-Control-Allow-Headers"] = "Content-Type, If-Match, Last-Event-ID"
+            resp.headers["Access-Control-Allow-Headers"] = "Authorization, Content-Type, If-Match, Last-Event-ID, X-Requested-With"
             resp.headers["Access-Control-Allow-Methods"] = "GET, POST, PUT, PATCH, DELETE, OPTIONS"
             resp.headers["Access-Control-Expose-Headers"] = "ETag"
             resp.headers["Vary"] = "Origin"
