@@ -7,6 +7,10 @@
 # Settings (environment of `docker compose`): PHYSMOTION_EXECUTOR (local | ray, default local),
 # RAY_ADDRESS (empty: none), RAY_HEAD_CPUS (rollout actors on the head, default 1),
 # RAY_WORKER_CPUS (per worker, default 1). See docs/cluster.md.
+# Access (docs/service.md): PHYSMOTION_TOKEN (the studio's access token; empty: one is generated at
+# start, `docker compose logs studio` shows it with the address to open), PHYSMOTION_PUBLISH (the
+# host address the port is published on, default 127.0.0.1: this machine only), PHYSMOTION_HOSTS
+# (names the studio is opened by besides localhost and IP addresses, comma-separated).
 
 x-physmotion: &physmotion
   build:
@@ -21,14 +25,16 @@ x-physmotion: &physmotion
 services:
   studio:
     <<: *physmotion
-    command: ["gunicorn", "-c", "deploy/gunicorn.conf.py", "physmotion.server:create_app({'EXECUTOR': '${PHYSMOTION_EXECUTOR:-local}'})"]
+    command: ["gunicorn", "-c", "deploy/gunicorn.conf.py", "physmotion.server.asgi:create_asgi({'EXECUTOR': '${PHYSMOTION_EXECUTOR:-local}'})"]
     environment:
       <<: *env
       PHYSMOTION_DATA: /data
-      PHYSMOTION_BIND: 0.0.0.0:8000
+      PHYSMOTION_BIND: 0.0.0.0:8000   # inside the container; a token is required on it
+      PHYSMOTION_TOKEN: ${PHYSMOTION_TOKEN:-}
+      PHYSMOTION_HOSTS: ${PHYSMOTION_HOSTS:-}
       RAY_ADDRESS: ${RAY_ADDRESS:-}
     ports:
-      - "8000:8000"
+      - "${PHYSMOTION_PUBLISH:-127.0.0.1}:8000:8000"
     volumes:
       - physmotion-data:/data
     depends_on:

@@ -20,4 +20,5 @@ RUN pip install "./backend[detect,server,cluster]"
 
 VOLUME ["/data"]
 EXPOSE 8000
-CMD ["gunicorn", "-c", "deploy/gunicorn.conf.py", "physmotion.server:create_app()"]
+# the access token: $PHYSMOTION_TOKEN, else generated at start and printed with the address to open
+CMD ["gunicorn", "-c", "deploy/gunicorn.conf.py", "physmotion.server.asgi:create_asgi()"]

@@ -22,7 +22,7 @@ import path from 'node:path';
 import zlib from 'node:zlib';
 import os from 'node:os';
 import { chromium } from 'playwright-core';
-import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, putDoc, runJob, startServer } from './server.mjs';
+import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, putDoc, runJob, startServer, studioCookies } from './server.mjs';
 import { longProject } from './bench/prepare_long.mjs';
 
 const args = process.argv.slice(2);
@@ -126,6 +126,7 @@ async function repeatProject(page, url, pid, K) {
 
 async function scrub(server, browser) {
   const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
+  await page.context().addCookies(studioCookies(server.url));
   let p, how;
   if (args.includes('--long')) {
     p = await longProject(server.url, DATA, FRAMES, log);
@@ -224,6 +225,7 @@ async function detect(server, browser) {
   if (!p.has_detections) await runJob(server.url, p.id, 'detect');
   const det = (await api(server.url, 'GET', `/api/projects/${p.id}/detections`)).json;
   const page = await browser.newPage({ viewport: { width: 1440, height: 900 } });
+  await page.context().addCookies(studioCookies(server.url));
   await page.goto(`${server.url}/#/p/${p.id}`);
   await page.waitForFunction((id) => window.__studio?.projectId === id, p.id, { timeout: 60_000 });
   const N = await page.evaluate(() => window.__studio.nFrames);

@@ -12,7 +12,7 @@
 import fs from 'node:fs';
 import path from 'node:path';
 import { chromium } from 'playwright-core';
-import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, prepareSample, startServer } from './server.mjs';
+import { CHROMIUM, CHROMIUM_ARGS, ROOT, api, prepareSample, startServer, studioCookies } from './server.mjs';
 
 const argOut = process.argv.indexOf('--out');
 const OUT = path.resolve(argOut > 0 ? process.argv[argOut + 1] : path.join(ROOT, 'docs/studio'));
@@ -28,6 +28,7 @@ try {
   const { pid, nFrames } = await prepareSample(server.url, 'Pose2Sim sample (single person, camera 1)');
   log(`prepared in ${((Date.now() - t0) / 1000).toFixed(0)} s`);
   const ctx = await browser.newContext({ viewport: { width: 1440, height: 900 }, deviceScaleFactor: 1 });
+  await ctx.addCookies(studioCookies(server.url));
   const page = await ctx.newPage();
   page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
   page.on('console', (m) => { if (m.type() === 'error' && !/ERR_FAILED|mediapipe/.test(m.text())) errors.push(`console: ${m.text()}`); });

@@ -1,6 +1,7 @@
 // Start and stop the real physmotion server (`.venv/bin/physmotion serve`) for the e2e tests,
 // the screenshots and the benchmark. Plain ESM so that Playwright's TypeScript and plain node share it.
 import { spawn } from 'node:child_process';
+import crypto from 'node:crypto';
 import fs from 'node:fs';
 import net from 'node:net';
 import os from 'node:os';
@@ -22,12 +23,36 @@ export function freePort() {
   });
 }
 
+// The access token of each server this process started or was told about (url -> token); the
+// tests' own processes learn the global setup's from STUDIO_URL / STUDIO_TOKEN.
+const TOKENS = new Map();
+export const COOKIE = 'physmotion_token';
+
+/** The token of the server at `url` (null when it runs without one). */
+export function tokenOf(url) {
+  if (TOKENS.has(url)) return TOKENS.get(url);
+  return url === process.env.STUDIO_URL ? (process.env.STUDIO_TOKEN || null) : null;
+}
+
+/** Headers every API call sends: the token, and X-Requested-With (state-changing requests need it unless JSON). */
+export function authHeaders(url) {
+  const token = tokenOf(url);
+  return { 'X-Requested-With': 'physmotion-e2e', ...(token ? { Authorization: `Bearer ${token}` } : {}) };
+}
+
+/** The studio's cookie for a browser context (what opening the printed link sets), for context.addCookies. */
+export function studioCookies(url) {
+  const token = tokenOf(url);
+  return token ? [{ name: COOKIE, value: token, url, httpOnly: true, sameSite: 'Lax' }] : [];
+}
+
 /**
  * Start `physmotion serve` on a free loopback port with data directory `data` (created; a
- * temporary one when omitted). `config` lines go to DATA/config.py (the server's instance config).
- * Resolves to {url, data, proc, log, stop()} once GET /api/health answers.
+ * temporary one when omitted), with an access token (PHYSMOTION_TOKEN; `token: null` for none).
+ * `config` lines go to DATA/config.py (the server's instance config).
+ * Resolves to {url, token, data, proc, log, stop()} once GET /api/health answers.
  */
-export async function startServer({ data, workers = 1, config = {}, timeoutMs = 90_000 } = {}) {
+export async function startServer({ data, workers = 1, config = {}, timeoutMs = 90_000, token = crypto.randomBytes(18).toString('base64url') } = {}) {
   data = data || fs.mkdtempSync(path.join(os.tmpdir(), 'physmotion-e2e-'));
   fs.mkdirSync(data, { recursive: true });
   const cfg = { PROGRESS_INTERVAL_S: 0.1, ...config };
@@ -39,10 +64,14 @@ export async function startServer({ data, workers = 1, config = {}, timeoutMs = 
   const fd = fs.openSync(log, 'a');
   const exe = path.join(ROOT, '.venv/bin/physmotion');
   if (!fs.existsSync(exe)) throw new Error(`${exe} is missing: run scripts/setup first`);
+  const env = { ...process.env };
+  delete env.PHYSMOTION_TOKEN;
+  if (token) env.PHYSMOTION_TOKEN = token;
   const proc = spawn(exe, ['serve', '--port', String(port), '--data', data, '--workers', String(workers)],
-    { cwd: ROOT, stdio: ['ignore', fd, fd] });
+    { cwd: ROOT, stdio: ['ignore', fd, fd], env });
   fs.closeSync(fd);
   const url = `http://127.0.0.1:${port}`;
+  TOKENS.set(url, token || null);
   let exited = null;
   proc.on('exit', (code, sig) => { exited = `${code ?? sig}`; });
   // never leave the server behind, whatever ends this process (an exception, Ctrl+C, a timeout's SIGTERM)
@@ -68,13 +97,13 @@ export async function startServer({ data, workers = 1, config = {}, timeoutMs = 
     await done;
     clearTimeout(t);
   };
-  return { url, data, proc, log, stop };
+  return { url, token: token || null, data, proc, log, stop };
 }
 
 // ---- the HTTP API (docs/service.md) ----
 
 export async function api(url, method, route, body, headers = {}) {
-  const init = { method, headers: { ...headers } };
+  const init = { method, headers: { ...authHeaders(url), ...headers } };
   if (body instanceof FormData) init.body = body;
   else if (body !== undefined) { init.body = JSON.stringify(body); init.headers['Content-Type'] = 'application/json'; }
   const r = await fetch(url + route, init);
@@ -133,7 +162,7 @@ export async function trackArray(url, pid, track, name) {
   const { tracks } = (await api(url, 'GET', `/api/projects/${pid}/tracks`)).json;
   const a = tracks?.[track]?.arrays?.[name];
   if (!a) throw new Error(`project ${pid} has no ${track}/${name} (tracks: ${Object.keys(tracks || {})})`);
-  const r = await fetch(url + a.href);
+  const r = await fetch(url + a.href, { headers: authHeaders(url) });
   if (!r.ok) throw new Error(`GET ${a.href} -> ${r.status}`);
   const buf = await r.arrayBuffer();
   return { shape: a.shape, frames: tracks[track].frames, data: new Float32Array(buf) };

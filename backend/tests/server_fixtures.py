@@ -84,31 +84,51 @@ def write_instance_config(data_dir: Path, settings: dict, **over) -> None:
     (data_dir / "config.py").write_text("".join(f"{k} = {v!r}\n" for k, v in cfg.items()))
 
 
-class ServerProcess:
-    """`python -m physmotion.server` on 127.0.0.1:<free port> with its own data directory."""
+ROOT = Path(__file__).resolve().parents[2]
+GUNICORN_APP = "physmotion.server.asgi:create_asgi()"
 
-    def __init__(self, data_dir: Path):
+
+class ServerProcess:
+    """`python -m physmotion.server` (or, with gunicorn=True, gunicorn -c deploy/gunicorn.conf.py, the
+    production configuration) on <host>:<free port> with its own data directory; requests go to
+    127.0.0.1. `env` adds to the environment (PHYSMOTION_TOKEN, ...)."""
+
+    def __init__(self, data_dir: Path, gunicorn: bool = False, host: str = "127.0.0.1", env: dict | None = None):
         self.data_dir = Path(data_dir)
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
+        self.gunicorn, self.host, self.env = gunicorn, host, dict(env or {})
         self.proc = None
 
-    def start(self, timeout: float = 30.0) -> "ServerProcess":
+    def command(self) -> list[str]:
+        if self.gunicorn:
+            return [str(Path(sys.executable).with_name("gunicorn")), "-c", str(ROOT / "deploy" / "gunicorn.conf.py"), GUNICORN_APP]
+        return [sys.executable, "-m", "physmotion.server", "--host", self.host, "--port", str(self.port), "--data",
+                str(self.data_dir), "--executor", "inline"]
+
+    def start(self, timeout: float = 60.0) -> "ServerProcess":
         import requests
-        log = open(self.data_dir / f"server-{self.port}.log", "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "physmotion.server", "--port", str(self.port), "--data",
-                                      str(self.data_dir), "--executor", "inline"], stdout=log, stderr=log,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.log_path = self.data_dir / f"server-{self.port}.log"
+        log = open(self.log_path, "ab")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PHYSMOTION_DATA": str(self.data_dir),
+               "PHYSMOTION_BIND": f"{self.host}:{self.port}", "PHYSMOTION_ACCESS_LOG": "", **self.env}
+        for k in ("PHYSMOTION_TOKEN", "PHYSMOTION_HOSTS"):
+            if k not in self.env:
+                env.pop(k, None)
+        self.proc = subprocess.Popen(self.command(), stdout=log, stderr=log, env=env, cwd=str(ROOT))
         t_end = time.time() + timeout
         while time.time() < t_end:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited with {self.proc.returncode}; see {log.name}")
             try:
-                if requests.get(self.url + "/api/health", timeout=1).ok:
+                if requests.get(self.url + "/api/health", timeout=2).ok:
                     return self
-            except requests.ConnectionError:
+            except requests.RequestException:  # not listening yet, or the worker still booting
                 time.sleep(0.1)
         raise TimeoutError(f"server on port {self.port} did not answer in {timeout} s")
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
 
     def kill9(self) -> None:
         self.proc.send_signal(signal.SIGKILL)
@@ -116,8 +136,38 @@ class ServerProcess:
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
+            self.proc.send_signal(signal.SIGINT)  # as Ctrl+C: open streams are cut at once
             try:
-                self.proc.wait(10)
+                self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 self.kill9()
+
+
+API_HEADERS = {"X-Requested-With": "physmotion-tests"}
+
+
+def open_streams(url: str, pid: str, n: int, headers: dict | None = None, timeout: float = 10.0) -> list[tuple[socket.socket, bytes]]:
+    """n event streams of project `pid` held open and not read past their first bytes: [(socket, first bytes)]."""
+    host, port = url.split("//")[1].split(":")
+    extra = "".join(f"{k}: {v}\r\n" for k, v in (headers or {}).items())
+    out = []
+    for _ in range(n):
+        s = socket.create_connection((host, int(port)), timeout=timeout)
+        s.sendall(f"GET /api/projects/{pid}/events HTTP/1.1\r\nHost: {host}:{port}\r\n{extra}\r\n".encode())
+        out.append(s)
+    return [(s, _first_bytes(s, timeout)) for s in out]
+
+
+def _first_bytes(s: socket.socket, timeout: float) -> bytes:
+    """What the server sent first: the status line and headers, and the stream's retry line if any."""
+    s.settimeout(timeout)
+    data = b""
+    try:
+        while b"\r\n\r\n" not in data or (data.startswith(b"HTTP/1.1 200") and b"retry:" not in data):
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+    except OSError:
+        pass
+    return data

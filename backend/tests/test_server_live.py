@@ -12,7 +12,7 @@ import pytest
 
 import requests  # noqa: E402  (test extra; a missing install must fail, not skip)
 
-from server_fixtures import ServerProcess, clip, parse_sse, write_instance_config  # noqa: E402
+from server_fixtures import API_HEADERS, ServerProcess, clip, parse_sse, write_instance_config  # noqa: E402
 
 SETTINGS = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 8, "seed": 3}
 
@@ -108,7 +108,7 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
         assert job["state"] == "interrupted" and job["windows_finished"] == len(before)
         events = parse_sse(requests.get(f"{url}/api/projects/{pid}/events?job={jid}", timeout=30).text)
         assert events[-1]["event"] == "interrupted" and events[-1]["data"]["windows_finished"] == len(before)
-        assert requests.post(f"{url}/api/projects/{pid}/jobs/{jid}/resume", timeout=10).status_code == 202
+        assert requests.post(f"{url}/api/projects/{pid}/jobs/{jid}/resume", headers=API_HEADERS, timeout=10).status_code == 202
         assert wait_state(url, pid, jid)["state"] == "done"
         after = _window_files(tmp_path, pid, jid)
         assert {k: hashlib.sha256(after[k]).hexdigest() for k in before} == digests  # not rewritten
@@ -131,3 +131,64 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
     assert resumed["tracks"]["physics"] == straight["tracks"]["physics"]
     strip = lambda ws: [{k: v for k, v in w.items() if k != "wall_s"} for w in ws]  # noqa: E731
     assert strip(resumed["windows"]) == strip(straight["windows"])
+
+
+def _upload_raw(url: str, video: bytes) -> None:
+    """A multipart video upload written straight to a socket (the answer is not waited for)."""
+    import socket
+    host, port = url.split("//")[1].split(":")
+    boundary = "physmotionkillloop"
+    body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"video\"; filename=\"clip.mp4\"\r\n"
+            f"Content-Type: video/mp4\r\n\r\n").encode() + video + f"\r\n--{boundary}--\r\n".encode()
+    s = socket.create_connection((host, int(port)), timeout=10)
+    s.sendall(f"POST /api/projects HTTP/1.1\r\nHost: {host}:{port}\r\nX-Requested-With: kill-loop\r\n"
+              f"Content-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {len(body)}\r\n\r\n".encode() + body)
+    return s
+
+
+def _put_burst(url: str, pid: str, acked: list, stop) -> None:
+    """PUT settings again and again, each on the version the last answer gave; acked: (version, document)."""
+    version = requests.get(f"{url}/api/projects/{pid}/settings", timeout=10).json()["version"]
+    while not stop.is_set():
+        doc = {**SETTINGS, "seed": version + 1}
+        try:
+            r = requests.put(f"{url}/api/projects/{pid}/settings", json=doc, headers={"If-Match": f'"{version}"'}, timeout=10)
+        except requests.RequestException:
+            return  # killed
+        if r.status_code != 200:
+            return
+        version = r.json()["version"]
+        acked.append((version, doc))
+
+
+def test_kill_9_loop_loses_nothing_acknowledged_and_leaves_no_orphans(tmp_path):
+    """kill -9 at several moments during an upload and a burst of PUTs: after each restart every
+    acknowledged PUT is there, no project folder exists without its project, no temporary file is left."""
+    import threading
+    from server_fixtures import SAMPLE_VIDEO
+    write_instance_config(tmp_path, SETTINGS)
+    video = SAMPLE_VIDEO.read_bytes()
+    srv = ServerProcess(tmp_path).start()
+    pid = requests.post(f"{srv.url}/api/projects", json={"detections": clip(14)}, timeout=30).json()["id"]
+    for delay in (0.02, 0.06, 0.12, 0.25):
+        acked, stop = [], threading.Event()
+        burst = threading.Thread(target=_put_burst, args=(srv.url, pid, acked, stop))
+        burst.start()
+        sock = _upload_raw(srv.url, video)
+        time.sleep(delay)
+        srv.kill9()
+        stop.set()
+        burst.join(30)
+        sock.close()
+        srv = ServerProcess(tmp_path).start()
+        got = requests.get(f"{srv.url}/api/projects/{pid}/settings", timeout=10).json()
+        if acked:
+            last_version, last_doc = acked[-1]
+            assert got["version"] in (last_version, last_version + 1), (got["version"], last_version)
+            if got["version"] == last_version:
+                assert got["settings"] == last_doc
+        known = {p["id"] for p in requests.get(f"{srv.url}/api/projects", timeout=10).json()["projects"]}
+        folders = {d.name for d in (tmp_path / "projects").iterdir() if d.is_dir()}
+        assert folders == known, f"after a kill {delay} s into an upload: folders {folders - known} have no project"
+        assert not list((tmp_path / "projects").rglob(".*.tmp"))
+    srv.stop()

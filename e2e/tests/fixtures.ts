@@ -4,7 +4,7 @@
 import fs from 'node:fs';
 import path from 'node:path';
 import { test as base, expect, type Page } from '@playwright/test';
-import { api, prepareSample } from '../server.mjs';
+import { api, prepareSample, studioCookies } from '../server.mjs';
 
 export const URL_ = () => {
   const u = process.env.STUDIO_URL;
@@ -28,6 +28,8 @@ async function prepare(): Promise<Prepared> {
 
 export const test = base.extend<{}, { prepared: Prepared }>({
   baseURL: async ({}, use) => { await use(URL_()); },
+  // every page has the studio's cookie, as after opening the link the server printed (access.spec.ts opens it)
+  context: async ({ context }, use) => { await context.addCookies(studioCookies(URL_())); await use(context); },
   prepared: [async ({}, use) => { await use(await prepare()); }, { scope: 'worker', timeout: 600_000 }],
 });
 

@@ -2,7 +2,7 @@
 // physics run): scrubbing keeps video, overlay and 3d on one frame; the keyboard shortcuts;
 // export BVH downloads a file that parses.
 import fs from 'node:fs';
-import { api, trackArray } from '../server.mjs';
+import { api, authHeaders, trackArray } from '../server.mjs';
 import { test, expect, URL_, openWorkspace, studio } from './fixtures';
 
 test('scrubbing the timeline: the video time, the overlay and the 3d pose show the same frame', async ({ page, prepared }) => {
@@ -143,7 +143,7 @@ test('export BVH: the download happens and parses (HIERARCHY, MOTION, one line a
     expect(v.every(Number.isFinite)).toBe(true);
   }
   // the same file as the API's
-  const api_ = await fetch(`${URL_()}/api/projects/${prepared.pid}/export?format=bvh`);
+  const api_ = await fetch(`${URL_()}/api/projects/${prepared.pid}/export?format=bvh`, { headers: authHeaders(URL_()) });
   expect(await api_.text()).toBe(text);
 });
 

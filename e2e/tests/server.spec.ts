@@ -1,6 +1,6 @@
 // The server the tests run against: it answers, takes the sample video, refuses a non-video,
 // and serves the built studio at /.
-import { api, uploadSample } from '../server.mjs';
+import { api, authHeaders, uploadSample } from '../server.mjs';
 import { test, expect, URL_ } from './fixtures';
 
 test('the real server is up and takes the sample video', async () => {
@@ -17,7 +17,7 @@ test('the real server is up and takes the sample video', async () => {
 test('a non-video upload is refused with a plain-words error', async () => {
   const form = new FormData();
   form.append('video', new Blob(['this is not a video\n']), 'notes.txt');
-  const r = await fetch(URL_() + '/api/projects', { method: 'POST', body: form });
+  const r = await fetch(URL_() + '/api/projects', { method: 'POST', body: form, headers: authHeaders(URL_()) });
   expect(r.status).toBe(415);
   const body = await r.json();
   expect(body.error.code).toBe('not_a_video');

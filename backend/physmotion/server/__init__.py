@@ -4,8 +4,9 @@
 
 Configuration is layered: DEFAULTS, then `config.py` in the instance folder (the data directory),
 then `test_config`. Every service is attached by its `init_app`; nothing lives at module level.
-`physmotion serve` runs it on 127.0.0.1 (never in debug mode); production: gunicorn with one
-gthread process (deploy/gunicorn.conf.py), the one process that owns the jobs.
+`physmotion serve` and gunicorn (deploy/gunicorn.conf.py) run it the same way: gunicorn's asgi
+worker with the app of physmotion.server.asgi (event streams on the event loop), one process that
+owns the jobs (physmotion.server.serving); `serve` binds 127.0.0.1 unless told otherwise.
 """
 from __future__ import annotations
 
@@ -29,6 +30,9 @@ DEFAULTS = dict(
     PROGRESS_INTERVAL_S=0.25,  # at most one progress event this often (the last of a window always)
     STREAM_KEEPALIVE_S=15.0,  # SSE comment line this often while nothing happens
     STREAM_MAX_S=300.0,  # a stream ends after this long; the client reconnects with Last-Event-ID
+    STREAM_MAX_PER_CLIENT=32,  # open event streams of one client address; more -> 429
+    STREAM_MAX_OPEN=900,  # open event streams in all; more -> 503
+    THREADS=32,  # request threads of the evented server (asgi.py; $PHYSMOTION_THREADS); streams need none
     CORS_ORIGINS=(),  # origins allowed to call the API from a browser; empty: CORS off
     TOKEN=None,  # access token (default $PHYSMOTION_TOKEN); required, and generated if missing, off loopback
     BIND=None,  # the address served, "host:port" (default $PHYSMOTION_BIND; unknown: loopback)
@@ -100,7 +104,8 @@ def _studio(app: Flask) -> None:
 
 # --- `physmotion serve` --------------------------------------------------------------------------
 def add_args(p):
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only; any other "
+                   "needs the access token $PHYSMOTION_TOKEN, generated and printed when not set)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data", default=None, help="data directory (projects, database; default $PHYSMOTION_DATA or ./physmotion-data)")
     p.add_argument("--executor", choices=["local", "inline", "ray"], default=None, help="where rollouts run (default local)")
@@ -109,6 +114,8 @@ def add_args(p):
 
 
 def main(args) -> int:
+    """`physmotion serve`: the production server (gunicorn's asgi worker, physmotion.server.serving) on
+    this address."""
     cfg = {"DATA_DIR": args.data} if args.data else {}
     if args.executor:
         cfg["EXECUTOR"] = args.executor
@@ -116,7 +123,6 @@ def main(args) -> int:
         cfg["WORKERS"] = args.workers
     if args.cors:
         cfg["CORS_ORIGINS"] = tuple(args.cors)
-    app = create_app(cfg)
-    print(f"physmotion serving http://{args.host}:{args.port}/ (data {app.config['DATA_DIR']})", flush=True)
-    app.run(host=args.host, port=args.port, debug=False, use_reloader=False, threaded=True)
-    return 0
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    from .serving import run
+    return run(cfg, f"{host}:{args.port}")
