@@ -22,8 +22,8 @@ import numpy as np
 
 import kinematic_cache
 
-from physmotion.executor import InlineExecutor
-from physmotion.optimize import _state_com, config_for_budget, initial_state, replay_windows, tracking_error, window_context
+from physmotion.bench_budget import open_loop, open_loop_config
+from physmotion.optimize import _state_com, initial_state, tracking_error, window_context
 from physmotion.rollout import measure_rollout_overhead
 from physmotion.rotation import matrix_to_rotvec, quat_angle, quat_to_matrix
 from physmotion.synth import TRAIN_CLIPS, make_clip
@@ -39,12 +39,8 @@ def _rotation_acceleration(q: np.ndarray, fps: float) -> np.ndarray:
 
 def run(rec, over: dict, scene: dict) -> str:
     T = rec.prob.T
-    cfg = config_for_budget("fast", **{**over, "reanchor_com_m": 0, "window_frames": T, "overlap_frames": 0})
-    ex = InlineExecutor(rec.body, scene, rec.dt_s(cfg), cfg.solver_iterations)
-    try:
-        r = replay_windows(rec.prob, ex, cfg, {})[0].record
-    finally:
-        ex.close()
+    cfg = open_loop_config(T, over)
+    r = open_loop(rec, cfg, scene)
     cells = []
     for f in AT:
         if f < T:
