@@ -2,12 +2,11 @@
 """Ground-plane estimate on the bundled real video against its lab calibration.
 
 The sample (backend/data/samples/pose2sim_single_person_cam01.mp4) comes with the lab's Qualisys
-calibration (pose2sim_calib.qca.txt, same package and licence). Its `transform` of cam01 is read
-as world-to-camera rows (r11 r12 r13: the camera's x axis in the world, ...) with the camera
-looking along its -z, the only reading in which cam01 looks down at the platform; the world's z
-is up. So the floor normal in OpenCV camera coordinates (x right, y down, z forward) is
-(r13, -r23, -r33). Check printed below: the man stands in frame 0, and the line from his ankles
-to his shoulders should be within a few degrees of that normal.
+calibration (pose2sim_calib.qca.txt, same package and licence), read by physmotion.triangulate
+(read_qualisys: its conventions are in that module's docstring); the world's z is up, so the floor
+normal in cam01's OpenCV coordinates (x right, y down, z forward) is R (0, 0, 1) = (r13, -r23, -r33).
+Check printed below: the man stands in frame 0, and the line from his ankles to his shoulders
+should be within a few degrees of that normal.
 
 Prints, for each level-camera prior weight, the estimated normal, its angle to the calibrated
 one, and both as roll / pitch. Usage (video extra installed for detection):
@@ -20,7 +19,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +28,15 @@ SAMPLES = ROOT / "backend" / "data" / "samples"
 
 
 def calibrated_floor_normal(path: Path, camera: str = "cam01") -> np.ndarray:
-    for cam in ET.parse(path).getroot().iter("camera"):
-        if cam.get("serial") == camera:
-            t = cam.find("transform").attrib
-            return np.array([float(t["r13"]), -float(t["r23"]), -float(t["r33"])])
-    raise SystemExit(f"{path}: no camera {camera!r}")
+    from physmotion.triangulate import CalibrationError, floor_normal_cam, read_qualisys
+
+    try:
+        cams = read_qualisys(path)
+    except CalibrationError as e:
+        raise SystemExit(str(e)) from None
+    if camera not in cams:
+        raise SystemExit(f"{path}: no camera {camera!r} (it has {', '.join(cams)})")
+    return floor_normal_cam(cams[camera])
 
 
 def roll_pitch(n: np.ndarray) -> tuple[float, float]:
