@@ -1,8 +1,10 @@
-"""`physmotion bench`: the synthetic benchmark (DESIGN.md, "How we measure").
+"""`physmotion bench`: the benchmark suites (DESIGN.md, "How we measure").
 
-For each clip: synth.make_clip -> reconstruct -> metrics.score_track for the kinematic and the
-physics track -> DIR/bench.json and DIR/bench.md. A failing clip is recorded with its error and
-the others go on. ``--ablation`` adds the kinematic stage's ablation (paper table 2).
+`--suite iid` (the default) and `--suite detector` are synthetic (this module); `--suite real` is the
+Pose2Sim footage (bench_real.py). For each synthetic clip: synth.make_clip -> reconstruct ->
+metrics.score_track for the kinematic and the physics track -> DIR/bench.json and DIR/bench.md.
+A failing clip is recorded with its error and the others go on. ``--ablation`` adds the kinematic
+stage's ablation (paper table 2).
 
 No quaternions in this module.
 """
@@ -45,7 +47,23 @@ METRIC_LABELS = {
 }
 
 
+SUITES = {"iid": "default", "detector": "detector", "real": None}
+"""suite -> its noise preset: `iid` and `detector` are synthetic (synth.NOISE_PRESETS), `real` is the
+Pose2Sim footage (bench_real.py)."""
+
+
 def add_args(parser) -> None:
+    parser.add_argument("--suite", choices=list(SUITES), default=None,
+                        help="iid: synthetic detections with independent noise (the default); detector: synthetic, errors that "
+                             "persist over frames (= --noise detector); real: the Pose2Sim footage, four calibrated views, "
+                             "each held out in turn against a pseudo ground truth triangulated from the other three")
+    parser.add_argument("--cases", default=None,
+                        help="real suite: comma-separated view:person cases (e.g. cam01:man), views or people (default: all 8)")
+    parser.add_argument("--redetect", action="store_true",
+                        help="real suite: run the detector on the four views again and rewrite the cached detections first")
+    parser.add_argument("--detect-only", action="store_true", help="real suite: only rewrite the cached detections")
+    parser.add_argument("--samples", default=None, metavar="DIR",
+                        help="real suite: the footage folder (default: backend/data/samples/pose2sim_multiperson)")
     parser.add_argument("--clips", default=",".join(TRAIN_CLIPS),
                         help="comma-separated clip names, or train / heldout / all (default: the training clips)")
     parser.add_argument("--budget", choices=BUDGETS, default="fast", help="optimization budget preset (default: fast)")
@@ -56,7 +74,8 @@ def add_args(parser) -> None:
                         help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
                              "the mean over seeds and how far the headline means move from seed to seed (default: 1)")
     parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
-    parser.add_argument("--noise", default="default", help=f"noise preset: {', '.join(NOISE_PRESETS)} (synth.NOISE_PRESETS; `detector`: errors that persist over frames)")
+    parser.add_argument("--noise", default=None, help=f"noise preset of the synthetic suites: {', '.join(NOISE_PRESETS)} "
+                        "(synth.NOISE_PRESETS; default: the suite's, `default` for iid; `detector` is --suite detector)")
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
     parser.add_argument("--independent-windows", action="store_true",
@@ -70,7 +89,30 @@ def add_args(parser) -> None:
                         help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
 
 
+def resolve_suite(suite: str | None, noise: str | None) -> tuple[str, str | None]:
+    """(--suite, --noise) -> (suite, noise preset). --noise alone keeps working (`detector` is that
+    suite, any other preset the iid one); ValueError where the two disagree."""
+    if suite is None:
+        return ("detector" if noise == "detector" else "iid"), (noise or "default")
+    if suite == "real":
+        if noise is not None:
+            raise ValueError("--noise is for the synthetic suites; the real suite's detections are the detector's own")
+        return suite, None
+    if noise is not None and noise != SUITES[suite] and (suite == "detector" or noise == "detector"):
+        raise ValueError(f"--suite {suite} and --noise {noise} disagree; give one of them")
+    return suite, noise or SUITES[suite]
+
+
 def main(args) -> int:
+    try:
+        suite, args.noise = resolve_suite(getattr(args, "suite", None), args.noise)
+    except ValueError as e:
+        print(f"error: {e}")
+        return 2
+    if suite == "real":
+        from . import bench_real
+
+        return bench_real.main(args)
     try:
         clips = clip_names(args.clips)
     except ValueError as e:
@@ -176,23 +218,39 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         rec["wall_s"] = time.perf_counter() - t1
         if save_dir is not None:
             _write_json(Path(save_dir) / f"{name}.result.json", result)
-        rec["config"] = result.get("config")
-        rec["reanchors"] = [w["reanchored"] for w in result.get("windows", []) if w.get("reanchored")]
         camera = result.get("camera") or det["camera"]
         fps = float(result.get("fps") or det["fps"])
         for track in TRACKS:
             if track in result.get("tracks", {}):
                 rec["tracks"][track] = score_track(result["tracks"][track], gt, camera, fps, result["joint_names"])
-        timing = _timing(result.get("metrics") or {})
-        rec["result_timing"] = timing
-        rec["rollouts"] = timing.get("rollouts")
-        rec["rollout_overhead"] = timing.get("rollout_overhead")
-        rec["sim_steps"] = timing.get("sim_steps")
+        record_run(rec, result)
         rec["gt_penetration_cm"] = float(100 * np.mean(np.maximum(0.0, -gt["lowest_point_world"][:, 1])))
     except Exception as e:  # one failing clip must not stop the benchmark
-        rec["error"] = f"{type(e).__name__}: {e}"
-        rec["traceback"] = traceback.format_exc(limit=6)
-        rec.setdefault("wall_s", time.perf_counter() - t0)
+        record_error(rec, e, t0)
+    add_rates(rec)
+    return rec
+
+
+def record_run(rec: dict, result: dict) -> None:
+    """A result's resolved config, re-anchorings and timing (rollouts, overhead, steps) into a clip record."""
+    rec["config"] = result.get("config")
+    rec["reanchors"] = [w["reanchored"] for w in result.get("windows", []) if w.get("reanchored")]
+    timing = _timing(result.get("metrics") or {})
+    rec["result_timing"] = timing
+    rec["rollouts"] = timing.get("rollouts")
+    rec["rollout_overhead"] = timing.get("rollout_overhead")
+    rec["sim_steps"] = timing.get("sim_steps")
+
+
+def record_error(rec: dict, e: Exception, t0: float) -> None:
+    """A failing clip's error (what and where) into its record; the benchmark goes on."""
+    rec["error"] = f"{type(e).__name__}: {e}"
+    rec["traceback"] = traceback.format_exc(limit=6)
+    rec.setdefault("wall_s", time.perf_counter() - t0)
+
+
+def add_rates(rec: dict) -> None:
+    """Wall time per video second and rollouts per wall / video second, where the record has them."""
     wall, video = rec.get("wall_s"), rec.get("video_s")
     if wall is not None and video:
         rec["wall_s_per_video_s"] = wall / video
@@ -200,7 +258,6 @@ def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: 
         rec["rollouts_per_wall_s"] = rec["rollouts"] / wall
         if video:
             rec["rollouts_per_video_s"] = rec["rollouts"] / video
-    return rec
 
 
 def _timing(metrics: dict) -> dict:

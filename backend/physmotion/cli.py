@@ -10,7 +10,7 @@ COMMANDS = {
     "detect": ("physmotion.detect", "detect 2d/3d landmarks in a video -> detections.json"),
     "import": ("physmotion.importers", "convert keypoints from other detectors -> detections.json"),
     "reconstruct": ("physmotion.reconstruct", "video or detections -> physically simulated motion (result.json)"),
-    "bench": ("physmotion.bench", "synthetic benchmark against motion capture"),
+    "bench": ("physmotion.bench", "benchmark: synthetic (motion capture) or real (calibrated multi-view footage)"),
     "export": ("physmotion.export", "result.json -> BVH, GLB, CSV or JSON of the motion"),
     "serve": ("physmotion.server", "the HTTP service and the studio (binds 127.0.0.1 by default)"),
 }
