@@ -198,6 +198,14 @@ def test_a_body_without_length_is_read_only_to_the_limit(tmp_path):
     app.extensions["physmotion.jobs"].stop()
 
 
+def test_a_chunked_body_is_a_411_that_asks_for_a_length(client, app, pid):
+    r = client.patch(f"/api/projects/{pid}", data=b'{"name": "x"}', content_type="application/json",
+                     headers={"Transfer-Encoding": "chunked"}, environ_overrides={"CONTENT_LENGTH": ""})
+    err = refused(r, 411, app, "length_required")
+    assert "Content-Length" in err["message"]
+    assert client.get(f"/api/projects/{pid}").json["name"] == "walk"
+
+
 # --- detections at upload: the engine's own checks ---------------------------------------------------
 def bad_detections(detections: dict, how: str) -> dict:
     d = copy.deepcopy(detections)

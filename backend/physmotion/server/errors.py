@@ -117,7 +117,17 @@ def _http_code(e: HTTPException) -> str:
     return (e.name or "error").lower().replace(" ", "_").replace("'", "")
 
 
+def _require_length():
+    """A chunked request body would reach the app empty (the WSGI bridge gives no length): say so."""
+    if "chunked" in request.headers.get("Transfer-Encoding", "").lower() and request.content_length is None:
+        return error_response(411, "length_required", "the body was sent in chunks without Content-Length; send it "
+                              "with a Content-Length header (as browsers and HTTP libraries do for a file or JSON)")
+    return None
+
+
 def init_app(app: Flask) -> None:
+    app.before_request(_require_length)
+
     @app.errorhandler(APIError)
     def _api(e: APIError):
         return error_response(e.status, e.code, e.message, e.field)

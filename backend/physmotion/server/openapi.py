@@ -61,6 +61,11 @@ ERROR = {"type": "object", "required": ["error"], "properties": {"error": {
     "properties": {"code": {"type": "string"}, "message": {"type": "string"}, "field": {"type": ["string", "null"]}}}}}
 
 
+SECURITY = {"bearer": {"type": "http", "scheme": "bearer", "description": "PHYSMOTION_TOKEN, or the one the server printed"},
+            "studioCookie": {"type": "apiKey", "in": "cookie", "name": "physmotion_token",
+                             "description": "set by opening the printed link (/?token=...)"}}
+
+
 def _params(path: str) -> list[dict]:
     out = []
     for name in re.findall(r"{(\w+)}", path):
@@ -84,11 +89,15 @@ def document() -> dict:
             op["parameters"].append({"name": "Last-Event-ID", "in": "header", "required": False, "schema": {"type": "string"}})
         if req:
             op["requestBody"] = {"required": True, "content": {req: {}}}
+        if path == "/api/health":
+            op["security"] = [{}]  # liveness needs no token
         paths.setdefault(path, {})[method] = op
     return {"openapi": "3.1.0", "info": {"title": "physmotion", "version": "1",
                                          "description": "Physically plausible 3d motion from monocular video: projects, jobs, "
                                                         "streamed results, scene editing, replay, export."},
-            "paths": paths, "components": {"schemas": {"Error": ERROR}}}
+            "paths": paths, "components": {"schemas": {"Error": ERROR}, "securitySchemes": SECURITY},
+            # the token: required off loopback, optional on it (server/guard.py, docs/service.md "Access")
+            "security": [{"bearer": []}, {"studioCookie": []}, {}]}
 
 
 @bp.get("/api/openapi.json")
