@@ -44,7 +44,7 @@ def main() -> int:
         prob.control_base = control_base(prob, cfg)
         dt = rec.dt_s(cfg)
         s0 = initial_state(prob, 0)
-        ctx = window_context(prob, cfg, 0, 0, cfg.window_frames, s0, np.repeat(prob.joints[:1], 2, 0), True)
+        ctx = window_context(prob, cfg, 0, 0, cfg.at_fps(prob.fps).window_frames, s0, np.repeat(prob.joints[:1], 2, 0), True)
         ev = Evaluator(prob.body, rec.scene, dt, cfg.solver_iterations)
         ev.set_context(ctx)
         x = cfg.sigma0 * offsets[:, :ctx.n_params]  # the same offsets for every configuration

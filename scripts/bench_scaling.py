@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     video_s = (a.frames - 1) / prob.fps
 
     print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; Ray {ray.__version__}; "
-          f"clip {a.frames} frames ({video_s:.1f} s), windows of {cfg.window_frames} frames, "
+          f"clip {a.frames} frames ({video_s:.1f} s), windows of {cfg.at_fps(prob.fps).window_frames} frames, "
           f"popsize {cfg.popsize} × {cfg.iterations} generations, best of {a.repeats}.")
     print(f"Same loss histories in every configuration: {'yes' if same else 'NO'}. "
           f"Ray start-up (once): {ray_start:.1f} s. "

@@ -113,8 +113,8 @@ def main(argv=None) -> int:
     same = all(first[S] == first[1][:len(first[S])] for S in first) if 1 in first else None
     print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
           f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after. Clip {a.clip}: {T} frames ({video_s:.2f} s), "
-          f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, windows of {cfg.window_frames} "
-          f"frames sharing {cfg.overlap_frames}), local pool of {a.workers} workers; kinematic stage {t_kin:.1f} s (once); "
+          f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, windows of {cfg.at_fps(30.0).window_frames} "
+          f"frames sharing {cfg.at_fps(30.0).overlap_frames} at 30 fps), local pool of {a.workers} workers; kinematic stage {t_kin:.1f} s (once); "
           f"fastest of {a.repeats} interleaved repeat(s).")
     if same is not None:
         diff = ""

@@ -25,7 +25,9 @@ from .metrics import planted_between
 from .rollout import WindowContext, WindowRecord
 from .rotation import (matrix_to_quat, matrix_to_rotvec, quat_angle, quat_nlerp, quat_to_matrix, rotvec_to_matrix,
                        rotvec_to_quat)
+from .dynamics import Dynamics
 from .sim import SimState, SimulationDiverged
+from .tracking import TrackingGains, frame_reference, step_reference
 
 
 class Cancelled(Exception):
@@ -36,12 +38,19 @@ class Cancelled(Exception):
 class OptimizeConfig:
     """Settings of the physics stage. Presets by name: `BUDGETS`."""
 
-    window_frames: int = 16
-    """Length of one optimization window, in video frames."""
-    overlap_frames: int = 6
-    """Frames each window shares with the next; only the first window_frames - overlap are kept."""
-    knot_every_frames: float = 8.0
-    """Spacing of the B-spline control points of the target offsets, in frames."""
+    window_s: float = 16 / 30
+    """Length of one optimization window, seconds (16 frames at 30 fps): windows are sized in time, so that a
+    5 fps and a 60 fps video simulate the same span open loop."""
+    overlap_s: float = 6 / 30
+    """Time each window shares with the next, seconds; only the part before it is kept."""
+    knot_every_s: float = 8 / 30
+    """Spacing of the B-spline control points of the target offsets, seconds."""
+    window_frames: int | None = None
+    """The window in video frames; None: window_s at the clip's frame rate (see `at_fps`)."""
+    overlap_frames: int | None = None
+    """The overlap in frames; None: overlap_s at the clip's rate."""
+    knot_every_frames: float | None = None
+    """The knot spacing in frames; None: knot_every_s at the clip's rate."""
     popsize: int = 12
     """CMA-ES samples per generation."""
     iterations: int = 30
@@ -120,10 +129,27 @@ class OptimizeConfig:
     track at its first frame (not from the previous window's end), and the windows are joined by
     the crossfade above. Each window is physically simulated; the joins are not. Off (default):
     windows chain through their simulated end states, re-anchoring only where the body is lost."""
+    controller: str = "aia"
+    """How the joints are driven. "aia": Bullet's POSITION_CONTROL motors servo to the targets (the paper's;
+    they ignore target velocities). "track": physmotion.tracking, torques from the targets, their velocities and
+    accelerations, with the contact forces planned so that the centre of mass follows (the pelvis is still
+    moved by contact forces only)."""
+    tracking: TrackingGains = field(default_factory=TrackingGains)
+    """Gains and weights of the "track" controller."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
     """Seed of CMA-ES (each window adds its index)."""
+
+    def at_fps(self, fps: float) -> "OptimizeConfig":
+        """These settings for a clip at `fps`: the window, overlap and knot spacing in frames (the frames fields
+        where given, else the seconds fields at this rate; at least 4 frames a window, the overlap at most the
+        window - 2, knots at least a frame apart: what the cubic B-spline and the handover need)."""
+        check_rate(fps)
+        w = self.window_frames if self.window_frames is not None else max(4, int(round(self.window_s * fps)))
+        o = self.overlap_frames if self.overlap_frames is not None else min(w - 2, max(0, int(round(self.overlap_s * fps))))
+        k = self.knot_every_frames if self.knot_every_frames is not None else max(1.0, self.knot_every_s * fps)
+        return replace(self, window_frames=int(w), overlap_frames=int(o), knot_every_frames=float(k))
 
 
 # `default` was 20 x 80 until session 11. Mini bench (first 40 frames of the six training clips),
@@ -146,7 +172,58 @@ def config_for_budget(budget: str, **overrides) -> OptimizeConfig:
         raise ValueError(f"unknown budget {budget!r}; expected one of {', '.join(BUDGETS)}")
     if isinstance(overrides.get("weights"), dict):
         overrides["weights"] = replace(losses.LossWeights(), **overrides["weights"])
-    return replace(OptimizeConfig(**BUDGETS[budget]), **overrides)
+    if isinstance(overrides.get("tracking"), dict):
+        t = dict(overrides["tracking"])
+        if "fade_m" in t:
+            t["fade_m"] = tuple(t["fade_m"])
+        overrides["tracking"] = replace(TrackingGains(), **t)
+    cfg = replace(OptimizeConfig(**BUDGETS[budget]), **overrides)
+    check_config(cfg)
+    return cfg
+
+
+CONTROLLERS = ("aia", "track")
+FPS_RANGE = (5.0, 240.0)
+
+
+def check_rate(fps: float) -> None:
+    """The physics handles 5-240 fps: below, a frame spans too long for the 2d term to steer the body; above, the
+    simulation would run at the video's rate (a step per frame) and cost accordingly."""
+    if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ValueError(f"fps: the video's frame rate {fps} is outside {FPS_RANGE[0]:g}-{FPS_RANGE[1]:g}; convert it "
+                         f"(e.g. ffmpeg -r 30) or give the detections' true rate")
+
+
+def check_config(cfg: OptimizeConfig) -> None:
+    """Clear errors, naming the field, for settings the optimizer cannot run with."""
+    if cfg.controller not in CONTROLLERS:
+        raise ValueError(f"controller {cfg.controller!r}: expected one of {', '.join(CONTROLLERS)}")
+    if cfg.popsize < 2:
+        raise ValueError(f"popsize {cfg.popsize}: CMA-ES needs at least 2 samples per generation")
+    if cfg.iterations < 0:
+        raise ValueError(f"iterations {cfg.iterations}: give 0 (no optimization, the kinematic targets) or more")
+    for name in ("window_s", "overlap_s", "knot_every_s", "sigma0", "sim_hz"):
+        if not getattr(cfg, name) >= (0 if name == "overlap_s" else 1e-9):
+            raise ValueError(f"{name} {getattr(cfg, name)}: must be positive")
+    if cfg.window_s <= cfg.overlap_s:
+        raise ValueError(f"overlap_s {cfg.overlap_s} must be shorter than window_s {cfg.window_s}")
+    if cfg.solver_iterations < 1:
+        raise ValueError(f"solver_iterations {cfg.solver_iterations}: Bullet needs at least 1")
+    check_gains(cfg.tracking)
+
+
+def check_gains(g: TrackingGains) -> None:
+    """Tracking gains and weights must be finite and non-negative, the friction and motor fraction in range."""
+    for name, value in vars(g).items():
+        vals = value if isinstance(value, tuple) else (value,)
+        if not all(np.isfinite(v) and v >= 0 for v in vals):
+            raise ValueError(f"tracking.{name} {value}: must be finite and >= 0")
+    if not 0 < g.friction <= 2:
+        raise ValueError(f"tracking.friction {g.friction}: expected 0 < friction <= 2")
+    if g.motor_force > 1:
+        raise ValueError(f"tracking.motor_force {g.motor_force}: a fraction of the torque limit, 0-1")
+    if not g.fade_m[0] < g.fade_m[1]:
+        raise ValueError(f"tracking.fade_m {g.fade_m}: the full-support height must be below the no-support one")
 
 
 def substeps_for(fps: float, sim_hz: float) -> int:
@@ -181,6 +258,20 @@ class PhysicsProblem:
         self.joints = pts[:, sk.result_idx]
         self.feet = pts[:, sk.sole_points]  # (T, P, 3) heel and toe points
         self.feet_planted = planted(self.feet)
+
+    @property
+    def body_active(self) -> np.ndarray:
+        """Skeleton indices of the joints the simulation actuates (the toes are welded)."""
+        return np.flatnonzero(~self.body.skeleton.joint_fixed)
+
+    def track_frames(self):
+        """(Dynamics, (Q, V, A)): the body's pinocchio model and the kinematic track as a per-frame reference for
+        the tracking controller (computed once)."""
+        if getattr(self, "_track_frames", None) is None:
+            dyn = Dynamics(self.body, self.body_active)
+            active = self.body_active
+            self._track_frames = (dyn, frame_reference(dyn, self.root_pos, self.root_quat, self.joint_quat[:, active], self.fps))
+        return self._track_frames
 
     def lowest_point(self, f: int) -> float:
         """World height of the lowest capsule surface point in kinematic frame f."""
@@ -217,7 +308,9 @@ def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
 
 
 def plan_windows(T: int, cfg: OptimizeConfig) -> list[tuple[int, int, int]]:
-    """[(start, end, keep_end)]: simulate frames start..end-1, keep start+1..keep_end."""
+    """[(start, end, keep_end)]: simulate frames start..end-1, keep start+1..keep_end (cfg resolved by `at_fps`)."""
+    if cfg.window_frames is None or cfg.overlap_frames is None:
+        raise ValueError("window in seconds not yet resolved to frames: use cfg.at_fps(fps)")
     if cfg.window_frames < 4 or not 0 <= cfg.overlap_frames < cfg.window_frames - 1:
         raise ValueError(f"window of {cfg.window_frames} frames with overlap {cfg.overlap_frames}: "
                          "need window >= 4 and 0 <= overlap < window - 1")
@@ -231,14 +324,31 @@ def plan_windows(T: int, cfg: OptimizeConfig) -> list[tuple[int, int, int]]:
     return out
 
 
-def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
-    """(n_steps, C) clamped uniform cubic B-spline basis over the steps of a window."""
+def _spline_knots(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
     n_int = max(1, int(math.ceil((n_frames - 1) / knot_every)))
     inner = np.linspace(0, n_steps, n_int + 1)
-    knots = np.concatenate([[0] * 3, inner, [n_steps] * 3]).astype(float)
+    return np.concatenate([[0] * 3, inner, [n_steps] * 3]).astype(float)
+
+
+def spline_basis(n_steps: int, n_frames: int, knot_every: float) -> np.ndarray:
+    """(n_steps, C) clamped uniform cubic B-spline basis over the steps of a window (at the end of each step)."""
+    knots = _spline_knots(n_steps, n_frames, knot_every)
     t = np.arange(1, n_steps + 1, dtype=float)
     t[-1] = min(t[-1], n_steps - 1e-9)
     return BSpline.design_matrix(t, knots, 3).toarray()
+
+
+def spline_basis_rates(n_steps: int, n_frames: int, knot_every: float, step_s: float) -> np.ndarray:
+    """(3, n_steps, C) the same basis at the start of each step, with its first and second time derivatives
+    (per second, per second squared): what the tracking controller needs of the offsets."""
+    knots = _spline_knots(n_steps, n_frames, knot_every)
+    C = len(knots) - 4
+    t = np.arange(n_steps, dtype=float)
+    out = np.empty((3, n_steps, C))
+    for c in range(C):
+        b = BSpline(knots, np.eye(C)[c], 3)
+        out[0, :, c], out[1, :, c], out[2, :, c] = b(t), b.derivative(1)(t) / step_s, b.derivative(2)(t) / step_s**2
+    return out
 
 
 def parse_dofs(specs, joint_names) -> tuple[np.ndarray, np.ndarray]:
@@ -270,6 +380,7 @@ def control_base(prob: PhysicsProblem, cfg: OptimizeConfig) -> np.ndarray:
 def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: int, end: int,
                    state: SimState, joints_prev: np.ndarray, kinematic_start: bool = False) -> WindowContext:
     """The window's rollout context; `kinematic_start`: `state` is a kinematic state (its root velocity is searched)."""
+    cfg = cfg.at_fps(prob.fps)
     sk = prob.body.skeleton
     sub = substeps_for(prob.fps, cfg.sim_hz)
     n = (end - 1 - start) * sub
@@ -301,7 +412,19 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
         feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=feet_prev, start_pivot=pivot,
         start_base_com=state.base_pos + quat_to_matrix(state.base_quat) @ prob.body.link_com[0],
         joints_ref=prob.joints[fr], joints_vel_ref=np.diff(prob.joints[start:end], axis=0) * prob.fps,
-        start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None)
+        start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None,
+        controller=cfg.controller, track=_track_context(prob, cfg, start, n, sub, dof_joint, dof_axis) if cfg.controller == "track" else None)
+
+
+def _track_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: int, sub: int, dof_joint, dof_axis) -> dict:
+    """What the tracking controller needs of one window (see WindowContext.track)."""
+    dyn, (Qf, Vf, Af) = prob.track_frames()
+    Q, V, A = step_reference(dyn, Qf, Vf, Af, start + np.arange(n) / sub, prob.fps)
+    k = {int(j): i for i, j in enumerate(prob.body_active)}  # skeleton joint -> position among the actuated ones
+    return {"q": Q, "v": V, "a": A, "gains": cfg.tracking,
+            "basis": spline_basis_rates(n, n // sub + 1, cfg.knot_every_frames, 1.0 / (prob.fps * sub)),
+            "dof_v": np.array([dyn.idx_v[k[int(j)]] + int(a) for j, a in zip(dof_joint, dof_axis)]),
+            "dof_q": np.array([dyn.idx_q[k[int(j)]] for j in dof_joint])}
 
 
 def _start_velocity_scale(cfg: OptimizeConfig) -> tuple | None:
@@ -491,6 +614,7 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
     """Optimize all windows in order (or those covering `frames` = (first, last), or those after
     the window that handed over `after`: resuming a job); returns them as they are finished.
     `warm` maps a window start frame to stored parameters to warm-start from."""
+    cfg = cfg.at_fps(prob.fps)
     windows = plan_windows(prob.T, cfg)
     index = {w[0]: i for i, w in enumerate(windows)}  # a window's index (and CMA-ES seed) in the whole plan
     prob.control_base = control_base(prob, cfg)
@@ -595,6 +719,7 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
                    start_state: SimState | None = None) -> list[WindowResult]:
     """Simulate stored controls ({window start frame: parameters}; missing windows: the kinematic
     targets) window by window, no optimization: the instant feedback for a scene or body edit."""
+    cfg = cfg.at_fps(prob.fps)
     windows = plan_windows(prob.T, cfg)
     prob.control_base = control_base(prob, cfg)
     prev = _start(prob, windows, start_state, None)

@@ -19,8 +19,8 @@ from .body import build_body
 from .observations import load_detections
 from .executor import InlineExecutor, LocalExecutor, default_workers
 from .kinematic import KinematicConfig, fit_kinematic
-from .optimize import (BUDGETS, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
-                       optimize_windows, plan_windows, replay_windows, substeps_for, window_context)
+from .optimize import (BUDGETS, CONTROLLERS, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state,
+                       check_rate, optimize_windows, plan_windows, replay_windows, substeps_for, window_context)
 from .result import physics_arrays, self_metrics, track_dict, window_summary
 from .rollout import measure_rollout_overhead
 from .executor import WorkerError
@@ -55,6 +55,7 @@ class Reconstruction:
                  kinematic: KinematicConfig | None = None):
         t0 = time.time()
         self.det = load_detections(detections)
+        check_rate(self.det.fps)
         if ground is not None:
             schema.validate("ground", ground)
         self.kcfg = kinematic or KinematicConfig()
@@ -89,6 +90,7 @@ class Reconstruction:
         if segments > 1 and (frames is not None or start_state is not None or warm is not None):
             raise ValueError("parallel segments optimize the whole clip from its start: "
                              "no frame range, start state or warm start with segments > 1")
+        cfg = cfg.at_fps(self.det.fps)
         ex = make_executor(executor, self.body, self.scene, self.dt_s(cfg), workers, cfg.solver_iterations)
         self.n_workers = ex.n_workers
         self.segments = None
@@ -110,6 +112,7 @@ class Reconstruction:
 
     def replay(self, cfg: OptimizeConfig, params: dict) -> list:
         """Simulate stored controls ({window start frame: parameters}) under the current scene and body."""
+        cfg = cfg.at_fps(self.det.fps)
         ex = InlineExecutor(self.body, self.scene, self.dt_s(cfg), cfg.solver_iterations)
         try:
             return replay_windows(self.prob, ex, cfg, params)
@@ -118,6 +121,7 @@ class Reconstruction:
 
     def result(self, cfg: OptimizeConfig, windows: list, *, budget: str = "custom", executor: str = "local") -> dict:
         det, kin, body, prob = self.det, self.kin, self.body, self.prob
+        cfg = cfg.at_fps(det.fps)
         T_cam_world = prob.T_cam_world
         kin_track, kin_pts, kin_low = track_dict(body, prob.root_pos, prob.root_R, prob.joint_rotvec, T_cam_world)
         det_args = dict(det_xy=prob.det_xy, det_score=prob.det_score, det_points=prob.det_points, T_cam_world=T_cam_world,
@@ -202,6 +206,9 @@ def add_args(p):
     p.add_argument("--reanchor", type=float, default=None, metavar="M",
                    help="start a window again from the kinematic state when the body ends the previous one this "
                         "far (m) from its track, a reported jump (default 0.08; 0: never)")
+    p.add_argument("--controller", choices=list(CONTROLLERS), default=None,
+                   help="how the joints are driven: aia, Bullet's motors servo to the targets (the paper's); track, "
+                        "torques from the targets, their velocities and accelerations, with planned contact forces")
     p.add_argument("--independent-windows", action="store_true",
                    help="the paper's protocol for its Human3.6M table: every window starts from the kinematic track "
                         "and the windows are joined by a crossfade (each window is simulated, the joins are not)")
@@ -253,6 +260,8 @@ def main(args) -> int:
         reanchor = {} if args.reanchor is None else {"reanchor_com_m": args.reanchor}
         if args.independent_windows:
             reanchor["independent_windows"] = True
+        if args.controller:
+            reanchor["controller"] = args.controller
         result = reconstruct(detections, budget=args.budget, workers=args.workers, ground=ground, scene=scene,
                              seed=args.seed, executor=args.executor, height_m=args.height, mass_kg=args.mass,
                              fx=args.fx, on_progress=on_progress, on_window=on_window, physics=not args.no_physics,

@@ -16,8 +16,9 @@ import numpy as np
 
 from . import losses
 from .body import Body
-from .rotation import quat_to_matrix, rotvec_to_quat
+from .rotation import quat_mul, quat_to_matrix, rotvec_to_quat
 from .sim import Sim, SimState
+from .tracking import Tracker
 
 DIVERGED_LOSS = 1e6
 
@@ -73,6 +74,14 @@ class WindowContext:
     """(3,) centroid of the start state's planted sole points (None: no foot planted): there the start
     velocity is a rotation of the whole body about this point, so that a planted foot does not slide."""
     start_base_com: np.ndarray | None = None  # (3,) COM of the start state's root link (pybullet's base frame)
+    controller: str = "aia"
+    """"aia": Bullet's POSITION_CONTROL motors driven to the targets (the paper's); "track": the tracking
+    controller (physmotion.tracking) following the targets with their velocities and accelerations."""
+    track: dict | None = None
+    """controller "track": the kinematic reference at each step ("q" (N, nq), "v" and "a" (N, nv)), the offsets'
+    B-spline basis at each step with its first and second time derivatives ("basis" (3, N, C), per second), the
+    velocity-space index of each optimized degree of freedom ("dof_v" (D,)), the configuration-space index of the
+    quaternion of its joint ("dof_q" (D,)) and the gains ("gains", a TrackingGains)."""
 
     @property
     def n_spline(self) -> int:
@@ -154,6 +163,7 @@ class Evaluator:
         self.ankles = [self.sk.joint_names.index("l_ankle"), self.sk.joint_names.index("r_ankle")]
         self.state_id: int | None = None
         self.prior = None
+        self.tracker: Tracker | None = None
 
     def set_context(self, ctx: WindowContext) -> None:
         if self.state_id is not None:
@@ -166,6 +176,60 @@ class Evaluator:
         self.state_id = self.sim.save()
 
     def _simulate(self, params: np.ndarray, on_frame=None):
+        if self.ctx.controller == "track":
+            return self._simulate_tracked(params, on_frame)
+        return self._simulate_aia(params, on_frame)
+
+    def _tracker(self, gains) -> Tracker:
+        if self.tracker is None or self.tracker.g != gains:
+            self.tracker = Tracker(self.sim, gains)
+        return self.tracker
+
+    def _simulate_tracked(self, params: np.ndarray, on_frame=None):
+        """Run the window under the tracking controller, step by step. A rollout that blows up (a NaN state,
+        a failed solve, the pelvis 3 m off its track) stops there and leaves the rest of its frames NaN, which
+        the loss scores as diverged."""
+        ctx, sim = self.ctx, self.sim
+        tracker = self._tracker(ctx.track["gains"])
+        Q, V, A = self._track_reference(params)
+        sub = ctx.substeps
+        F = len(Q) // sub
+        bp, bq, jq = np.full((F, 3), np.nan), np.full((F, 4), np.nan), np.full((F, self.sk.n_joints, 4), np.nan)
+        sim.restore(self.state_id)
+        dv = ctx.start_velocity(params)
+        if dv is not None:
+            sim.add_base_velocity(*dv)
+        tracker.start()
+        try:
+            for f in range(F):
+                for k in range(f * sub, (f + 1) * sub):
+                    tracker.control(Q[k], V[k], A[k])
+                    sim.step()
+                bp[f], bq[f], jq[f] = sim.read_pose()
+                if on_frame is not None:
+                    on_frame(f)
+                if not np.all(np.isfinite(bp[f])) or np.linalg.norm(bp[f] - ctx.com_ref[f]) > 3.0:
+                    break
+        except (np.linalg.LinAlgError, ValueError, RuntimeError):
+            pass
+        return bp, bq, jq
+
+    def _track_reference(self, params: np.ndarray):
+        """(Q (N, nq), V, A (N, nv)): the kinematic reference at each step with the spline offsets of `params`
+        on the optimized degrees of freedom (a rotation in the joint's frame; its derivatives added to v, a)."""
+        tk = self.ctx.track
+        off = tk["basis"] @ self.ctx.control_points(params)  # (3, N, D): offsets, rates, accelerations
+        Q, V, A = tk["q"].copy(), tk["v"].copy(), tk["a"].copy()
+        np.add.at(V, (slice(None), tk["dof_v"]), off[1])
+        np.add.at(A, (slice(None), tk["dof_v"]), off[2])
+        for qi in np.unique(tk["dof_q"]):
+            rv = np.zeros((len(Q), 3))
+            sel = tk["dof_q"] == qi
+            rv[:, self.ctx.dof_axis[sel]] = off[0][:, sel]
+            Q[:, qi:qi + 4] = quat_mul(Q[:, qi:qi + 4], rotvec_to_quat(rv))
+        return Q, V, A
+
+    def _simulate_aia(self, params: np.ndarray, on_frame=None):
         """Run the window; returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4).
         Open loop: one call into the simulator. With balance feedback (or `on_frame`, called after
         each frame), frame by frame: the ankle targets of the next frame lean the body towards the

@@ -105,3 +105,17 @@ def quat_nlerp(q0: np.ndarray, q1: np.ndarray, a) -> np.ndarray:
     q1 = np.where((np.sum(q0 * q1, -1) < 0)[..., None], -q1, q1)
     q = (1 - a) * q0 + a * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 4) Hamilton product a * b of quaternions x, y, z, w (b's rotation applied in a's frame)."""
+    x1, y1, z1, w1 = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    x2, y2, z2, w2 = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2], -1)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """(..., 4) inverse of unit quaternions x, y, z, w."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-q[..., :3], q[..., 3:]], -1)

@@ -300,7 +300,7 @@ def control_positions(cfg: OptimizeConfig, fps: float, window: tuple) -> np.ndar
     the centroid of its B-spline basis function over the window's steps."""
     s, e, _ = window
     sub = substeps_for(fps, cfg.sim_hz)
-    B = spline_basis((e - 1 - s) * sub, e - s, cfg.knot_every_frames)
+    B = spline_basis((e - 1 - s) * sub, e - s, cfg.at_fps(fps).knot_every_frames)
     t = s + np.arange(1, B.shape[0] + 1) / sub
     return (t @ B / B.sum(0))[1:]
 
@@ -394,6 +394,7 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
                       cancel: threading.Event | None = None) -> SegmentRun:
     """Optimize in n_segments parallel segments, join, replay continuously, report the seams."""
     t0 = time.time()
+    cfg = cfg.at_fps(prob.fps)
     windows, segs = plan_segments(prob.T, cfg, n_segments, overlap_windows)
     runs, stats = optimize_segment_windows(prob, executor, cfg, windows, segs, on_progress=on_progress,
                                            on_window=on_window, cancel=cancel)

@@ -16,7 +16,7 @@ import numpy as np
 import pybullet as pb
 
 from .body import Body
-from .rotation import quat_to_matrix
+from .rotation import quat_mul, quat_to_matrix, rotvec_to_quat
 
 SCENE_DEFAULTS = {
     "ground": {"height_m": 0.0, "tilt_deg": [0.0, 0.0], "lateral_friction": 0.9, "rolling_friction": 0.0,
@@ -24,6 +24,11 @@ SCENE_DEFAULTS = {
     "obstacles": [],
     "gravity_mps2": 9.81,
 }
+
+
+BULLET_ERP = 0.2
+"""Bullet's error reduction of multibody joint motors per step: a spherical motor with gain kp drives the joint
+velocity to erp * kp * (angle error) / dt (btMultiBodySphericalJointMotor; it ignores target velocities)."""
 
 
 class SimulationDiverged(RuntimeError):
@@ -254,6 +259,48 @@ class Sim:
                 base_pos[f], base_quat[f], joint_quat[f] = self.read_pose()
                 f += 1
         return base_pos, base_quat, joint_quat
+
+    # --- torque control (the tracking controller) ---------------------------------------
+    def read_raw(self):
+        """The state as the tracking controller reads it: pelvis frame position (3,) and quaternion (4,), the
+        pelvis frame's linear and angular velocity in world axes (3,), (3,), and the actuated joints'
+        quaternions (n, 4) and child-frame angular velocities (n, 3)."""
+        c, uid = self.cid, self.uid
+        com, q = pb.getBasePositionAndOrientation(uid, physicsClientId=c)
+        v, w = pb.getBaseVelocity(uid, physicsClientId=c)
+        q, com, w = np.array(q), np.array(com), np.array(w)
+        r = quat_to_matrix(q) @ self.base_com  # pelvis frame origin -> its COM
+        js = pb.getJointStatesMultiDof(uid, self.joints, physicsClientId=c)
+        lin = np.array(v) - (w[[1, 2, 0]] * r[[2, 0, 1]] - w[[2, 0, 1]] * r[[1, 2, 0]])  # v_com - w x r
+        return com - r, q, lin, w, np.array([j[0] for j in js]), np.array([j[1] for j in js])
+
+    def contact_points(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(link name, point on the body (world), normal from the other surface towards the body) of every
+        current contact with the ground or an obstacle (not with itself)."""
+        return [(self.link_of_pb[cp[3]], np.array(cp[5]), np.array(cp[7]))
+                for cp in pb.getContactPoints(bodyA=self.uid, physicsClientId=self.cid) if cp[2] != self.uid]
+
+    def motors_off(self) -> None:
+        """Switch the joint motors' position servo off (force 0) before driving the joints by torque."""
+        n = self.n_joints
+        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL, targetPositions=[[0, 0, 0, 1]] * n,
+                                             positionGains=[0.0] * n, forces=[[0.0] * 3] * n, physicsClientId=self.cid)
+
+    def apply_torques(self, tau: np.ndarray) -> None:
+        """Joint torques (n, 3), child-link frame, for the next step only (pybullet clears them after a step)."""
+        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.TORQUE_CONTROL, forces=np.asarray(tau).tolist(),
+                                             physicsClientId=self.cid)
+
+    def hold_velocities(self, joint_quat: np.ndarray, joint_vel: np.ndarray, forces: list) -> None:
+        """Drive each actuated joint towards angular velocity `joint_vel` (n, 3, child frame) over the next step
+        with at most `forces` (n lists of 3, N m): Bullet's spherical motor sets the joint velocity to
+        erp * kp * (angle to its target) / dt, so a target one step ahead at that velocity and kp = 1 / erp asks
+        for exactly that velocity. It is solved with the contacts (implicit), which damps what explicit torques
+        alone would leave to oscillate."""
+        targets = quat_mul(np.asarray(joint_quat), rotvec_to_quat(np.asarray(joint_vel) * self.dt_s))
+        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL, targetPositions=targets.tolist(),
+                                             positionGains=[1.0 / BULLET_ERP] * self.n_joints, forces=forces,
+                                             physicsClientId=self.cid)
 
     def contacts(self) -> list[dict]:
         """Contacts of the body with the ground, obstacles and itself now: link, point (world), normal force (N)."""

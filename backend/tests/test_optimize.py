@@ -420,3 +420,35 @@ def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track
         drift[kp] = np.linalg.norm(rec.base_pos - prob.root_pos[1:], axis=1).mean()  # pelvis off its track, m
     assert drift[0.0] > 0.04  # the push moves the open-loop body off its track ...
     assert drift[0.5] < 0.6 * drift[0.0]  # ... and the ankles bring it back (leaning the wrong way, it falls)
+
+
+@pytest.mark.parametrize("fps, frames", [(30.0, (16, 6, 8.0)), (60.0, (32, 12, 16.0)), (240.0, (128, 48, 64.0)),
+                                         (5.0, (4, 1, 4 / 3))])
+def test_windows_and_knots_are_sized_in_seconds(fps, frames):
+    """The default window is 16/30 s whatever the frame rate (at least the 4 frames the B-spline needs)."""
+    cfg = config_for_budget("fast").at_fps(fps)
+    assert (cfg.window_frames, cfg.overlap_frames) == frames[:2]
+    assert cfg.knot_every_frames == pytest.approx(frames[2])
+    kept = [f for s, e, k in plan_windows(100, cfg) for f in range(s + 1, k + 1)]
+    assert kept == list(range(1, 100))
+
+
+def test_frames_given_in_the_settings_win_over_seconds():
+    cfg = config_for_budget("fast", window_frames=10, overlap_frames=4, knot_every_frames=5.0).at_fps(60.0)
+    assert (cfg.window_frames, cfg.overlap_frames, cfg.knot_every_frames) == (10, 4, 5.0)
+
+
+@pytest.mark.parametrize("fps", [4.9, 241.0, float("nan")])
+def test_a_frame_rate_outside_5_to_240_fps_is_refused(fps):
+    with pytest.raises(ValueError, match="fps"):
+        config_for_budget("fast").at_fps(fps)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("popsize", 1, "popsize"), ("iterations", -1, "iterations"), ("window_s", 0.0, "window_s"),
+    ("overlap_s", 1.0, "overlap_s"), ("solver_iterations", 0, "solver_iterations"),
+    ("tracking", {"kp_joint": -1.0}, "tracking.kp_joint"), ("tracking", {"motor_force": 2.0}, "tracking.motor_force"),
+    ("tracking", {"fade_m": [0.05, 0.01]}, "tracking.fade_m"), ("tracking", {"friction": 0.0}, "tracking.friction")])
+def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        config_for_budget("fast", **{field: value})

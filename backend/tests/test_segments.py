@@ -19,7 +19,7 @@ TINY = dict(window_frames=6, overlap_frames=2, popsize=6, iterations=3)
 
 
 def test_plan_cuts_the_whole_plan_into_overlapping_runs():
-    cfg = config_for_budget("fast")
+    cfg = config_for_budget("fast").at_fps(30.0)
     windows, segs = plan_segments(133, cfg, 4)
     assert windows == plan_windows(133, cfg)
     assert segs[0].windows[0] == 0 and segs[-1].windows[-1] == len(windows) - 1
@@ -88,7 +88,7 @@ def test_two_segments_give_one_continuous_replayed_track_with_a_seam_report(rec,
         assert all(np.isfinite(v) and v >= 0 for v in j.values())
     assert seam["start_jump"]["root_pos_m"] > 0  # a kinematic restart is not where the physics got to
     assert isinstance(seam["replay_reanchored"], bool) and set(seg["reanchored"]) == {"replay", "segments"}
-    assert seg["loss"]["replay"] > 0 and len(seg["loss"]["per_window"]) == len(plan_windows(T, cfg))
+    assert seg["loss"]["replay"] > 0 and len(seg["loss"]["per_window"]) == len(plan_windows(T, cfg.at_fps(30.0)))
     assert set(seg["metrics"]) == {"segments", "replay"}
     # the physics track: full length, and it IS the continuous replay of the joined controls
     phys = r2["tracks"]["physics"]

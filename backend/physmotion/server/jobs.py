@@ -253,7 +253,7 @@ class JobRunner:
         scene, body, settings = self._snapshot(job)
         cfg = pipeline.optimize_config(settings)
         rec = pipeline.prepared(self._reconstruction(job), scene, body)
-        plan = plan_windows(rec.prob.T, cfg)
+        plan = plan_windows(rec.prob.T, cfg.at_fps(rec.prob.fps))
         index = {s: i for i, (s, _, _) in enumerate(plan)}
         frames = job["params"].get("frames")
         done = [pipeline.window_result(storage.read_json(p)) for p in storage.list_windows(pid, jid, self.root)]

@@ -53,7 +53,8 @@ def _plan(pid: str, job: dict) -> list[dict] | None:
         return None
     try:
         cfg = pipeline.optimize_config(job["params"].get("settings") or {})
-        plan = plan_windows(len(data.cache().get(path)["doc"]["frames"]), cfg)
+        doc = data.cache().get(path)["doc"]
+        plan = plan_windows(len(doc["frames"]), cfg.at_fps(float(doc["fps"])))
     except (ValueError, TypeError):
         return None
     return [{"window": k, "start": s, "end": e, "keep_end": keep} for k, (s, e, keep) in enumerate(plan)]

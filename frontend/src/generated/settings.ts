@@ -9,6 +9,22 @@ export interface OptimizationSettings {
    */
   budget?: 'fast' | 'default' | 'paper';
   /**
+   * how the joints are driven: aia, Bullet's motors servo to the targets (the paper's); track, torques from the targets with their velocities and accelerations and planned contact forces (physmotion.tracking)
+   */
+  controller?: 'aia' | 'track';
+  /**
+   * length of one optimization window, seconds (the frames field, when given, wins)
+   */
+  window_s?: number;
+  /**
+   * time each window shares with the next, seconds
+   */
+  overlap_s?: number;
+  /**
+   * spacing of the B-spline control points, seconds
+   */
+  knot_every_s?: number;
+  /**
    * length of one optimization window, video frames
    */
   window_frames?: number;
