@@ -23,7 +23,7 @@ Protocol, for each held-out camera and each person (a *case*, named "cam01:man";
    triangulate.reject_spikes), left/right mirrors of the whole picture undone by the motion
    (triangulate.fix_mirrors), limb points whose bone is 30 % off its median length dropped
    (drop_implausible); gaps of up to 10 frames are filled and a light low-pass applied (zero-phase
-   4th-order Butterworth, 10 Hz at 60 fps; triangulate.fill_and_smooth).
+   4th-order Butterworth at 6 Hz, as the footage's Config.toml does; triangulate.fill_and_smooth).
 4. Identity check: the detector can lose its subject to the other person where they cross in
    an image. The case keeps the longest run of frames where the held-out view's torso keypoints
    are the person's (within half a torso of the pseudo ground truth's projection; frames
@@ -47,12 +47,14 @@ foot index is the toe tip, the result's toe is the toe joint).
 Feet for skate: the truth's heel <- MediaPipe heel, its toe <- MediaPipe foot index; its lowest
 point is its lowest foot landmark. Heights are above the surface the person stands on: the
 calibration's floor (z = 0), checked against each person's feet triangulated from all four views
-(floor_check). The woman's standing feet are within 1 cm of it; the man's are 5-6 cm above it, on
+(floor_check). The woman's standing feet are within 1 cm of it; the man's are about 5 cm above it, on
 the force-plate walkway, whose top is then his ground (for the truth's heights and --known-ground).
 
 The pseudo ground truth's own quality is reported beside the scores: reprojection error per view
 (the three views used, and the held-out view, whose error includes its detector's), the spread
-of bone lengths over frames (std / mean), and how often a view was rejected as an outlier.
+of bone lengths over frames (std / mean), how often a view was rejected as an outlier, and how
+far apart two of a person's four truths are (each pair shares two of its three views: a scale
+for how much of a score is the truth's own error, `agreement`).
 """
 from __future__ import annotations
 
@@ -102,8 +104,8 @@ MIN_SCORE = 0.3
 """detections below this score are not triangulated"""
 MAX_ERR_PX = 15.0
 """a view further than this from the others' triangulation is an outlier for that point (Pose2Sim's 15 px)"""
-SMOOTH_HZ = 10.0
-"""cut-off of the pseudo ground truth's low-pass"""
+SMOOTH_HZ = 6.0
+"""cut-off of the pseudo ground truth's low-pass (the footage's own Config.toml filters at 6 Hz)"""
 SAME_PERSON_TORSO = 0.25
 """two people's detections in a view whose torso centres are this close (in torso lengths) are one person"""
 STILL_M_S = 0.3
@@ -450,7 +452,8 @@ def _pct(err: np.ndarray) -> dict:
 class Footage:
     """Everything the cases share: refined cameras, each person's detections per view, their shared
     view-frames (shared_detections), the frame rate, the refinement report and where each person
-    stands (floor_check on all four views: like the rotations, a property of the scene)."""
+    stands (floor_check on all four views: like the rotations, a property of the scene) and how
+    well their three-view truths agree (agreement)."""
 
     sample_dir: Path
     cams: dict
@@ -459,6 +462,7 @@ class Footage:
     fps: float
     refinement: dict
     floors: dict
+    agreement: dict
 
 
 def load_footage(sample_dir: str | Path = SAMPLE_DIR) -> Footage:
@@ -474,8 +478,33 @@ def load_footage(sample_dir: str | Path = SAMPLE_DIR) -> Footage:
     fps = float(next(iter(people[PERSONS[0]].values()))["fps"])
     shared = shared_detections(people, list(VIEWS))
     floors = {p: floor_check(pseudo_ground_truth(refined, people[p], list(VIEWS), fps, shared[p]).X, fps) for p in PERSONS}
-    return Footage(sample_dir=sample_dir, cams=refined, people=people, shared=shared, fps=fps, refinement=report,
-                   floors=floors)
+    footage = Footage(sample_dir=sample_dir, cams=refined, people=people, shared=shared, fps=fps, refinement=report,
+                      floors=floors, agreement={})
+    footage.agreement = {p: agreement(footage, p) for p in PERSONS}
+    return footage
+
+
+def held_out_truth(footage: Footage, view: str, person: str) -> PseudoGT:
+    """The person triangulated from every view but `view` (protocol step 3)."""
+    others = [v for v in VIEWS if v != view]
+    cols = [VIEWS.index(v) for v in others]
+    return pseudo_ground_truth(footage.cams, footage.people[person], others, footage.fps, footage.shared[person][:, cols])
+
+
+def agreement(footage: Footage, person: str) -> dict:
+    """How far apart the person's four three-view truths are, over the six pairs (each shares two
+    views) and the frames both have every scored joint: {"mpjpe_mm", "vel_m_s"} means over the pairs."""
+    from .metrics import mpjpe, velocity_error
+
+    J = {v: scored_joints(held_out_truth(footage, v, person).X) for v in VIEWS}
+    mm, vel = [], []
+    for i, a in enumerate(VIEWS):
+        for b in VIEWS[i + 1:]:
+            fr = np.flatnonzero(np.isfinite(J[a]).all((1, 2)) & np.isfinite(J[b]).all((1, 2)))
+            if len(fr) > 1:
+                mm.append(1000 * mpjpe(J[a][fr], J[b][fr]))
+                vel.append(velocity_error(J[a][fr], J[b][fr], footage.fps, fr))
+    return {"mpjpe_mm": float(np.mean(mm)) if mm else float("nan"), "vel_m_s": float(np.nanmean(vel)) if vel else float("nan")}
 
 
 def parse_cases(spec: str | None) -> list[tuple[str, str]]:
@@ -516,9 +545,7 @@ class CaseData:
 
 def prepare_case(footage: Footage, view: str, person: str, max_frames: int | None = None) -> CaseData:
     """Pseudo ground truth from the other views and the identity run (protocol 3-4)."""
-    others = [v for v in VIEWS if v != view]
-    cols = [VIEWS.index(v) for v in others]
-    gt = pseudo_ground_truth(footage.cams, footage.people[person], others, footage.fps, footage.shared[person][:, cols])
+    gt = held_out_truth(footage, view, person)
     doc = footage.people[person][view]
     uv, sc = landmark_arrays(doc)
     start, end = identity_run(gt, footage.cams[view], uv, sc)
@@ -545,7 +572,7 @@ def clip_detections(doc: dict, cam: Camera, start: int, end: int) -> dict:
         t = doc["timestamps_s"][start:end]
         out["timestamps_s"] = [round(x - t[0], 6) for x in t]
     out["source"] = {**(doc.get("source") or {}), "clip_frames": [int(start), int(end)],
-                     "camera": f"calibrated ({CALIBRATION}, {cam.name}); lens distortion not removed (under 1 px here)"}
+                     "camera": f"calibrated ({CALIBRATION}, {cam.name}); lens distortion not removed (at most 0.2 px here)"}
     return out
 
 
@@ -601,10 +628,10 @@ def run_case(footage: Footage, view: str, person: str, budget: str = "fast", wor
 def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
              seeds: int = 1, known_ground: bool = False, max_frames: int | None = None, optimize: dict | None = None,
              independent_windows: bool = False, reconstruct=None, save_results: bool = False,
-             sample_dir: str | Path = SAMPLE_DIR, on_log=None) -> dict:
+             sample_dir: str | Path = SAMPLE_DIR, footage: Footage | None = None, on_log=None) -> dict:
     """Every case [(view, person)] in turn (for each of `seeds` seeds); writes out_dir/bench.json and
     bench.md after each; returns the report. reconstruct, optimize and independent_windows as in
-    bench.run_bench."""
+    bench.run_bench; footage: load_footage(sample_dir) already made."""
     if budget not in bench.BUDGETS:
         raise ValueError(f"unknown budget {budget!r}; expected one of {bench.BUDGETS}")
     overrides = dict(optimize or {})
@@ -613,13 +640,14 @@ def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", wor
         overrides["independent_windows"] = True
     if overrides:
         reconstruct = bench._with_settings(reconstruct or bench._default_reconstruct(), overrides)
-    footage = load_footage(sample_dir)
+    footage = footage or load_footage(sample_dir)
     report = {"schema": "physmotion.bench/1", "suite": "real",
               "config": {"suite": "real", "cases": [f"{v}:{p}" for v, p in cases], "budget": budget, "workers": workers,
                          "seed": seed, "seeds": seeds, "known_ground": known_ground, "max_frames": max_frames,
                          "windows": "independent" if independent_windows else "chained", "optimize": dict(optimize or {}),
                          "footage": str(footage.sample_dir), "machine": bench_machine()},
-              "calibration": footage.refinement, "clips": []}
+              "calibration": footage.refinement, "truth_agreement": footage.agreement,
+              "standing_on": footage.floors, "clips": []}
     for s in range(seed, seed + seeds):
         for view, person in cases:
             tag = f"{view}:{person}" + (f" seed {s}" if seeds > 1 else "")
@@ -681,11 +709,11 @@ def render_markdown(report: dict) -> str:
              + f"windows {cfg['windows']}" + (f", at most {cfg['max_frames']} frames" if cfg.get("max_frames") else "")
              + f". Machine: {cfg['machine']}.", ""]
     lines += _score_table(report["clips"], s) + [""] + _speed_table(report["clips"], s) + [""]
-    lines += _truth_table(report["clips"]) + [""] + _calibration_table(report.get("calibration") or {})
+    lines += _truth_table(report["clips"]) + [""] + _agreement_lines(report) + _calibration_table(report.get("calibration") or {})
     lines += ["", "Protocol and metrics: docs/design/bench-real.md. Truth = 3-view triangulation of the detector's landmarks "
               "(pseudo ground truth); the held-out view is reconstructed. Scored joints: pelvis (mid-hip), hips, knees, ankles, "
               "shoulders, elbows, head (mid-ears). MPJPE-G in the held-out camera's coordinates; skate / float / pen. "
-              "against the truth's feet on its ground; jitter = mean joint acceleration ÷ the truth's (smoothed at 10 Hz).", ""]
+              "against the truth's feet on its ground; jitter = mean joint acceleration ÷ the truth's (smoothed at 6 Hz).", ""]
     return "\n".join(lines)
 
 
@@ -747,6 +775,15 @@ def _truth_table(clips: list[dict]) -> list[str]:
                      f"{_f(q['bone_spread_mean_pct'])} | {_f(q['outlier_view_pct'])} | {_f(q['swapped_pct'])} | "
                      f"{_f(q['dropped_pct'])} | {_f(q['missing_pct'])} | {ground} |")
     return lines
+
+
+def _agreement_lines(report: dict) -> list[str]:
+    ag = report.get("truth_agreement") or {}
+    if not ag:
+        return []
+    return ["Two truths of one person, each pair sharing two of its three views, differ by "
+            + "; ".join(f"{p} {_f(a['mpjpe_mm'])} mm, {_f(a['vel_m_s'], 'vel_err_m_s')} m/s" for p, a in ag.items())
+            + " (mean over the six pairs): differences between tracks smaller than this are within the truth's own error.", ""]
 
 
 def _calibration_table(cal: dict) -> list[str]:

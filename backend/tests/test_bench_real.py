@@ -275,11 +275,11 @@ def test_cases_and_suites_from_the_command_line():
     assert bench.main(parse("--suite", "real", "--optimize", '{"itterations": 2}')) == 2
 
 
-def test_one_real_case_end_to_end(tmp_path):
+def test_one_real_case_end_to_end(tmp_path, footage):
     """cam02's view of the woman, the first 10 frames, a tiny budget: the real detector's cached
     landmarks, real pybullet; both tracks scored, in the report and its markdown."""
     report = br.run_real([("cam02", "woman")], out_dir=tmp_path, max_frames=10, workers=1,
-                         optimize={"iterations": 2, "popsize": 4}, save_results=True)
+                         optimize={"iterations": 2, "popsize": 4}, save_results=True, footage=footage)
     rec = report["clips"][0]
     assert rec["error"] is None, rec.get("traceback")
     assert rec["case"]["frames"] == [0, 10] and rec["frames"] == 10
@@ -295,3 +295,4 @@ def test_one_real_case_end_to_end(tmp_path):
     assert "| cam02:woman | physics |" in md and "| **mean ± sd** | kinematic |" in md and "| cam03 |" in md
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["suite"] == "real" and data["config"]["optimize"] == {"iterations": 2, "popsize": 4}
+    assert 5 < data["truth_agreement"]["woman"]["mpjpe_mm"] < 40 and "differ by" in md
