@@ -164,6 +164,7 @@ class Evaluator:
         self.state_id: int | None = None
         self.prior = None
         self.tracker: Tracker | None = None
+        self.diverged = False  # the last tracked rollout blew up
 
     def set_context(self, ctx: WindowContext) -> None:
         if self.state_id is not None:
@@ -176,6 +177,7 @@ class Evaluator:
         self.state_id = self.sim.save()
 
     def _simulate(self, params: np.ndarray, on_frame=None):
+        self.diverged = False
         if self.ctx.controller == "track":
             return self._simulate_tracked(params, on_frame)
         return self._simulate_aia(params, on_frame)
@@ -186,32 +188,41 @@ class Evaluator:
         return self.tracker
 
     def _simulate_tracked(self, params: np.ndarray, on_frame=None):
-        """Run the window under the tracking controller, step by step. A rollout that blows up (a NaN state,
-        a failed solve, the pelvis 3 m off its track) stops there and leaves the rest of its frames NaN, which
-        the loss scores as diverged."""
+        """Run the window under the tracking controller, step by step. A rollout that blows up (a NaN state, a
+        failed solve, the pelvis 3 m off its track) stops there: its later frames repeat the last sound pose and
+        the loss scores it as diverged."""
         ctx, sim = self.ctx, self.sim
         tracker = self._tracker(ctx.track["gains"])
         Q, V, A = self._track_reference(params)
         sub = ctx.substeps
         F = len(Q) // sub
-        bp, bq, jq = np.full((F, 3), np.nan), np.full((F, 4), np.nan), np.full((F, self.sk.n_joints, 4), np.nan)
+        bp, bq, jq = np.empty((F, 3)), np.empty((F, 4)), np.empty((F, self.sk.n_joints, 4))
         sim.restore(self.state_id)
         dv = ctx.start_velocity(params)
         if dv is not None:
             sim.add_base_velocity(*dv)
         tracker.start()
+        f = 0
         try:
             for f in range(F):
                 for k in range(f * sub, (f + 1) * sub):
                     tracker.control(Q[k], V[k], A[k])
                     sim.step()
                 bp[f], bq[f], jq[f] = sim.read_pose()
+                if not np.all(np.isfinite(bp[f])) or np.linalg.norm(bp[f] - ctx.com_ref[f]) > 3.0:
+                    raise FloatingPointError
                 if on_frame is not None:
                     on_frame(f)
-                if not np.all(np.isfinite(bp[f])) or np.linalg.norm(bp[f] - ctx.com_ref[f]) > 3.0:
-                    break
-        except (np.linalg.LinAlgError, ValueError, RuntimeError):
-            pass
+        except (FloatingPointError, np.linalg.LinAlgError, ValueError, RuntimeError):
+            self.diverged = True
+            last = f - 1 if f > 0 else None
+            for g in range(f, F):
+                if last is None:
+                    bp[g], bq[g], jq[g] = ctx.state.base_pos, ctx.state.base_quat, ctx.state.joint_quat
+                else:
+                    bp[g], bq[g], jq[g] = bp[last], bq[last], jq[last]
+                if on_frame is not None:
+                    on_frame(g)
         return bp, bq, jq
 
     def _track_reference(self, params: np.ndarray):
@@ -298,7 +309,7 @@ class Evaluator:
         return t
 
     def _loss(self, params, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
-        if not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):
+        if self.diverged or not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):
             return DIVERGED_LOSS, {"diverged": 1.0}
         if np.max(np.abs(base_pos - self.ctx.com_ref)) > 5.0:  # flung away: no need to score it
             return DIVERGED_LOSS, {"diverged": 1.0}

@@ -63,6 +63,14 @@ class TrackingGains:
     fade_m: tuple = (0.01, 0.04)
     """A contact point whose reference position is this high (m) above the ground carries full / almost no
     planned force: support fades out before the reference lifts the foot."""
+    dcm_gain: float = 3.0
+    """Gain (1/s) of the divergent component of motion's error on level ground; 0: the COM PD alone."""
+    cop_margin_m: float = 0.02
+    """How far inside the support polygon the planned centre of pressure stays."""
+    flat_foot_m: float = 0.03
+    """A foot whose sole corners are all this close to the ground in the reference is a flat contact..."""
+    flat_now_m: float = 0.01
+    """... if they are also within this of its lowest contact point now."""
     motor_force: float = 0.2
     """Fraction of each joint's torque limit its velocity motor may use (0: torques only)."""
 
@@ -85,6 +93,11 @@ class Tracker:
         self.tau_max = np.repeat(limits, 3).reshape(-1, 3)
         self.motor_forces = [[float(x) * gains.motor_force] * 3 for x in limits]
         self.gravity = self.dyn.model.gravity.linear.copy()
+        self.soles, self.foot_of = _soles(sim.body)
+        names = [sim.body.skeleton.joint_names[i] for i in sim.active]
+        self.leg_of = [next((f"{side}_foot" for side in "lr" if n.startswith(side + "_") and n[2:] in ("hip", "knee", "ankle")),
+                            None) for n in names]
+        self.flat_feet: set = set()
 
     def start(self) -> None:
         """Call once after the state is set: the joints are then driven by torque (and velocity motors)."""
@@ -107,17 +120,75 @@ class Tracker:
         acom_des = acom_ref + g.kp_com * (com_ref - com) + g.kd_com * (vcom_ref - vcom)
         pin.dccrba(m, data, q, v)
         moment_des = (data.Ag @ a_des + data.dAg @ v)[3:]
-        contacts = self.sim.contact_points()
+        contacts = self._contacts()
         J = [d.point_jacobian(link, p) for link, p, _ in contacts]
-        forces = self._contact_forces(contacts, com, acom_des, moment_des)
+        support = np.array([self._support(link, p) for link, p, _ in contacts])
+        if g.dcm_gain > 0:
+            acom_des = self._dcm(acom_des, com, vcom, com_ref, vcom_ref, acom_ref, contacts, support)
+        forces = self._contact_forces(contacts, com, acom_des, moment_des, support)
         generalized = sum((Jp.T @ f for Jp, f in zip(J, forces)), np.zeros(d.nv))
-        a = self._accelerations(M, h, a_des, J, forces, contacts, generalized)
+        held = [Jp for Jp, f, (_, _, n), s_ in zip(J, forces, contacts, support) if f @ n > 0 or s_ >= 0.5]
+        a = self._accelerations(M, h, a_des, held, bool(contacts), generalized)
         tau = d.joint_part(M @ a + h - generalized)
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         self.sim.apply_torques(tau)
         if g.motor_force > 0:
-            self.sim.hold_velocities(q[d.q_of_joint].reshape(-1, 4), d.joint_part(v + a * self.sim.dt_s), self.motor_forces)
+            forces = self.motor_forces
+            if self.flat_feet:  # a leg standing on a flat foot is left to the torques: its motors would fight the balance
+                forces = [[0.0] * 3 if self.leg_of[k] in self.flat_feet else f for k, f in enumerate(forces)]
+            self.sim.hold_velocities(q[d.q_of_joint].reshape(-1, 4), d.joint_part(v + a * self.sim.dt_s), forces)
         return tau
+
+    def _contacts(self) -> list:
+        """The contacts the plan uses: Bullet's contact points, except that a foot the reference has flat on the
+        ground is one flat contact, its sole's corners (where its capsules end) standing for its points: the
+        plan then holds the whole foot still and keeps the centre of pressure inside the sole, which point
+        contacts that come and go as the foot rocks cannot."""
+        out, feet = [], {}
+        self.flat_feet = set()
+        for link, p, n in self.sim.contact_points():
+            foot = self.foot_of.get(link)
+            if foot is None:
+                out.append((link, p, n))
+            else:
+                feet.setdefault(foot, []).append((link, p, n))
+        data, ref = self.dyn.data, self.dyn.ref_data
+        for foot, pts in feet.items():
+            M, M_ref = data.oMf[self.dyn.frame_of_link[foot]], ref.oMf[self.dyn.frame_of_link[foot]]
+            sole = self.soles[foot]
+            corners = (M.rotation @ sole.T).T + M.translation
+            ground = min(p[1] for _, p, _ in pts)
+            if ((M_ref.rotation @ sole.T + M_ref.translation[:, None])[1].max() > self.g.flat_foot_m
+                    or corners[:, 1].max() - ground > self.g.flat_now_m):
+                out.extend(pts)  # heel or toes off (in the reference or now): the foot rolls on what touches
+                continue
+            normal = np.mean([n for _, _, n in pts], 0)
+            normal /= np.linalg.norm(normal)
+            out.extend((foot, c, normal) for c in corners)
+            self.flat_feet.add(foot)
+        return out
+
+    def _dcm(self, acom_des, com, vcom, com_ref, vcom_ref, acom_ref, contacts, support) -> np.ndarray:
+        """On level support, the horizontal COM acceleration from divergent-component-of-motion tracking with the
+        centre of pressure kept inside the support polygon (shrunk by `cop_margin_m`): the inverted pendulum can
+        only be pushed from where the feet are, and a PD that asks for more tips the foot over. Elsewhere
+        (no contact, contacts that are not level ground) the PD's acceleration stands."""
+        level = [p for (_, p, n), s_ in zip(contacts, support) if n[1] > 0.95 and s_ >= 0.5]
+        if not level:
+            return acom_des
+        pts = np.array(level)
+        h = com[1] - pts[:, 1].mean()
+        gy = -self.gravity[1] + acom_des[1]
+        if h < 0.2 or gy < 1.0:
+            return acom_des
+        w = np.sqrt(gy / h)
+        xz = [0, 2]
+        xi, xi_ref = com[xz] + vcom[xz] / w, com_ref[xz] + vcom_ref[xz] / w
+        cop_ref = com_ref[xz] - acom_ref[xz] / (w * w)
+        cop = _clamp_to_polygon(cop_ref + (1 + self.g.dcm_gain / w) * (xi - xi_ref), pts[:, xz], self.g.cop_margin_m)
+        out = acom_des.copy()
+        out[xz] = w * w * (com[xz] - cop)
+        return out
 
     def _reference_com(self, q_ref, v_ref, a_ref):
         m, rd = self.dyn.model, self.dyn.ref_data
@@ -125,8 +196,8 @@ class Tracker:
         pin.updateFramePlacements(m, rd)
         return rd.com[0].copy(), rd.vcom[0].copy(), rd.acom[0].copy()
 
-    def _contact_forces(self, contacts, com, acom_des, moment_des) -> np.ndarray:
-        """(n_contacts, 3) planned contact forces, world axes."""
+    def _contact_forces(self, contacts, com, acom_des, moment_des, support) -> np.ndarray:
+        """(n_contacts, 3) planned contact forces, world axes (support: each point's `_support`)."""
         n = len(contacts)
         if n == 0:
             return np.zeros((0, 3))
@@ -134,7 +205,7 @@ class Tracker:
         edges = _pyramids(np.array([normal for _, _, normal in contacts]), mu)  # (4n, 3)
         r = np.repeat(np.array([p for _, p, _ in contacts]) - com, 4, axis=0)
         moments = _cross(r, edges)
-        fade = np.repeat([self._support(link, p) for link, p, _ in contacts], 4)
+        fade = np.repeat(support, 4)
         A = np.vstack([np.sqrt(g.w_force) * edges.T, np.sqrt(g.w_moment) * moments.T, np.diag(np.sqrt(g.force_reg) / fade)])
         b = np.concatenate([np.sqrt(g.w_force) * self.dyn.mass_kg * (acom_des - self.gravity),
                             np.sqrt(g.w_moment) * moment_des, np.zeros(4 * n)])
@@ -147,16 +218,16 @@ class Tracker:
         y = self.dyn.point_height_in(self.dyn.ref_data, link, p)
         return float(np.clip((hi - y) / (hi - lo), 1e-3, 1.0))
 
-    def _accelerations(self, M, h, a_des, J, forces, contacts, generalized) -> np.ndarray:
-        """Accelerations closest to a_des (weights W, loaded contact points held still with weight w_contact)
-        that satisfy the pelvis' Newton-Euler equations M_u a + h_u = (J^T f)_u."""
+    def _accelerations(self, M, h, a_des, held, touching, generalized) -> np.ndarray:
+        """Accelerations closest to a_des (weights W; the `held` contact points' Jacobians, those loaded or on the
+        ground in the reference, kept still with weight w_contact) that satisfy the pelvis' Newton-Euler
+        equations M_u a + h_u = (J^T f)_u."""
         w = self.W.copy()
-        if not contacts:
+        if not touching:
             w[3:6] = self.g.w_root_rot_flight
         W, rhs = np.diag(w), w * a_des
-        for Jp, f, (_, _, normal) in zip(J, forces, contacts):
-            if f @ normal > 0:
-                W = W + self.g.w_contact * Jp.T @ Jp
+        for Jp in held:
+            W = W + self.g.w_contact * Jp.T @ Jp
         Winv = np.linalg.inv(W)
         a_star = Winv @ rhs
         Mu = M[:6]
@@ -215,3 +286,61 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (n, 3) arrays (np.cross's generality costs more than the product here)."""
     return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
                      a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
+
+
+def _clamp_to_polygon(p: np.ndarray, pts: np.ndarray, margin: float) -> np.ndarray:
+    """The point of the convex hull of `pts` (k, 2), shrunk towards its centroid by `margin`, nearest to p (2,)."""
+    c = pts.mean(0)
+    hull = _hull(pts)
+    d = np.linalg.norm(hull - c, axis=1, keepdims=True)
+    hull = c + (hull - c) * np.clip(1 - margin / np.maximum(d, 1e-9), 0, 1)
+    if len(hull) == 1:
+        return hull[0]
+    if len(hull) >= 3 and all(_cross2(b - a, p - a) >= 0 for a, b in zip(hull, np.roll(hull, -1, 0))):
+        return p
+    best, best_d = None, np.inf
+    for a, b in zip(hull, np.roll(hull, -1, 0)):
+        ab = b - a
+        t = np.clip((p - a) @ ab / max(ab @ ab, 1e-12), 0, 1)
+        q = a + t * ab
+        if (dist := np.linalg.norm(p - q)) < best_d:
+            best, best_d = q, dist
+    return best
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def _hull(pts: np.ndarray) -> np.ndarray:
+    """Convex hull (counter-clockwise, monotone chain) of a few 2d points; collinear points give the segment's ends."""
+    P = sorted(set(map(tuple, np.round(pts, 6))))
+    if len(P) <= 2:
+        return np.array(P)
+    def half(points):
+        out = []
+        for q in points:
+            while len(out) >= 2 and _cross2(np.subtract(out[-1], out[-2]), np.subtract(q, out[-2])) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+    lower, upper = half(P), half(P[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _soles(body) -> tuple[dict, dict]:
+    """({foot link: (k, 3) the bottom of its and its welded toes' capsule ends, in the foot's frame}, {link: its
+    foot}) for the two feet; in the rest pose a foot's frame has +y up, so the bottom is r below each end."""
+    sk = body.skeleton
+    soles, foot_of = {}, {}
+    for foot in ("l_foot", "r_foot"):
+        i = sk.link_names.index(foot)
+        links = {i: np.zeros(3)}
+        for c in range(sk.n_links):
+            if sk.parents[c] == i and sk.joint_fixed[c - 1]:
+                links[c] = body.offsets[c]
+        pts = [off + e - np.array([0, r, 0]) for (l, a, b, r) in body.capsules if l in links for off in [links[l]]
+               for e in (a, b)]
+        soles[foot] = np.array(pts)
+        foot_of.update({sk.link_names[l]: foot for l in links})
+    return soles, foot_of

@@ -139,9 +139,10 @@ def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state
         kin.fit_params(x[:5])
 
 
-def test_same_seed_same_result_and_workers_do_not_change_it():
+@pytest.mark.parametrize("controller", ["aia", "track"])
+def test_same_seed_same_result_and_workers_do_not_change_it(controller):
     prob = standing_problem(T=12)
-    cfg = config_for_budget("fast", **TINY)
+    cfg = config_for_budget("fast", controller=controller, **TINY)
     a = _run(prob, cfg)
     b = _run(prob, cfg)
     assert [w.loss_history for w in a] == [w.loss_history for w in b]
