@@ -218,19 +218,22 @@ def add_args(p):
     p.add_argument("--no-physics", action="store_true", help="stop after the kinematic stage")
 
 
-def _progress_printer():
-    last = {"w": -1}
+def _progress_printer(stream=None):
+    """(on_progress, on_window) printing to `stream` (stderr): on a terminal one line rewritten in place each
+    generation; into a file or pipe only a line per finished window, so that a log stays a log."""
+    stream = stream or sys.stderr
+    live = stream.isatty()
 
     def on_progress(p):
-        if p["iteration"] == p["iterations"] or p["window"] != last["w"]:
-            last["w"] = p["window"]
-        print(f"\r  window {p['window'] + 1}/{p['n_windows']}  iteration {p['iteration']}/{p['iterations']}  "
-              f"best loss {p['best_loss']:.4f}  evaluations {p['evaluations']}  eta {p['eta_s']:.0f} s   ",
-              end="", file=sys.stderr, flush=True)
+        if live:
+            print(f"\r  window {p['window'] + 1}/{p['n_windows']}  iteration {p['iteration']}/{p['iterations']}  "
+                  f"best loss {p['best_loss']:.4f}  evaluations {p['evaluations']}  eta {p['eta_s']:.0f} s   ",
+                  end="", file=stream, flush=True)
 
     def on_window(w):
-        print(f"\r  window frames {w.start}-{w.end - 1}: loss {w.loss_history[0]:.4f} -> {w.loss_history[-1]:.4f}, "
-              f"{w.evaluations} rollouts, {w.wall_s:.1f} s" + " " * 20, file=sys.stderr, flush=True)
+        print(("\r" if live else "") + f"  window frames {w.start}-{w.end - 1}: loss {w.loss_history[0]:.4f} -> "
+              f"{w.loss_history[-1]:.4f}, {w.evaluations} rollouts, {w.wall_s:.1f} s" + (" " * 20 if live else ""),
+              file=stream, flush=True)
 
     return on_progress, on_window
 

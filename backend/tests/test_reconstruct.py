@@ -72,3 +72,18 @@ def test_cli_reconstruct_writes_a_result_and_refuses_bad_input(clip, tmp_path):
     p = subprocess.run([*cmd[:4], str(bad), "-o", str(tmp_path / "r2.json")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "layout" in p.stderr
     assert not (tmp_path / "r2.json").exists()
+
+
+def test_progress_into_a_file_is_one_line_per_window_without_carriage_returns(tmp_path):
+    """A log of `physmotion reconstruct` written to a file or a pipe is plain lines, one per finished window."""
+    from types import SimpleNamespace
+
+    from physmotion.reconstruct import _progress_printer
+    with open(tmp_path / "log.txt", "w") as f:
+        on_progress, on_window = _progress_printer(f)
+        for it in range(1, 4):
+            on_progress({"window": 0, "n_windows": 2, "iteration": it, "iterations": 3, "best_loss": 1.0 / it,
+                         "evaluations": 12 * it, "eta_s": 3.0})
+        on_window(SimpleNamespace(start=0, end=16, loss_history=[1.0, 0.3], evaluations=36, wall_s=1.5))
+    text = (tmp_path / "log.txt").read_text()
+    assert "\r" not in text and text.count("\n") == 1 and "window frames 0-15" in text
