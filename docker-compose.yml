@@ -6,8 +6,8 @@
 #                                                      # studio's rollouts on the Ray cluster
 # Settings (environment of `docker compose`): PHYSMOTION_EXECUTOR (local | ray, default local),
 # RAY_ADDRESS (empty: none), RAY_HEAD_CPUS (rollout actors on the head, default 1),
-# RAY_WORKER_CPUS (per worker, default 1). See docs/cluster.md.
-# Access (docs/service.md): PHYSMOTION_TOKEN (the studio's access token; empty: one is generated at
+# RAY_WORKER_CPUS (per worker, default 1). See docs/user/service.md.
+# Access (docs/user/service.md): PHYSMOTION_TOKEN (the studio's access token; empty: one is generated at
 # start, `docker compose logs studio` shows it with the address to open), PHYSMOTION_PUBLISH (the
 # host address the port is published on, default 127.0.0.1: this machine only), PHYSMOTION_HOSTS
 # (names the studio is opened by besides localhost and IP addresses, comma-separated).

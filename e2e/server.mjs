@@ -100,7 +100,7 @@ export async function startServer({ data, workers = 1, config = {}, timeoutMs = 
   return { url, token: token || null, data, proc, log, stop };
 }
 
-// ---- the HTTP API (docs/service.md) ----
+// ---- the HTTP API (docs/user/service.md) ----
 
 export async function api(url, method, route, body, headers = {}) {
   const init = { method, headers: { ...authHeaders(url), ...headers } };

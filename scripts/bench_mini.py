@@ -13,7 +13,7 @@ result there (<clip>.detections.json, <clip>.result.json), as `physmotion bench 
 
 Prints one line per clip and the mean of the physics and kinematic tracks (MPJPE-G, velocity
 error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with several --seed
-values before trusting a difference (docs/engine.md, "Session 3").
+values before trusting a difference (docs/design/engine.md).
 """
 import argparse
 import json

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Measurements for docs/video.md: detection speed per video and detection size, decode memory.
+"""Measurements for docs/user/cli.md ("detect"): detection speed per video and detection size, decode memory.
 
     nice -n 10 .venv/bin/python scripts/measure_video.py speed VIDEO [VIDEO ...] [--sides 0,1280,960,640]
     nice -n 10 .venv/bin/python scripts/measure_video.py memory [--seconds 10] [--size 3840x2160]

@@ -463,9 +463,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
+    live = sys.stderr.isatty()  # rewrite one line on a terminal; plain lines into a log
+
     def progress(done, total):
         if not args.quiet and (done % 25 == 0 or done == total):
-            print(f"\rdetect: {done}/{total} frames", end="" if done < total else "\n", file=sys.stderr, flush=True)
+            end = "" if live and done < total else "\n"
+            print(f"{chr(13) if live else ''}detect: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
 
     try:
         doc = detect_video(args.video, subject=args.subject, subject_box=args.subject_box, subject_frame=args.subject_frame,

@@ -127,7 +127,7 @@ class KinematicConfig:
     the chunk (400 frames: 0.5 GB peak for the whole fit). Time per frame is about the same either way (the LM runs its iterations per
     chunk; the overlap adds 25 %). 150 keeps the benchmark clips (at most 133 frames) one problem,
     fitted exactly as before. The per-frame fits (+O) of a longer clip run in blocks of this size
-    too (independent frames: no overlap needed). Measurements: docs/kinematic.md "Long clips"."""
+    too (independent frames: no overlap needed). Measurements: docs/design/kinematic.md "Long clips: chunks and blocks"."""
     temporal_chunk_overlap: int = 30
     """Frames shared by consecutive chunks (at most half a chunk): the next chunk starts from the
     previous one's solution there (its temporal term anchored to the previous solution's

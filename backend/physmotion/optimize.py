@@ -103,7 +103,7 @@ class OptimizeConfig:
     69.7 mm (70.2), 0.492 / 0.521 / 0.496 / 0.543 m/s (0.513), 5.4 / 7.9 / 8.0 / 7.5 % (7.2), 14
     re-anchorings; on 51.5 / 85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every
     seed), 6.5 / 6.4 / 7.2 / 5.0 (6.3), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized
-    twice (docs/engine.md, "Session 9")."""
+    twice (docs/design/engine.md, "Re-anchoring")."""
     reanchor_blend_frames: int = 3
     """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame
     jump): the frames after the jump, which the lost window also simulated, show its pose fading
@@ -157,7 +157,7 @@ class OptimizeConfig:
 # 0.391 / 0.412 / 0.428 / 0.407 m/s (0.410), 2.9 / 4.0 / 8.0 / 3.0 % (4.5), 1.00 / 1.00 / 0.99 / 0.98;
 # 24 x 120 (1.8x the rollouts) 40.3 / 74.7 / 54.1 / 48.1 (54.3), 0.388 / 0.393 / 0.395 / 0.388 (0.391),
 # 3.4 / 7.0 / 2.4 / 2.3 (3.8), 0.96 / 0.97 / 0.95 / 0.95: MPJPE-G, velocity and jitter lower on every
-# seed, skate mixed (docs/engine.md, "Session 11").
+# seed, skate mixed (docs/design/engine.md, "CMA-ES budgets").
 BUDGETS = {
     "fast": dict(popsize=12, iterations=30),
     "default": dict(popsize=24, iterations=120),

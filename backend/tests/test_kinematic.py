@@ -192,7 +192,7 @@ def test_frames_without_3d_landmarks(synthetic_clip):
 
 def test_level_camera_prior_fixes_a_rolling_ground():
     """The first 40 frames of the benchmark cartwheel: the body turns over and the lowest points
-    lie near a line, so the plane is free to roll; the level-camera prior pins that (docs/kinematic.md)."""
+    lie near a line, so the plane is free to roll; the level-camera prior pins that (docs/design/kinematic.md)."""
     from physmotion.synth import make_clip
     det, truth = make_clip("cartwheel", max_frames=40)
     errors = {}

@@ -245,7 +245,7 @@ def test_a_known_ground_reaches_the_kinematic_stage(client):
 def test_a_window_handed_over_again_is_rewritten_and_sent_again_as_revised(client, project, monkeypatch):
     """When the engine re-optimizes a window from the kinematic state at its start (reanchor retry),
     the window before it hands over again: its file is rewritten with the new handover and its
-    event sent again with revised: true (docs/service.md, "Restart and resume")."""
+    event sent again with revised: true (docs/user/service.md, "Restart and resume")."""
     import dataclasses
     import json
     from physmotion.server import pipeline

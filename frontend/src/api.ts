@@ -1,4 +1,4 @@
-// The service's HTTP API (docs/service.md): JSON calls with plain-word errors, XHR uploads with
+// The service's HTTP API (docs/user/service.md): JSON calls with plain-word errors, XHR uploads with
 // progress, and arrays as typed arrays from their .bin hrefs (little-endian float32).
 
 export class ApiError extends Error {
@@ -32,7 +32,7 @@ async function errorOf(resp: Response): Promise<ApiError> {
 export interface JsonResult<T> { data: T; etag: string | null }
 
 /** Sent with every call: the server refuses state-changing requests without it (or JSON), which no
- *  other web page can send here without a CORS preflight (docs/service.md, "Access"). */
+ *  other web page can send here without a CORS preflight (docs/user/service.md, "Access"). */
 export const CLIENT_HEADER = { 'X-Requested-With': 'physmotion-studio' };
 
 export async function request<T = any>(method: string, path: string, body?: unknown,

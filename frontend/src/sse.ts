@@ -1,6 +1,6 @@
 // Server-Sent Events: a parser, a fetch-based transport (so that Last-Event-ID is ours to send),
 // and a client that reconnects after a dropped connection and resumes after the last event it
-// saw: no event is lost and none is delivered twice (ids only grow, see docs/service.md).
+// saw: no event is lost and none is delivered twice (ids only grow, see docs/user/service.md).
 
 export interface SSEMessage { id: string | null; event: string; data: string }
 

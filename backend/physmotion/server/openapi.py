@@ -96,7 +96,7 @@ def document() -> dict:
                                          "description": "Physically plausible 3d motion from monocular video: projects, jobs, "
                                                         "streamed results, scene editing, replay, export."},
             "paths": paths, "components": {"schemas": {"Error": ERROR}, "securitySchemes": SECURITY},
-            # the token: required off loopback, optional on it (server/guard.py, docs/service.md "Access")
+            # the token: required off loopback, optional on it (server/guard.py, docs/user/service.md "Access")
             "security": [{"bearer": []}, {"studioCookie": []}, {}]}
 
 

@@ -6,7 +6,7 @@ file names), never taken from a request, and every id is checked before it becom
         detections.json        physmotion.detections/1
         kinematic.json         physmotion.result/1 without the physics track
         jobs/<job id>/windows/w<start>.json   one finished physics window (atomic; rewritten only when the
-                                              engine re-optimizes the window after it, see docs/service.md)
+                                              engine re-optimizes the window after it, see docs/user/service.md)
         jobs/<job id>/result.json             the physics job's result
         replay.json            the last replay
 """
