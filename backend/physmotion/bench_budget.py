@@ -58,6 +58,9 @@ DEFAULT_BUDGETS = "fast,default,paper,paper4x"
 BIG_ROLLOUTS = BUDGETS["default"]["popsize"] * BUDGETS["default"]["iterations"]
 """Budgets with more rollouts per window than `default` run only on --big-clips."""
 METRICS = ("mpjpe_g_mm", "vel_err_m_s")
+ENGINE = ("body", "sim", "rollout", "optimize", "losses", "executor", "reconstruct", "kinematic", "synth", "mocap",
+          "metrics", "result")
+"""The modules whose state the figures depend on (the report names those that differ from the commit)."""
 
 Poses = tuple  # (base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4)): one pose per frame
 
@@ -344,6 +347,21 @@ def objective_row(scorer: Scorer, case: Case, window: tuple, poses: Poses, param
 
 # --- the whole run ------------------------------------------------------------------------------------------
 
+def _code_state() -> dict:
+    """The commit the engine ran from, and which of the engine's files differed from it (figures belong to a code state)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--name-only", "HEAD", "--", *(f"backend/physmotion/{m}.py" for m in ENGINE)],
+                               cwd=root, capture_output=True, text=True, timeout=10).stdout.split()
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"commit": head, "modified": sorted(Path(d).stem for d in dirty)}
+
+
 def _mean(vals) -> float | None:
     v = [x for x in vals if x is not None and np.isfinite(x)]
     return float(np.mean(v)) if v else None
@@ -360,7 +378,7 @@ def run_budget(clips, frames: int = 40, budgets: str = DEFAULT_BUDGETS, override
     report = {"config": {"clips": list(clips), "frames": frames, "seed": seed, "optimize": overrides,
                          "budgets": [b.to_dict() for b in plan], "max_rollouts": max_rollouts,
                          "big_clips": [c for c in big_clips if c in clips], "workers": workers,
-                         "noise": "none", "ground": "known", "load_start": list(os.getloadavg())},
+                         "noise": "none", "ground": "known", "load_start": list(os.getloadavg()), "code": _code_state()},
               "controller": {"rows": []}, "optimizer": {"rows": {}, "not_run": []}, "objective": {"rows": {}},
               "truth": {}, "checks": {}}
     cases, scorers, windows = {}, {}, {}
@@ -479,7 +497,9 @@ def render_markdown(report: dict) -> str:
          f"Exact input: the first {c['frames']} frames of {', '.join(c['clips'])}, noise `none`, the known ground, "
          f"seed {c['seed']}. Optimize overrides: `{json.dumps(c['optimize'])}`. "
          f"Wall time {report.get('wall_s', 0):.0f} s; load average {c['load_start'][0]:.1f} at the start"
-         + (f", {c['load_end'][0]:.1f} at the end" if c.get("load_end") else "") + ".", ""]
+         + (f", {c['load_end'][0]:.1f} at the end" if c.get("load_end") else "") + "."
+         + (f" Code: {c['code']['commit']}" + (f" with uncommitted changes to {', '.join(c['code']['modified'])}" if c["code"]["modified"]
+                                                 else "") + "." if c.get("code") else ""), ""]
     # part 1
     L += ["## 1. The controller (open loop, no optimization)", "",
           "COM distance (cm) / pelvis angle (°) from the kinematic track at each time; mean joint angle error against the "
