@@ -21,6 +21,15 @@ Stages (names as in the paper's table 2; `KinematicConfig.variant` picks how far
 Order: init -> +S -> +O -> (+T) -> ground -> (+G, with +T when asked) -> (+C). The plane is estimated
 from the +T track when there is one (smoother feet, better planes), else from the +O track, and
 in every variant (the track always carries a ground).
+Gaps (frames with no person, observations.py): they have no image weight. Their poses start as the
+interpolation of the poses on either side (root position and joint rotation vectors linearly, the
+pelvis orientation along the shortest rotation; held at an end), are interpolated again after
+every per-frame fit (nothing in them to fit), and in the temporal fits are free: the temporal term
+carries the track through them on the smoothest path between the frames around. A video cut into
+pieces by long gaps is fitted as one problem over the pieces' frames (one body shape, one ground)
+with the first `max_gap_frames` of each long gap between them as such free frames, so that the
+temporal term does not tie the end of one piece to the start of the next; frames outside the
+pieces hold the nearest fitted pose (they are no part of the result).
 Coordinates: camera = OpenCV (x right, y down, z forward, metres). World: y along the ground
 normal (up), origin the ground point below frame 0's pelvis, z the camera's forward axis projected
 onto the ground, x = y cross z.
@@ -37,7 +46,7 @@ import scipy.linalg
 import scipy.optimize
 
 from .metrics import planted_between
-from .observations import Detections, estimate_camera, load_detections
+from .observations import MAX_GAP_S, Detections, estimate_camera, load_detections
 from .rotation import matrix_to_rotvec, rotvec_to_matrix
 from .schema import SchemaError
 from .skeleton import Skeleton, load_skeleton
@@ -119,6 +128,10 @@ class KinematicConfig:
     """... and such a foot's sole is level across: the sine of its roll costs 1 per this much."""
     max_iter_contact: int = 10
     """Iterations of that fit (it starts from the +GT result)."""
+    max_gap_s: float = MAX_GAP_S
+    """Gaps (frames with no person) of at most this many seconds are bridged: the track runs through
+    them with no image weight and the physics simulates them; longer gaps cut the video into pieces
+    reconstructed separately (observations.load_detections; 0: every gap cuts)."""
     temporal_chunk_frames: int = 150
     """Longest clip whose temporal fits (+T, and +G with +T) are one problem over all frames;
     longer clips are fitted in overlapping chunks of at most this many consecutive frames, solved
@@ -213,11 +226,15 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     pixels. progress: optional callable(stage: str, fraction_done: float). `config` is an alias
     of `cfg`.
     """
-    if not isinstance(det, Detections):
-        det = load_detections(det)
     cfg = cfg or config or KinematicConfig()
+    if not isinstance(det, Detections):
+        det = load_detections(det, max_gap_s=cfg.max_gap_s)
     if cfg.variant not in VARIANTS:
         raise ValueError(f"KinematicConfig.variant={cfg.variant!r}; expected one of {list(VARIANTS)}")
+    full, fitted = det, _fitted_frames(det)
+    if len(fitted) < det.n_frames:
+        det = _fit_subset(det, fitted)
+    unobserved = ~det.frame_valid
     report = progress or (lambda stage, frac: None)
     skel = load_skeleton()
     cam = _camera(det, fx)
@@ -234,11 +251,12 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     seeds = _seed_frames(det, cfg.n_seed)
     h_sigma = 0.002 if height_m is not None else cfg.height_sigma_m
     shape, losses["seed"] = timed("seed_shape", 0.0, _fit_seed_shape, data, seeds, shape0, h0, h_sigma, given)
-    state = timed("init", 0.2, _direct_estimate, data, shape, np.arange(det.n_frames))
+    state = _bridge(timed("init", 0.2, _direct_estimate, data, shape, np.arange(det.n_frames)), unobserved)
     if given is not None:
         _check_ground(data, shape, state, given)
     if cfg.variant != "S":
         state, losses["pose"] = timed("pose", 0.3, _fit_frames, data, shape, state, None, False)
+        state = _bridge(state, unobserved)
     use_g, use_t = "G" in cfg.variant, "T" in cfg.variant
     if use_t:
         state, losses["temporal"] = timed("temporal", 0.5, _fit_frames, data, shape, state, None, True)
@@ -246,6 +264,8 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     if use_g:
         state, losses["refine"] = timed("refine", 0.8, _fit_frames, data, shape, state, plane, use_t,
                                         cfg.max_iter_refine if use_t else cfg.max_iter)
+        if not use_t:
+            state = _bridge(state, unobserved)
     locked = None
     if use_g and use_t and "C" in cfg.variant and cfg.foot_lock_sigma_m > 0 and det.n_frames > 1:
         locked = _planted_foot_points(data, shape, state, plane)
@@ -260,9 +280,68 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
     info = {"variant": cfg.variant, "seed_frames": [int(s) for s in seeds], "loss": losses, "timings_s": timings,
             "time_per_frame_ms": 1000.0 * total / det.n_frames, "sigma_2d_px": data.sigma_2d,
             "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
-            "interpolated_frames": [int(i) for i in np.flatnonzero(det.interpolated)],
+            "interpolated_frames": [int(i) for i in np.flatnonzero(~full.frame_valid & full.in_piece)],
+            "pieces": [[int(a), int(b)] for a, b in full.pieces], "fitted_frames": int(len(fitted)),
             "locked_foot_points": 0 if locked is None else int(locked.sum())}
+    if len(fitted) < full.n_frames:  # back on the video's frames: outside the pieces, the nearest fitted pose
+        state = state.take(_nearest_rows(fitted, full.n_frames))
     return _make_track(det, cam, shape, state, plane, info)
+
+
+def _fitted_frames(det: Detections) -> np.ndarray:
+    """The video frames the fit runs on, in order: every frame of every piece, and between two pieces
+    the first max(max_gap_frames, 8) frames of the gap (free frames: see the module docstring)."""
+    if len(det.pieces) == 1 and det.pieces[0] == (0, det.n_frames - 1):
+        return np.arange(det.n_frames)
+    parts = []
+    for k, (a, b) in enumerate(det.pieces):
+        parts.append(np.arange(a, b + 1))
+        if k + 1 < len(det.pieces):
+            parts.append(np.arange(b + 1, min(det.pieces[k + 1][0], b + 1 + max(det.max_gap_frames, 8))))
+    return np.concatenate(parts)
+
+
+def _fit_subset(det: Detections, fitted: np.ndarray) -> Detections:
+    """The detections of the fitted frames, the frames between pieces emptied (no image weight)."""
+    sub = det.subset(fitted)
+    between = ~det.in_piece[fitted]
+    sub.scores[between] = 0.0
+    sub.frame_valid[between] = False
+    sub.interpolated[between] = True
+    if sub.world_valid is not None:
+        sub.world_valid[between] = False
+    return sub
+
+
+def _nearest_rows(fitted: np.ndarray, T: int) -> np.ndarray:
+    """(T,) for each video frame the row of the nearest fitted frame."""
+    t = np.arange(T)
+    hi = np.clip(np.searchsorted(fitted, t), 0, len(fitted) - 1)
+    lo = np.clip(hi - 1, 0, len(fitted) - 1)
+    return np.where(np.abs(fitted[lo] - t) <= np.abs(fitted[hi] - t), lo, hi)
+
+
+def _bridge(st: _State, unobserved: np.ndarray) -> _State:
+    """The poses of the unobserved frames interpolated from the nearest observed frames on either side
+    (root position and joint rotation vectors linearly, the root orientation along the shortest
+    rotation between the two); held at the ends. Observed frames are unchanged."""
+    if not unobserved.any() or unobserved.all():
+        return st
+    T = len(unobserved)
+    obs = np.flatnonzero(~unobserved)
+    t = np.flatnonzero(unobserved)
+    hi_i = np.clip(np.searchsorted(obs, t), 0, len(obs) - 1)
+    lo_i = np.clip(hi_i - 1, 0, len(obs) - 1)
+    lo, hi = obs[lo_i], obs[hi_i]
+    lo = np.where(lo > t, hi, lo)  # before the first observed frame: hold it
+    hi = np.where(hi < t, lo, hi)  # after the last: hold it
+    w = np.where(hi > lo, (t - lo) / np.maximum(hi - lo, 1), 0.0)
+    pos, R, rv = st.root_pos.copy(), st.root_R.copy(), st.joint_rv.copy()
+    pos[t] = (1 - w)[:, None] * st.root_pos[lo] + w[:, None] * st.root_pos[hi]
+    rv[t] = (1 - w)[:, None, None] * st.joint_rv[lo] + w[:, None, None] * st.joint_rv[hi]
+    rel = matrix_to_rotvec(np.swapaxes(st.root_R[lo], 1, 2) @ st.root_R[hi])
+    R[t] = st.root_R[lo] @ rotvec_to_matrix(w[:, None] * rel)
+    return _State(pos, R, rv)
 
 
 class _Stopwatch:
@@ -316,7 +395,7 @@ def _ground_from_dict(g: dict) -> tuple[np.ndarray, float]:
 def _seed_frames(det: Detections, n: int) -> np.ndarray:
     """The n frames (sorted) with the highest mean score; filled-in frames never count."""
     mean = det.scores[:, det.kp_idx].mean(axis=1)
-    mean = np.where(det.interpolated, -1.0, mean)
+    mean = np.where(det.interpolated | ~det.frame_valid, -1.0, mean)
     return np.sort(np.argsort(-mean, kind="stable")[: min(n, det.n_frames)])
 
 

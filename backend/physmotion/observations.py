@@ -4,15 +4,25 @@
 
 What is rejected (a `SchemaError` naming the frame and field, and saying what to do):
 schema violations, an unknown layout, a frame whose keypoint count does not match the layout,
-NaN or infinite numbers, scores below 0 or above 1, fewer than 2 frames, no person in any frame,
-and gaps with no person longer than `max_gap` frames.
+NaN or infinite numbers, scores below 0 or above 1, fewer than 2 frames, no person in any frame
+(or in no two consecutive frames), and a trim range outside the video, empty, or without the
+person in it.
 
-What is repaired (documented treatment): frames with no person (every score 0) in a run of at most
-`max_gap` frames (default 8, about 0.27 s at 30 fps) are filled in: interior gaps by linear
+Gaps (runs of frames with no person: every score 0) never refuse a video. A gap of at most
+`max_gap_s` seconds (default 1 s; `max_gap_frames` = round(max_gap_s x fps)) is bridged: it stays
+inside the piece around it, the reconstruction runs through it with no image weight. A longer gap
+cuts the video into pieces (`Detections.pieces`, first and last frame of each, inclusive), which
+are reconstructed separately; the gap's frames belong to no piece. A gap at the start or the end of
+the video is bridged the same way when it is short (the nearest frame with a person is held) and
+left out when it is long. A stretch between long gaps with the person in a single frame is no
+motion and is left out too. `trim` = (first, last) restricts the pieces to those frames.
+
+Every frame with no person is filled in, so that the arrays stay usable: interior gaps by linear
 interpolation of every keypoint (and 3d landmark) between the frames on either side, gaps at the
-start or end by holding the nearest frame with a person. Filled frames get the lower of their two
-neighbours' scores times `gap_weight` (default 0.1), so that they only guide the fit, and are
-flagged in `Detections.interpolated`.
+start or end by holding the nearest frame with a person. Filled frames keep score 0 (they pull
+nothing, in the kinematic fit or in the physics' 2d term) and are flagged in
+`Detections.interpolated` (and `frame_valid` False); `Detections.gaps` lists every gap with whether
+it is bridged.
 
 Camera: when the file carries no intrinsics, `estimate_camera` supplies the field-of-view prior
 (focal length = image diagonal in pixels, i.e. a 53 degree diagonal field of view, principal point
@@ -32,8 +42,13 @@ from .schema import SchemaError, check_finite, validate
 from .keypoints import camera_prior
 from .skeleton import load_skeleton
 
-MAX_GAP_FRAMES = 8
-GAP_WEIGHT = 0.1
+MAX_GAP_S = 1.0
+MIN_PIECE_FRAMES = 2
+
+
+def max_gap_frames(max_gap_s: float, fps: float) -> int:
+    """The longest gap, in frames, that is bridged at this frame rate."""
+    return int(round(max(0.0, float(max_gap_s)) * float(fps) + 1e-9))
 
 
 @dataclass
@@ -44,7 +59,9 @@ class Detections:
     hip-centred, camera axes, or None when the file has no 3d landmarks (frames without them have
     world_valid False and zeros); kp_idx (M,) keypoint indices that map onto skeleton points
     pt_idx (M,); frame_valid (T,) a person was detected (False only in filled gaps);
-    interpolated (T,) the frame was filled in by the gap treatment.
+    interpolated (T,) the frame was filled in by the gap treatment (score 0 throughout).
+    pieces [(first, last)] the frames reconstructed, in pieces cut by long gaps (inclusive);
+    gaps [(first, last, bridged)] every run of frames with no person; trim (first, last) or None.
     """
     fps: float
     image_size: tuple[int, int]
@@ -59,18 +76,36 @@ class Detections:
     interpolated: np.ndarray
     world_valid: np.ndarray | None = None
     source: dict = field(default_factory=dict)
+    max_gap_frames: int = 0
+    pieces: list = field(default_factory=list)
+    gaps: list = field(default_factory=list)
+    trim: tuple | None = None
+
+    def __post_init__(self):
+        if not self.pieces and not self.gaps:  # built directly (tests, subsets): the gap rules of its own flags
+            self.gaps, self.pieces = find_pieces(self.frame_valid, self.max_gap_frames)
 
     @property
     def n_frames(self) -> int:
         return int(self.keypoints.shape[0])
 
+    @property
+    def in_piece(self) -> np.ndarray:
+        """(T,) bool: the frame belongs to a piece (is reconstructed)."""
+        m = np.zeros(self.n_frames, dtype=bool)
+        for a, b in self.pieces:
+            m[a:b + 1] = True
+        return m
+
     def subset(self, frames) -> "Detections":
-        """The same detections restricted to `frames` (indices or a slice)."""
+        """The same detections restricted to `frames` (indices or a slice); its gaps and pieces are
+        found again from its own frames with the same rule (no trim)."""
         idx = np.arange(self.n_frames)[frames]
         w = None if self.world is None else self.world[idx]
         wv = None if self.world_valid is None else self.world_valid[idx]
         return Detections(self.fps, self.image_size, self.layout, self.camera, self.keypoints[idx], self.scores[idx], w,
-                          self.kp_idx, self.pt_idx, self.frame_valid[idx], self.interpolated[idx], wv, dict(self.source))
+                          self.kp_idx, self.pt_idx, self.frame_valid[idx], self.interpolated[idx], wv, dict(self.source),
+                          self.max_gap_frames)
 
 
 def estimate_camera(image_size, fx: float | None = None) -> dict:
@@ -89,21 +124,90 @@ def estimate_camera(image_size, fx: float | None = None) -> dict:
     return {"fx": float(fx), "fy": float(fx), "cx": W / 2.0, "cy": H / 2.0, "estimated": False}
 
 
-def load_detections(doc_or_path, max_gap: int = MAX_GAP_FRAMES, gap_weight: float = GAP_WEIGHT) -> Detections:
-    """A detections dict or file path -> `Detections`, checked, with short gaps filled.
+def load_detections(doc_or_path, max_gap_s: float = MAX_GAP_S, trim=None) -> Detections:
+    """A detections dict or file path -> `Detections`, checked, gaps filled, pieces found.
 
+    max_gap_s: the longest gap (seconds with no person) that is bridged; longer ones cut pieces.
+    trim: (first, last) frame, inclusive: reconstruct only these frames.
     Raises SchemaError (with `.field`) for every problem listed in the module docstring.
     """
     doc, where = _read(doc_or_path)
+    if not (isinstance(max_gap_s, (int, float)) and math.isfinite(max_gap_s) and max_gap_s >= 0):
+        raise SchemaError(f"max_gap_s: {max_gap_s!r} is not a duration in seconds; give e.g. 1.0 (0: every gap cuts)",
+                          field="max_gap_s")
     try:
         _check_layout(doc)
         check_finite(doc)
         validate("detections", doc)
-        det = _to_arrays(doc)
-        _fill_gaps(det, max_gap, gap_weight)
+        det = _to_arrays(doc, max_gap_s)
+        _fill_gaps(det)
+        if not det.pieces:
+            runs = [f"{a}" if a == b else f"{a}..{b}" for a, b in _runs_inclusive(det.frame_valid)]
+            raise SchemaError(f"frames: the person is found only in single frames ({', '.join(runs[:10])}) between long gaps; "
+                              "at least 2 frames in a row are needed to reconstruct motion. Check the video, or detect again",
+                              field="frames")
+        if trim is not None:
+            det.pieces = trim_pieces(det.pieces, det.frame_valid, trim)
+            det.trim = (int(trim[0]), int(trim[1]))
     except SchemaError as e:
         raise SchemaError(f"{where}{e}", field=e.field) from None
     return det
+
+
+def find_pieces(valid: np.ndarray, max_gap: int) -> tuple[list, list]:
+    """(gaps [(first, last, bridged)], pieces [(first, last)]) of a (T,) bool "a person is in the frame":
+    gaps of at most `max_gap` frames are bridged, longer ones cut, and a stretch between cuts with the
+    person in only one frame is no piece (it joins the gap). All ranges are inclusive."""
+    valid = np.asarray(valid, dtype=bool)
+    T = len(valid)
+    cut = np.zeros(T, dtype=bool)  # frames outside every piece
+    for a, b in _runs(~valid):
+        cut[a:b] = b - a > max_gap
+    for a, b in _runs(~cut):  # too few frames with the person to be a piece: part of the gap
+        if valid[a:b].sum() < MIN_PIECE_FRAMES:
+            cut[a:b] = True
+    pieces = [(a, b - 1) for a, b in _runs(~cut)]
+    gaps = []
+    for a, b in _runs(~valid):
+        gaps.append((a, b - 1, not cut[a:b].any()))
+    for a, b in _runs(cut):  # a lone frame swallowed by a cut: one gap from its neighbours' gaps
+        if valid[a:b].any():
+            gaps = [g for g in gaps if g[1] < a or g[0] >= b] + [(a, b - 1, False)]
+    return sorted(gaps), pieces
+
+
+def observed_frames(doc: dict) -> np.ndarray:
+    """(T,) bool of a detections document (already checked): a keypoint of the frame has a score."""
+    return np.array([any(kp[2] > 0 for kp in fr["keypoints"]) for fr in doc["frames"]], dtype=bool)
+
+
+def doc_pieces(doc: dict, max_gap_s: float = MAX_GAP_S, trim=None, observed: np.ndarray | None = None) -> list:
+    """The pieces [(first, last)] `load_detections` finds in a checked detections document, without
+    reading it into arrays (observed: `observed_frames(doc)` when the caller has it)."""
+    valid = observed_frames(doc) if observed is None else observed
+    pieces = find_pieces(valid, max_gap_frames(max_gap_s, float(doc["fps"])))[1]
+    return pieces if trim is None else trim_pieces(pieces, valid, trim)
+
+
+def _runs_inclusive(mask: np.ndarray) -> list[tuple[int, int]]:
+    return [(a, b - 1) for a, b in _runs(mask)]
+
+
+def trim_pieces(pieces: list, valid: np.ndarray, trim) -> list:
+    """The pieces restricted to the trim range (first, last) (SchemaError on `trim` for a bad range)."""
+    T = len(valid)
+    ok = (isinstance(trim, (list, tuple)) and len(trim) == 2
+          and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in trim))
+    if not ok or not 0 <= trim[0] <= trim[1] < T:
+        raise SchemaError(f"trim: {list(trim) if isinstance(trim, (list, tuple)) else trim!r} must be [first, last] frames "
+                          f"with 0 <= first <= last <= {T - 1} (the video has {T} frames)", field="trim")
+    a, b = int(trim[0]), int(trim[1])
+    pieces = [(max(p, a), min(q, b)) for p, q in pieces if q >= a and p <= b]
+    pieces = [(p, q) for p, q in pieces if valid[p:q + 1].sum() >= MIN_PIECE_FRAMES]
+    if not pieces:
+        raise SchemaError(f"trim: no person in frames {a}..{b} to reconstruct (at least {MIN_PIECE_FRAMES} frames with the "
+                          "person are needed); widen the range", field="trim")
+    return pieces
 
 
 def _read(doc_or_path) -> tuple[dict, str]:
@@ -133,7 +237,7 @@ def _check_layout(doc) -> None:
                           "other detectors with `physmotion import`", field="layout")
 
 
-def _to_arrays(doc: dict) -> Detections:
+def _to_arrays(doc: dict, max_gap_s: float) -> Detections:
     skel = load_skeleton()
     layout = doc["layout"]
     K = len(skel.layouts[layout])
@@ -165,9 +269,10 @@ def _to_arrays(doc: dict) -> Detections:
     camera = dict(doc["camera"]) if doc.get("camera") else None
     if camera is not None:
         camera.setdefault("estimated", False)
-    return Detections(float(doc["fps"]), (int(doc["image_size"][0]), int(doc["image_size"][1])), layout, camera,
+    fps = float(doc["fps"])
+    return Detections(fps, (int(doc["image_size"][0]), int(doc["image_size"][1])), layout, camera,
                       kps[..., :2].copy(), scores.copy(), world, kp_idx, pt_idx, valid, np.zeros(T, dtype=bool),
-                      world_valid, dict(doc.get("source") or {}))
+                      world_valid, dict(doc.get("source") or {}), max_gap_frames(max_gap_s, fps))
 
 
 def _frame_keypoints(kp: list, t: int, K: int, layout: str) -> np.ndarray:
@@ -195,21 +300,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def _fill_gaps(det: Detections, max_gap: int, gap_weight: float) -> None:
-    """Fill runs of frames with no person in place (see the module docstring)."""
+def _fill_gaps(det: Detections) -> None:
+    """Fill every run of frames with no person in place, scores left at 0 (see the module docstring)."""
     T = det.n_frames
     for a, b in _runs(~det.frame_valid):
         n = b - a
-        if n > max_gap:
-            raise SchemaError(f"frames[{a}]..frames[{b - 1}]: no person in {n} consecutive frames ({n / det.fps:.2f} s, "
-                              f"every score 0); at most {max_gap} missing frames in a row can be bridged. Cut the video to "
-                              "leave this part out, or detect again", field=f"frames[{a}]")
         lo = a - 1 if a > 0 else b  # neighbours with a person; at an end, the one that exists
         hi = b if b < T else lo
         w = ((np.arange(a, b) - lo) / float(hi - lo) if hi != lo else np.zeros(n))[:, None, None]
         det.keypoints[a:b] = (1 - w) * det.keypoints[lo] + w * det.keypoints[hi]
-        det.scores[a:b] = gap_weight * np.minimum(det.scores[lo], det.scores[hi])
+        det.scores[a:b] = 0.0
         if det.world is not None and det.world_valid[lo] and det.world_valid[hi]:
             det.world[a:b] = (1 - w) * det.world[lo] + w * det.world[hi]
-            det.world_valid[a:b] = True
         det.interpolated[a:b] = True

@@ -1,11 +1,11 @@
-"""Reading detections: arrays, every bad input's error, the short-gap treatment, the camera prior."""
+"""Reading detections: arrays, every bad input's error, gaps (bridged or cutting pieces), the trim, the camera prior."""
 import json
 import math
 
 import numpy as np
 import pytest
 
-from physmotion.observations import GAP_WEIGHT, MAX_GAP_FRAMES, estimate_camera, load_detections
+from physmotion.observations import MAX_GAP_S, estimate_camera, find_pieces, load_detections, max_gap_frames
 from physmotion.schema import SchemaError
 from physmotion.skeleton import load_skeleton
 
@@ -117,7 +117,8 @@ def test_interior_gap_is_interpolated(synthetic_detections):
         expect = (1 - w) * before.keypoints[9] + w * before.keypoints[13]
         assert np.allclose(det.keypoints[t], expect)
         assert np.allclose(det.world[t], (1 - w) * before.world[9] + w * before.world[13])
-    assert np.allclose(det.scores[11], GAP_WEIGHT * np.minimum(before.scores[9], before.scores[13]))
+    assert (det.scores[10:13] == 0).all()  # no image weight
+    assert det.gaps == [(10, 12, True)] and det.pieces == [(0, 39)]
 
 
 def test_gaps_at_the_ends_hold_the_nearest_frame(synthetic_detections):
@@ -125,16 +126,76 @@ def test_gaps_at_the_ends_hold_the_nearest_frame(synthetic_detections):
     _blank(synthetic_detections, [0, 1, 38, 39])
     det = load_detections(synthetic_detections)
     assert np.allclose(det.keypoints[0], before.keypoints[2]) and np.allclose(det.keypoints[39], before.keypoints[37])
-    assert det.interpolated.sum() == 4 and (det.scores[0] <= GAP_WEIGHT).all()
+    assert det.interpolated.sum() == 4 and (det.scores[0] == 0).all()
+    assert det.gaps == [(0, 1, True), (38, 39, True)] and det.pieces == [(0, 39)]
 
 
-def test_long_gap_is_an_error(synthetic_detections):
-    n = MAX_GAP_FRAMES + 1
-    _blank(synthetic_detections, range(15, 15 + n))
-    with pytest.raises(SchemaError, match=rf"frames\[15\]\.\.frames\[{15 + n - 1}\]: no person in {n} consecutive.*Cut the video") as e:
-        load_detections(synthetic_detections)
-    assert e.value.field == "frames[15]"
-    assert load_detections(synthetic_detections, max_gap=n).interpolated.sum() == n
+def _long_doc(doc, T):
+    """`doc` with its frames repeated back and forth to T frames (a longer clip for long gaps)."""
+    frames = doc["frames"]
+    cycle = frames + frames[-2:0:-1]
+    doc["frames"] = [json.loads(json.dumps(cycle[t % len(cycle)])) for t in range(T)]
+    return doc
+
+
+@pytest.mark.parametrize("n, bridged", [(3, True), (20, True), (200, False)])
+def test_gaps_of_3_20_and_200_frames(synthetic_detections, n, bridged):
+    """At 30 fps and the default 1 s, gaps of 3 and 20 frames are bridged (one piece through them),
+    200 frames cut the video into two pieces that leave the gap out; nothing is refused."""
+    doc = _long_doc(synthetic_detections, 300)
+    a = 50
+    _blank(doc, range(a, a + n))
+    det = load_detections(doc)
+    assert det.max_gap_frames == max_gap_frames(MAX_GAP_S, 30.0) == 30
+    assert det.gaps == [(a, a + n - 1, bridged)]
+    assert not det.frame_valid[a:a + n].any() and det.interpolated[a:a + n].all() and (det.scores[a:a + n] == 0).all()
+    if bridged:
+        assert det.pieces == [(0, 299)] and det.in_piece.all()
+    else:
+        assert det.pieces == [(0, a - 1), (a + n, 299)]
+        assert not det.in_piece[a:a + n].any() and det.in_piece.sum() == 300 - n
+
+
+def test_max_gap_is_a_setting(synthetic_detections):
+    _blank(synthetic_detections, range(15, 24))  # 9 frames, 0.3 s
+    assert load_detections(synthetic_detections).pieces == [(0, 39)]
+    det = load_detections(synthetic_detections, max_gap_s=0.2)  # 6 frames at 30 fps
+    assert det.pieces == [(0, 14), (24, 39)] and det.gaps == [(15, 23, False)]
+    assert load_detections(synthetic_detections, max_gap_s=0).pieces == [(0, 14), (24, 39)]
+    with pytest.raises(SchemaError, match="max_gap_s") as e:
+        load_detections(synthetic_detections, max_gap_s=-1)
+    assert e.value.field == "max_gap_s"
+
+
+def test_long_gaps_at_the_ends_and_lone_frames():
+    valid = np.ones(100, dtype=bool)
+    valid[:40] = False  # the person walks in late
+    valid[41:60] = False  # ... one lone detection before that (a flicker): no piece
+    valid[90:] = False  # and out early
+    gaps, pieces = find_pieces(valid, 8)
+    assert pieces == [(60, 89)]
+    assert gaps == [(0, 59, False), (90, 99, False)]
+    assert find_pieces(np.ones(5, dtype=bool), 0) == ([], [(0, 4)])
+
+
+def test_only_single_frames_is_an_error(synthetic_detections):
+    _blank(synthetic_detections, [t for t in range(40) if t not in (5, 30)])
+    with pytest.raises(SchemaError, match="only in single frames.*5, 30") as e:
+        load_detections(synthetic_detections, max_gap_s=0.5)
+    assert e.value.field == "frames"
+
+
+def test_trim(synthetic_detections):
+    det = load_detections(synthetic_detections, trim=(5, 20))
+    assert det.pieces == [(5, 20)] and det.trim == (5, 20) and det.in_piece.sum() == 16
+    _blank(synthetic_detections, range(10, 30))
+    det = load_detections(synthetic_detections, max_gap_s=0.5, trim=[5, 35])
+    assert det.pieces == [(5, 9), (30, 35)]
+    for bad, match in [((20, 10), "first <= last"), ((0, 40), "<= 39"), ((-1, 3), "<= 39"), ((1.5, 3), "first <= last"),
+                       ("0-3", "first <= last"), ((12, 25), "no person in frames 12..25")]:
+        with pytest.raises(SchemaError, match=match) as e:
+            load_detections(synthetic_detections, max_gap_s=0.5, trim=bad)
+        assert e.value.field == "trim"
 
 
 def test_camera_prior_and_override():
