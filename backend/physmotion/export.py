@@ -5,7 +5,12 @@ rest offsets (`body.links`), and per frame of a track the root pose (`root_pos_w
 `root_quat_world`, quaternions x, y, z, w) and the local joint rotations (`joint_rotvecs`, joint i
 drives link i + 1). World coordinates: ground through the origin, +y up, metres.
 
-    physmotion export result.json --format bvh|glb|csv|json -o FILE [--track physics|kinematic]
+A video cut into pieces by long gaps with no person (the result's `coverage.pieces`) has tracks that
+skip the gaps' frames: CSV and JSON list the frames there are (with their frame numbers), GLB has one
+animation per piece, BVH (one continuous motion) holds one piece: `piece` (0-based), by default the
+longest.
+
+    physmotion export result.json --format bvh|glb|csv|json -o FILE [--track physics|kinematic] [--piece K]
 """
 from __future__ import annotations
 
@@ -48,6 +53,24 @@ def track_frames(track: dict) -> np.ndarray:
     return np.asarray(track.get("frames", range(n)), dtype=int)
 
 
+def piece_rows(result: dict, track: dict) -> list[np.ndarray]:
+    """Row indices of the track in each piece of the video that it covers (one group without pieces)."""
+    frames = track_frames(track)
+    pieces = ((result.get("coverage") or {}).get("pieces")) or [{"first": int(frames[0]), "last": int(frames[-1])}]
+    groups = [np.flatnonzero((frames >= p["first"]) & (frames <= p["last"])) for p in pieces]
+    return [g for g in groups if len(g)]
+
+
+def _one_piece(result: dict, track: dict, piece: int | None) -> np.ndarray:
+    """Rows of one piece: `piece` (index into the pieces the track covers), by default the longest."""
+    groups = piece_rows(result, track)
+    if piece is None:
+        return max(groups, key=len)
+    if not 0 <= piece < len(groups):
+        raise ExportError(f"piece {piece}: the track has {len(groups)} piece(s); give 0 to {len(groups) - 1}")
+    return groups[piece]
+
+
 # --- BVH -------------------------------------------------------------------------------------
 def _links(result: dict) -> list[dict]:
     links = (result.get("body") or {}).get("links")
@@ -64,10 +87,12 @@ def _children(links: list[dict]) -> dict:
     return kids
 
 
-def bvh_text(result: dict, track: str | None = None, scale: float = 100.0) -> str:
+def bvh_text(result: dict, track: str | None = None, scale: float = 100.0, piece: int | None = None) -> str:
     """BVH: hierarchy from the body's rest offsets (scaled, default centimetres), root with 6
-    channels, every other joint 3 rotation channels in ZXY order, one motion line per frame."""
+    channels, every other joint 3 rotation channels in ZXY order, one motion line per frame (of one
+    piece of a video in pieces: `piece`, by default the longest)."""
     _, t = pick_track(result, track)
+    rows = _one_piece(result, t, piece)
     links = _links(result)
     kids = _children(links)
     by_name = {l["name"]: l for l in links}
@@ -91,9 +116,9 @@ def bvh_text(result: dict, track: str | None = None, scale: float = 100.0) -> st
     write(links[0]["name"], 0)
     order = _dfs_order(links, kids)
     index = {l["name"]: i for i, l in enumerate(links)}
-    root_pos = np.asarray(t["root_pos_world"], dtype=float) * scale
-    root_R = Rotation.from_quat(np.asarray(t["root_quat_world"], dtype=float))
-    rotvecs = np.asarray(t["joint_rotvecs"], dtype=float)  # (T, J, 3)
+    root_pos = np.asarray(t["root_pos_world"], dtype=float)[rows] * scale
+    root_R = Rotation.from_quat(np.asarray(t["root_quat_world"], dtype=float)[rows])
+    rotvecs = np.asarray(t["joint_rotvecs"], dtype=float)[rows]  # (T, J, 3)
     T = len(root_pos)
     fps = float(result.get("fps") or 30.0)
     out.write(f"MOTION\nFrames: {T}\nFrame Time: {1.0 / fps:.8f}\n")
@@ -149,16 +174,18 @@ def joints_json(result: dict, track: str | None = None) -> dict:
 # --- GLB -------------------------------------------------------------------------------------
 def glb_bytes(result: dict, track: str | None = None) -> bytes:
     """glTF 2.0 binary: one node per body link (rest offsets as translations), animated by one
-    clip: root translation and every link's rotation per frame (linear / slerp between frames)."""
+    clip per piece of the video ("motion", or "piece 1", "piece 2", ... for a video in pieces, each
+    timed from the video's start): root translation and every link's rotation per frame (linear /
+    slerp between frames)."""
     _, t = pick_track(result, track)
     links = _links(result)
     fps = float(result.get("fps") or 30.0)
     frames = track_frames(t)
-    times = ((frames - frames[0]) / fps).astype("<f4")
+    groups = piece_rows(result, t)
     root_pos = np.asarray(t["root_pos_world"], dtype="<f4")
     root_q = np.asarray(t["root_quat_world"], dtype=float)
     joint_q = Rotation.from_rotvec(np.asarray(t["joint_rotvecs"], dtype=float).reshape(-1, 3)).as_quat()
-    joint_q = joint_q.reshape(len(times), -1, 4)
+    joint_q = joint_q.reshape(len(frames), -1, 4)
     blobs: list[bytes] = []
     views, accessors = [], []
 
@@ -173,17 +200,22 @@ def glb_bytes(result: dict, track: str | None = None) -> bytes:
         accessors.append(acc)
         return len(accessors) - 1
 
-    t_acc = add(times, "SCALAR", minmax=True)
-    samplers, channels = [], []
+    animations = []
+    for k, rows in enumerate(groups):
+        start = frames[groups[0][0]] if len(groups) == 1 else 0  # one clip starts at 0; pieces keep the video's times
+        t_acc = add(((frames[rows] - start) / fps).astype("<f4"), "SCALAR", minmax=True)
+        samplers, channels = [], []
 
-    def animate(node: int, path: str, values: np.ndarray, type_: str) -> None:
-        samplers.append({"input": t_acc, "output": add(values, type_), "interpolation": "LINEAR"})
-        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
+        def animate(node: int, path: str, values: np.ndarray, type_: str) -> None:
+            samplers.append({"input": t_acc, "output": add(values, type_), "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
 
-    animate(0, "translation", root_pos, "VEC3")
-    animate(0, "rotation", _unit(root_q), "VEC4")
-    for i in range(1, len(links)):
-        animate(i, "rotation", _unit(joint_q[:, i - 1]), "VEC4")
+        animate(0, "translation", root_pos[rows], "VEC3")
+        animate(0, "rotation", _unit(root_q[rows]), "VEC4")
+        for i in range(1, len(links)):
+            animate(i, "rotation", _unit(joint_q[rows, i - 1]), "VEC4")
+        animations.append({"name": "motion" if len(groups) == 1 else f"piece {k + 1}", "samplers": samplers,
+                           "channels": channels})
     kids = _children(links)
     index = {l["name"]: i for i, l in enumerate(links)}
     nodes = []
@@ -195,7 +227,7 @@ def glb_bytes(result: dict, track: str | None = None) -> bytes:
     binary = b"".join(blobs)
     doc = {"asset": {"version": "2.0", "generator": "physmotion export"}, "scene": 0,
            "scenes": [{"nodes": [0]}], "nodes": nodes,
-           "animations": [{"name": "motion", "samplers": samplers, "channels": channels}],
+           "animations": animations,
            "buffers": [{"byteLength": len(binary)}], "bufferViews": views, "accessors": accessors}
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * (-len(js) % 4)
@@ -213,10 +245,10 @@ def _unit(q: np.ndarray) -> np.ndarray:
 MEDIA_TYPES = {"bvh": "text/plain", "glb": "model/gltf-binary", "csv": "text/csv", "json": "application/json"}
 
 
-def export_bytes(result: dict, fmt: str, track: str | None = None) -> bytes:
-    """The export of `result` in format `fmt` (one of FORMATS) as bytes."""
+def export_bytes(result: dict, fmt: str, track: str | None = None, piece: int | None = None) -> bytes:
+    """The export of `result` in format `fmt` (one of FORMATS) as bytes (`piece`: BVH only)."""
     if fmt == "bvh":
-        return bvh_text(result, track).encode()
+        return bvh_text(result, track, piece=piece).encode()
     if fmt == "glb":
         return glb_bytes(result, track)
     if fmt == "csv":
@@ -231,13 +263,15 @@ def add_args(p):
     p.add_argument("--format", choices=FORMATS, required=True, help="bvh (Blender/Maya/Unity), glb (glTF), csv or json of joints")
     p.add_argument("-o", "--output", required=True, help="file to write")
     p.add_argument("--track", choices=["physics", "kinematic"], default=None, help="default: physics if present")
+    p.add_argument("--piece", type=int, default=None, metavar="K",
+                   help="BVH of a video in pieces (long gaps with no person): piece K (0-based; default the longest)")
 
 
 def main(args) -> int:
     from .schema import SchemaError, read_json
     try:
         result = read_json(args.result, "result")
-        data = export_bytes(result, args.format, args.track)
+        data = export_bytes(result, args.format, args.track, args.piece)
     except (SchemaError, ExportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

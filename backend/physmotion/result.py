@@ -36,8 +36,10 @@ def lowest_points(body: Body, R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: float, det_xy=None, det_score=None,
-                 det_points=None, T_cam_world=None, camera=None) -> dict:
+                 det_points=None, T_cam_world=None, camera=None, frames=None) -> dict:
     """Plausibility of one track on its own, without ground truth (world frame: ground y = 0).
+    frames: (T,) the video frame of each row when the track has holes (pieces): motion is measured
+    only between rows of consecutive frames.
 
     foot_skate_pct: of the frame pairs in which a foot stays low (its lowest point below 5 cm in
       both frames), the share in which the foot moves more than 2 cm horizontally: sliding on the floor.
@@ -48,20 +50,24 @@ def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: 
     sk = body.skeleton
     out = {}
     skates, planted = 0, 0
+    T = len(points_world)
+    step_ok = np.ones(max(T - 1, 0), dtype=bool) if frames is None else np.diff(np.asarray(frames)) == 1
     for side, idx in sk.foot_points.items():
         foot = points_world[:, idx]  # (T, n, 3)
         low = foot[..., 1].min(-1)
         horiz = foot[..., [0, 2]].mean(1)
         step = np.linalg.norm(np.diff(horiz, axis=0), axis=-1)
-        on = (low[1:] < FOOT_LOW_M) & (low[:-1] < FOOT_LOW_M)
+        on = (low[1:] < FOOT_LOW_M) & (low[:-1] < FOOT_LOW_M) & step_ok
         planted += int(on.sum())
         skates += int((on & (step > FOOT_STILL_M)).sum())
     out["foot_skate_pct"] = 100.0 * skates / max(planted, 1)
     out["float_pct"] = 100.0 * float(np.mean(lowest > FLOAT_M))
     out["penetration_cm"] = 100.0 * float(np.mean(np.maximum(0.0, -lowest)))
     joints = points_world[:, sk.result_idx]
-    if len(joints) >= 3:
-        out["accel_mps2"] = float(np.mean(np.linalg.norm(np.diff(joints, n=2, axis=0) * fps**2, axis=-1)))
+    acc_ok = step_ok[1:] & step_ok[:-1]
+    if len(joints) >= 3 and acc_ok.any():
+        acc = np.linalg.norm(np.diff(joints, n=2, axis=0) * fps**2, axis=-1)[acc_ok]
+        out["accel_mps2"] = float(np.mean(acc))
     if det_xy is not None:
         err = np.linalg.norm(project(points_world[:, det_points], T_cam_world, camera) - det_xy, axis=-1)
         out["reproj_px"] = float((err * det_score).sum() / max(det_score.sum(), 1e-9))
@@ -120,3 +126,14 @@ def _start_velocity(w) -> dict | None:
     if sv is None:
         return None
     return {"linear_m_s": [round(float(v), 4) for v in sv[0]], "angular_rad_s": [round(float(v), 4) for v in sv[1]]}
+
+
+def coverage(det) -> dict:
+    """What of the video the result covers (the result's `coverage`): per frame whether the person was
+    observed, every gap (bridged: reconstructed through with no image weight; else it cuts), the
+    pieces reconstructed (inclusive frame ranges: the tracks' frames) and the trim, if any."""
+    return {"n_frames": int(det.n_frames), "max_gap_frames": int(det.max_gap_frames),
+            "observed": [bool(v) for v in det.frame_valid],
+            "gaps": [{"first": int(a), "last": int(b), "bridged": bool(br)} for a, b, br in det.gaps],
+            "pieces": [{"first": int(a), "last": int(b)} for a, b in det.pieces],
+            "trim": None if det.trim is None else [int(det.trim[0]), int(det.trim[1])]}

@@ -96,6 +96,51 @@ export interface ReconstructionResult {
   }[];
   metrics: {};
   /**
+   * what of the video the result covers: the frames where the person was observed, the gaps (runs of frames with no person), and the pieces reconstructed. Bridged gaps are reconstructed through with no image weight (the kinematic track interpolates, the physics simulates them); longer gaps cut the video into pieces reconstructed separately, and their frames are in no track (each track's `frames` lists the frames it covers). Absent in results made before it: every frame observed, one piece
+   */
+  coverage?: {
+    /**
+     * frames of the video (of the detections)
+     */
+    n_frames: number;
+    /**
+     * the longest gap that was bridged, frames (the kinematic settings' max_gap_s at this frame rate)
+     */
+    max_gap_frames?: number;
+    /**
+     * per video frame: the person was detected (false: no keypoint has a score)
+     */
+    observed: boolean[];
+    gaps: {
+      first: number;
+      /**
+       * last frame of the gap (inclusive)
+       */
+      last: number;
+      /**
+       * true: inside a piece, reconstructed without image weight; false: cuts the video (no track covers it)
+       */
+      bridged: boolean;
+    }[];
+    pieces: {
+      /**
+       * first frame of the piece; its physics starts from the kinematic state there
+       */
+      first: number;
+      /**
+       * last frame of the piece (inclusive)
+       */
+      last: number;
+    }[];
+    /**
+     * [first, last] frame range the reconstruction was restricted to, or null
+     *
+     * @minItems 2
+     * @maxItems 2
+     */
+    trim?: [number, number] | null;
+  };
+  /**
    * present when the clip was optimized in parallel segments (physmotion.segments): their frame ranges and, per seam, the state jump between the later segment's own optimized state and the continuous replay of the joined controls (the physics track)
    */
   segments?: {
