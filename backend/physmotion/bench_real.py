@@ -645,7 +645,7 @@ def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", wor
               "config": {"suite": "real", "cases": [f"{v}:{p}" for v, p in cases], "budget": budget, "workers": workers,
                          "seed": seed, "seeds": seeds, "known_ground": known_ground, "max_frames": max_frames,
                          "windows": "independent" if independent_windows else "chained", "optimize": dict(optimize or {}),
-                         "footage": str(footage.sample_dir), "machine": bench_machine()},
+                         "footage": _shown(footage.sample_dir), "machine": bench_machine()},
               "calibration": footage.refinement, "truth_agreement": footage.agreement,
               "standing_on": footage.floors, "clips": []}
     for s in range(seed, seed + seeds):
@@ -661,6 +661,15 @@ def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", wor
                 on_log(f"[real] {tag}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
             write_report(report, out_dir)
     return write_report(report, out_dir)
+
+
+def _shown(path: Path) -> str:
+    """A path as the report records it: relative to the repository when inside it."""
+    repo = SAMPLE_DIR.parents[3]
+    try:
+        return str(Path(path).resolve().relative_to(repo))
+    except ValueError:
+        return str(path)
 
 
 def bench_machine() -> str:
