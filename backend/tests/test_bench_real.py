@@ -296,3 +296,22 @@ def test_one_real_case_end_to_end(tmp_path, footage):
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["suite"] == "real" and data["config"]["optimize"] == {"iterations": 2, "popsize": 4}
     assert 5 < data["truth_agreement"]["woman"]["mpjpe_mm"] < 40 and "differ by" in md
+
+
+def test_known_ground_is_the_surface_the_person_stands_on(tmp_path, footage):
+    """--known-ground hands the reconstruction the calibrated floor in the held-out camera, raised to
+    the walkway's top for the man; without it, no ground."""
+    seen = []
+
+    def stand_in(det, budget, workers, ground, seed):
+        seen.append(ground)
+        raise RuntimeError("stand-in: stop after the call")
+
+    for known in (True, False):
+        rec = br.run_case(footage, "cam04", "man", known_ground=known, max_frames=5, reconstruct=stand_in)
+        assert "stand-in" in rec["error"]
+    g, cam = seen[0], footage.cams["cam04"]
+    assert g["normal"] == pytest.approx((cam.R @ [0, 0, 1]).tolist())
+    h = footage.floors["man"]["ground_z_cm"] / 100
+    assert h > 0.03 and np.array(g["point"]) == pytest.approx(cam.to_camera(np.array([0.0, 0.0, h])))
+    assert seen[1] is None
