@@ -3,6 +3,7 @@ arrays as {dtype, shape, href} + little-endian float32 bytes, per-frame data (la
 and reprojected, contacts and forces), metrics and the body."""
 from __future__ import annotations
 
+import bisect
 import struct
 import threading
 import zlib
@@ -95,6 +96,17 @@ def array(entry: dict, track_name: str, track: dict, name: str) -> np.ndarray:
 
 def track_frames(track: dict) -> list[int]:
     return track.get("frames") or list(range(len(track["joints_world"])))
+
+
+def frame_runs(frames: list[int]) -> list[list[int]]:
+    """[[first, last], ...] runs of consecutive frames (a track of a video in pieces has several)."""
+    runs: list[list[int]] = []
+    for f in frames:
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    return runs
 
 
 @bp.get("/video")
@@ -192,7 +204,7 @@ def tracks(pid: str):
     out = {}
     for name, entry, track, frames in available_tracks(pid):
         base = f"/api/projects/{pid}/tracks/{name}"
-        out[name] = {"frames": [frames[0], frames[-1]], "n_frames": len(frames),
+        out[name] = {"frames": [frames[0], frames[-1]], "n_frames": len(frames), "runs": frame_runs(frames),
                      "arrays": {k: {"dtype": "float32", "shape": list(np.shape(track[k])), "href": f"{base}/{k}.bin"}
                                 for k in TRACK_ARRAYS if k in track}}
     return jsonify({"tracks": out})
@@ -227,9 +239,9 @@ def frame(pid: str, i: int):
     out = {"frame": i, "n_frames": T, "time_s": round(i / det["fps"], 6), "detections": det["frames"][i]["keypoints"],
            "layout": det["layout"], "tracks": {}}
     for name, entry, track, frames in available_tracks(pid):
-        if not frames[0] <= i <= frames[-1]:
+        k = bisect.bisect_left(frames, i)  # the row of frame i (a track in pieces skips frames)
+        if k >= len(frames) or frames[k] != i:
             continue
-        k = i - frames[0]
         camera = (entry["doc"].get("camera") if name != "replay" else load_result(pid)["doc"].get("camera"))
         cam = array(entry, name, track, "joints_cam")[k].astype(float)
         t = {"joints_world": track["joints_world"][k], "joints_cam": track["joints_cam"][k],

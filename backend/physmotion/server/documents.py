@@ -45,8 +45,8 @@ def validate(kind: str, doc: dict) -> None:
                                f"weights.{k}")
         try:
             pipeline.check_settings(doc)
-        except ValueError as e:
-            raise APIError(422, "invalid", f"settings: {e}", "overlap_frames") from None
+        except schema.SchemaError as e:
+            raise APIError(422, "invalid", f"settings: {e}", e.field) from None
 
 
 GROUND_MAX_M = 1000.0  # a known plane's point this far from the camera at most
@@ -129,7 +129,7 @@ def replay(pid: str):
     det_path = storage.project_dir(pid) / "detections.json"
     t0 = time.time()
     runner = current_app.extensions["physmotion.jobs"]
-    rec = runner.cache.get(pid, det_path, current(pid, "ground")[1] or None)
+    rec = runner.cache.get(pid, det_path, current(pid, "ground")[1] or None, current(pid, "settings")[1])
     t1 = time.time()
     versions = {k: current(pid, k)[0] for k in KINDS}
     rec = pipeline.prepared(rec, current(pid, "scene")[1], current(pid, "body")[1])

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from flask import Flask
 
-from ..optimize import Cancelled, initial_state, plan_windows
-from ..result import physics_arrays, track_dict
+from ..optimize import Cancelled
+from ..result import track_dict
 from . import db, pipeline, storage
 
 log = logging.getLogger("physmotion.server.jobs")
@@ -236,7 +236,8 @@ class JobRunner:
     def _reconstruction(self, job: dict):
         """The project's cached kinematic reconstruction for the job's detections and ground."""
         pid = job["project_id"]
-        return self.cache.get(pid, self._detections_path(pid), job["params"].get("ground") or None)
+        return self.cache.get(pid, self._detections_path(pid), job["params"].get("ground") or None,
+                              job["params"].get("settings"))
 
     def _kinematic(self, conn, job: dict, cancel: threading.Event) -> dict:
         pid = job["project_id"]
@@ -253,7 +254,7 @@ class JobRunner:
         scene, body, settings = self._snapshot(job)
         cfg = pipeline.optimize_config(settings)
         rec = pipeline.prepared(self._reconstruction(job), scene, body)
-        plan = plan_windows(rec.prob.T, cfg.at_fps(rec.prob.fps))
+        plan = rec.plan(cfg)
         index = {s: i for i, (s, _, _) in enumerate(plan)}
         frames = job["params"].get("frames")
         done = [pipeline.window_result(storage.read_json(p)) for p in storage.list_windows(pid, jid, self.root)]
@@ -336,9 +337,8 @@ def window_event(pid: str, jid: str, doc: dict, n_windows: int) -> dict:
 def replay_track(rec, cfg, controls: dict) -> tuple[dict, list]:
     """Simulate stored controls under rec's scene and body: (track dict as in the result, windows)."""
     windows = rec.replay(cfg, controls)
-    prob = rec.prob
-    arr = physics_arrays(prob, initial_state(prob, windows[0].start), windows)
-    track, _, _ = track_dict(rec.body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], prob.T_cam_world,
+    arr = rec.physics_arrays(windows)
+    track, _, _ = track_dict(rec.body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], rec.prob.T_cam_world,
                              frames=arr["frames"], contacts=arr["contacts"])
     return track, windows
 

@@ -46,15 +46,23 @@ def job_json(job: dict) -> dict:
 
 
 def _plan(pid: str, job: dict) -> list[dict] | None:
-    """The job's windows (start, end, keep_end) as the engine plans them, for the studio's timeline."""
-    from ..optimize import plan_windows
+    """The job's windows (start, end, keep_end) as the engine plans them, for the studio's timeline
+    (per piece of the video: long gaps with no person, and the trim, leave frames out)."""
+    from ..observations import MAX_GAP_S, doc_pieces, observed_frames
+    from ..reconstruct import plan_pieces
     path = storage.project_dir(pid) / "detections.json"
     if not path.exists():
         return None
     try:
-        cfg = pipeline.optimize_config(job["params"].get("settings") or {})
-        doc = data.cache().get(path)["doc"]
-        plan = plan_windows(len(doc["frames"]), cfg.at_fps(float(doc["fps"])))
+        settings = job["params"].get("settings") or {}
+        cfg = pipeline.optimize_config(settings)
+        entry = data.cache().get(path)
+        doc = entry["doc"]
+        if "observed" not in entry:
+            entry["observed"] = observed_frames(doc)
+        frames = pipeline.frame_settings(settings)
+        pieces = doc_pieces(doc, frames.get("max_gap_s", MAX_GAP_S), frames.get("trim"), entry["observed"])
+        plan = plan_pieces(pieces, cfg.at_fps(float(doc["fps"])))
     except (ValueError, TypeError):
         return None
     return [{"window": k, "start": s, "end": e, "keep_end": keep} for k, (s, e, keep) in enumerate(plan)]
@@ -93,10 +101,14 @@ def start(pid: str):
     if kind == "detect" and not project["video_file"]:
         raise APIError(409, "no_video", "the project was created from detections and has no video to detect in")
     if kind in ("kinematic", "physics"):
-        n_frames(pid)
+        T = n_frames(pid)
         for k in DOCUMENTS:
             params[k] = db.latest_document(conn, pid, k)[1]
         params["versions"] = {k: db.latest_document(conn, pid, k)[0] for k in DOCUMENTS}
+        trim = (params["settings"] or {}).get("trim")
+        if trim is not None and not 0 <= trim[0] <= trim[1] < T:
+            raise APIError(422, "out_of_range", f"settings.trim {json.dumps(trim)} must be [first, last] with 0 <= first <= "
+                           f"last <= {T - 1} (the project has {T} frames); change it with PUT .../settings", "trim")
     if "frames" in body:
         if kind != "physics":
             raise APIError(422, "invalid", "frames applies to physics jobs only", "frames")

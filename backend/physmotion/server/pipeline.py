@@ -21,7 +21,8 @@ from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget
 from ..reconstruct import Reconstruction, make_executor
 from ..rollout import WindowRecord
 from ..rotation import quat_to_matrix
-from ..schema import to_plain
+from ..kinematic import KinematicConfig
+from ..schema import SchemaError, to_plain
 from ..sim import SimState
 from . import storage
 
@@ -40,10 +41,20 @@ def optimize_config(settings: dict) -> OptimizeConfig:
 
 
 def check_settings(settings: dict) -> None:
-    """Relations the schema cannot say; raises ValueError naming the field."""
+    """Relations the schema cannot say; raises SchemaError naming the field."""
     w, o = settings.get("window_frames", 16), settings.get("overlap_frames", 6)
     if o >= w - 1:
-        raise ValueError(f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap")
+        raise SchemaError(f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap",
+                          field="overlap_frames")
+    trim = settings.get("trim")
+    if trim is not None and trim[0] > trim[1]:
+        raise SchemaError(f"trim {trim}: the first frame comes after the last; give [first, last]", field="trim")
+
+
+def frame_settings(settings: dict | None) -> dict:
+    """The settings that decide which frames are reconstructed (and so the kinematic stage)."""
+    settings = settings or {}
+    return {k: settings[k] for k in ("trim", "max_gap_s") if settings.get(k) is not None}
 
 
 class ReconstructionCache:
@@ -59,15 +70,17 @@ class ReconstructionCache:
         self._locks: dict[str, threading.Lock] = {}
         self._items: dict[str, tuple[str, Reconstruction]] = {}
 
-    def get(self, pid: str, detections_path: Path, ground: dict | None = None) -> Reconstruction:
-        """The project's reconstruction of these detections (and this known ground, if any)."""
+    def get(self, pid: str, detections_path: Path, ground: dict | None = None, settings: dict | None = None) -> Reconstruction:
+        """The project's reconstruction of these detections (and this known ground, if any; the frames
+        the settings' trim and max_gap_s choose)."""
         with self._lock:
             lock = self._locks.setdefault(pid, threading.Lock())
+        frames = frame_settings(settings)
         with lock:
-            key = cache_key(detections_path, ground)
+            key = cache_key(detections_path, ground) + (f"|{json.dumps(frames, sort_keys=True)}" if frames else "")
             hit = self._items.get(pid)
             if hit is None or hit[0] != key:
-                hit = (key, self._load(detections_path, key) or self._build(detections_path, key, ground))
+                hit = (key, self._load(detections_path, key) or self._build(detections_path, key, ground, frames))
                 self._items[pid] = hit
             return hit[1]
 
@@ -80,8 +93,11 @@ class ReconstructionCache:
             return None
         return rec if stored_key == key and isinstance(rec, Reconstruction) else None
 
-    def _build(self, detections_path: Path, key: str, ground: dict | None) -> Reconstruction:
-        rec = Reconstruction(storage.read_json(detections_path), ground=ground or None)
+    def _build(self, detections_path: Path, key: str, ground: dict | None, frames: dict | None = None) -> Reconstruction:
+        frames = frames or {}
+        kcfg = KinematicConfig(max_gap_s=frames["max_gap_s"]) if "max_gap_s" in frames else None
+        rec = Reconstruction(storage.read_json(detections_path), ground=ground or None, kinematic=kcfg,
+                             trim=frames.get("trim"))
         blob = pickle.dumps((key, rec), protocol=pickle.HIGHEST_PROTOCOL)
         storage.write_bytes_atomic(detections_path.with_name(self.FILE), [blob])
         return rec
@@ -91,10 +107,15 @@ class ReconstructionCache:
             self._items.pop(pid, None)
 
 
+PICKLE_FORMAT = 2  # bumped when a Reconstruction's attributes change (2: detections with pieces): older pickles are rebuilt
+
+
 def cache_key(detections_path: Path, ground: dict | None) -> str:
-    """Identity of a reconstruction's inputs: the detections file's size and hash, and the ground."""
+    """Identity of a reconstruction's inputs: the detections file's size and hash, and the ground (and
+    the layout of the pickled object)."""
     data = detections_path.read_bytes()
-    return f"{len(data)}:{hashlib.sha256(data).hexdigest()}|{json.dumps(ground or None, sort_keys=True)}"
+    return (f"{len(data)}:{hashlib.sha256(data).hexdigest()}|{json.dumps(ground or None, sort_keys=True)}"
+            f"|format {PICKLE_FORMAT}")
 
 
 def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reconstruction:
