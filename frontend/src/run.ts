@@ -2,11 +2,11 @@
 // kinematic then physics; Optimize a range), follows the project's event stream (reconnecting
 // with Last-Event-ID) and draws each finished window the moment it arrives.
 import { h, errorBox } from './dom';
-import { getJson, postJson, errorText, ApiError } from './api';
+import { getJson, postJson, request, errorText, ApiError } from './api';
 import { StreamClient, StreamStatus } from './sse';
 import type { Job, Studio } from './state';
 import { TrackData, fillWindow, loadTrack } from './tracks';
-import { windowStates, etaText } from './timeline-math';
+import { windowStates, etaText, observedFromDetections, unobservedRuns } from './timeline-math';
 import { LINK_NAMES, RESULT_JOINTS } from './skeleton';
 import { invertRigid } from './projection';
 import { linkFrames, centreOfMass, FkLink } from './fk';
@@ -29,6 +29,9 @@ export class RunController {
   private filling = new Map<number, Promise<void>>();
   private loadedPhysicsJob: string | null = null;
   private disposed = false;
+  private settings: any = {};
+  private settingsVersion = 0;
+  private kinematicStale = false; // the trim changed since the kinematic result was made
 
   constructor(private s: Studio) {
     this.progress = h('span', { class: 'run-progress mono', testid: 'run-progress' }, '');
@@ -50,6 +53,7 @@ export class RunController {
       if (['done', 'failed', 'cancelled', 'interrupted'].includes(j.state)) this.terminalAtLoad.add(j.id);
     }
     const p = s.project;
+    await this.loadSettings().catch(() => undefined);
     if (p.has_detections) await this.loadDetections();
     if (p.has_kinematic || p.physics_job) await this.loadResult();
     // the latest physics job is the one the timeline shows
@@ -88,6 +92,49 @@ export class RunController {
     s.detections = a;
     if (!s.camera && det.camera) s.camera = det.camera;
     s.emit('detections');
+    if (!s.coverage.fromResult) {
+      const gaps = unobservedRuns(observedFromDetections(a, K, s.nFrames)).map((g) => ({ ...g, bridged: null }));
+      s.coverage = { ...s.coverage, gaps };
+      s.emit('coverage');
+    }
+  }
+
+  /** The project's trim range (settings.trim) and the version of its settings. */
+  async loadSettings() {
+    const r = await request<{ version: number; settings: any }>('GET', `/api/projects/${this.s.projectId}/settings`);
+    this.settingsVersion = r.data.version;
+    this.settings = r.data.settings ?? {};
+    const trim = Array.isArray(this.settings.trim) ? this.settings.trim as [number, number] : null;
+    this.s.coverage = { ...this.s.coverage, trim };
+    this.s.emit('coverage');
+  }
+
+  /** Reconstruct only frames [first, last] (null: the whole video): stored in the project's settings
+   *  (kept across reloads); the next Reconstruct runs the kinematic stage again for it. */
+  async setTrim(range: [number, number] | null) {
+    this.err.show(null);
+    const put = (version: number, doc: any) => request<{ version: number; settings: any }>('PUT',
+      `/api/projects/${this.s.projectId}/settings`, doc, { 'If-Match': `"${version}"` });
+    const doc = { ...this.settings };
+    if (range) doc.trim = range; else delete doc.trim;
+    try {
+      let r;
+      try { r = await put(this.settingsVersion, doc); } catch (e) {
+        if (!(e instanceof ApiError && e.status === 409)) throw e;
+        await this.loadSettings(); // another tab saved in between: the trim goes on top of its settings
+        const again = { ...this.settings };
+        if (range) again.trim = range; else delete again.trim;
+        r = await put(this.settingsVersion, again);
+      }
+      this.settingsVersion = r.data.version;
+      this.settings = r.data.settings ?? doc;
+      this.kinematicStale = true;
+      this.s.coverage = { ...this.s.coverage, trim: range };
+      this.s.emit('coverage');
+      this.updateProgress();
+    } catch (e) {
+      this.err.show(`Trim: ${errorText(e)}`);
+    }
   }
 
   /** The result's summary (camera, extrinsics, windows, contacts), the body and the tracks' arrays. */
@@ -102,13 +149,19 @@ export class RunController {
     s.groundCam = r.ground ?? null;
     s.jointNames = r.joint_names ?? RESULT_JOINTS;
     s.metrics = r.metrics ?? null;
+    if (r.coverage) {
+      const c = r.coverage;
+      s.coverage = { ...s.coverage, gaps: c.gaps.map((g: any) => ({ first: g.first, last: g.last, bridged: g.bridged })),
+        pieces: c.pieces.map((p: any) => ({ first: p.first, last: p.last })), fromResult: true };
+      s.emit('coverage');
+    }
     const J = s.jointNames.length;
     s.body = await getJson(`/api/projects/${pid}/body_description`);
     const kin = await loadTrack(pid, 'kinematic', s.nFrames, J, Q);
     if (kin) s.tracks.kinematic = kin;
     const pc = r.tracks?.physics;
     if (pc) {
-      const phys = await loadTrack(pid, 'physics', s.nFrames, J, Q, pc.contacts, pc.frames?.[0] ?? 0);
+      const phys = await loadTrack(pid, 'physics', s.nFrames, J, Q, pc.contacts);
       if (phys) { s.tracks.physics = phys; s.physicsSource = 'physics'; this.loadedPhysicsJob = s.project.physics_job; }
     }
     if (Array.isArray(r.windows) && pc) {
@@ -150,7 +203,7 @@ export class RunController {
         return;
       }
       const kinActive = [...this.jobs.values()].some((j) => j.kind === 'kinematic' && (j.state === 'queued' || j.state === 'running'));
-      if (!s.project.has_kinematic && !kinActive) await this.start({ kind: 'kinematic' });
+      if ((!s.project.has_kinematic || this.kinematicStale) && !kinActive) { await this.start({ kind: 'kinematic' }); this.kinematicStale = false; }
       await this.start(frames ? { kind: 'physics', frames } : { kind: 'physics' });
     } catch (e) {
       this.err.show(errorText(e));

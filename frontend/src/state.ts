@@ -2,12 +2,17 @@
 // only controllers (run, editor, timeline) write it.
 import type { Intrinsics } from './projection';
 import type { TrackData, TrackName } from './tracks';
-import type { LoopRange, WindowInfo } from './timeline-math';
+import type { GapSpan, LoopRange, Span, WindowInfo } from './timeline-math';
 import type { Scene } from './generated/scene';
 import type { BodySize } from './generated/body';
 
 export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
-  | 'job' | 'browser' | 'playing' | 'layout';
+  | 'job' | 'browser' | 'playing' | 'layout' | 'coverage';
+
+/** What of the video is (to be) reconstructed: gaps with no person (bridged or cutting, from the
+ *  result's `coverage`; before a result, from the detections with `bridged` unknown), the pieces of
+ *  the result (null before one), and the trim range of the project's settings. */
+export interface Coverage { gaps: GapSpan[]; pieces: Span[] | null; trim: [number, number] | null; fromResult: boolean }
 
 export interface BodyLink { name: string; parent: string | null; offset: number[]; mass_kg?: number; com?: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
 export interface BodyDescription { height_m: number; mass_kg: number; links: BodyLink[] }
@@ -51,6 +56,7 @@ export class Studio {
   bodyVersion = 0;
 
   windows: WindowInfo[] = [];
+  coverage: Coverage = { gaps: [], pieces: null, trim: null, fromResult: false };
   job: Job | null = null; // the physics job shown on the timeline
   jobs: Job[] = [];
 

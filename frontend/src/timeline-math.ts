@@ -81,3 +81,57 @@ export function etaText(eta: number | null | undefined): string {
   if (eta == null || !isFinite(eta)) return '~?s left';
   return `~${Math.max(0, Math.round(eta))}s left`;
 }
+
+/** A frame range, inclusive (the result's `coverage` ranges). */
+export interface Span { first: number; last: number }
+/** A gap with no person: bridged (reconstructed through), cut (between pieces) or, before a result, unknown (null). */
+export interface GapSpan extends Span { bridged: boolean | null }
+/** Where a band over frames first..last sits on the timeline, in percent of its width. */
+export interface Band { left: number; width: number }
+
+/** Runs of frames whose flag is false (no person): from per-frame observed flags. */
+export function unobservedRuns(observed: ArrayLike<boolean | number>): Span[] {
+  const out: Span[] = [];
+  for (let f = 0; f < observed.length; f++) {
+    if (observed[f]) continue;
+    const last = out[out.length - 1];
+    if (last && last.last === f - 1) last.last = f;
+    else out.push({ first: f, last: f });
+  }
+  return out;
+}
+
+/** Per-frame "a keypoint has a score" of detections stored as T*K*3 (x, y, score). */
+export function observedFromDetections(det: Float32Array, K: number, T: number): Uint8Array {
+  const out = new Uint8Array(T);
+  for (let f = 0; f < T; f++) {
+    for (let k = 0; k < K; k++) if (det[(f * K + k) * 3 + 2] > 0) { out[f] = 1; break; }
+  }
+  return out;
+}
+
+/** The band of frames first..last: each frame is a cell one frame wide centred on its tick (frame i at
+ *  i / (N - 1) of the width, as the play head), clipped to the timeline. */
+export function spanBand(span: Span, nFrames: number): Band {
+  if (nFrames <= 1) return { left: 0, width: 100 };
+  const step = 100 / (nFrames - 1);
+  const a = Math.max(0, (span.first - 0.5) * step), b = Math.min(100, (span.last + 0.5) * step);
+  return { left: a, width: Math.max(0, b - a) };
+}
+
+/** The stretches outside a trim range [first, last] (none without a trim). */
+export function outsideTrim(trim: [number, number] | null | undefined, nFrames: number): Span[] {
+  if (!trim || nFrames <= 0) return [];
+  const out: Span[] = [];
+  if (trim[0] > 0) out.push({ first: 0, last: trim[0] - 1 });
+  if (trim[1] < nFrames - 1) out.push({ first: trim[1] + 1, last: nFrames - 1 });
+  return out;
+}
+
+/** The text of a gap's tooltip. */
+export function gapText(g: GapSpan, fps: number): string {
+  const n = g.last - g.first + 1;
+  const what = g.bridged === true ? 'bridged: reconstructed without image weight, the physics simulates it'
+    : g.bridged === false ? 'too long to bridge: cuts the video, not reconstructed' : 'no person detected';
+  return `frames ${g.first}–${g.last} (${n} frame${n === 1 ? '' : 's'}, ${(n / fps).toFixed(2)} s): ${what}`;
+}

@@ -1,8 +1,11 @@
 // Timeline: play/pause, frame step, speed, the scrub area (video, overlay and 3d follow), the loop
 // range, window segments with their state, the frame counter and time; the keyboard shortcuts.
+// Coverage: shaded bands over the frames with no person (bridged gaps lighter, gaps that cut the video
+// darker), the edges of the pieces reconstructed, and the frames outside the trim range dimmed; "Trim
+// to loop" makes the loop range the frames to reconstruct.
 import { h, isTyping } from './dom';
 import type { Studio } from './state';
-import { clampFrame, formatTime, frameAtX, nextFrame, setLoop, frameTime } from './timeline-math';
+import { clampFrame, formatTime, frameAtX, nextFrame, setLoop, frameTime, spanBand, outsideTrim, gapText } from './timeline-math';
 
 const svg = (d: string) => `<svg width="14" height="14" viewBox="0 0 14 14" aria-hidden="true"><path fill="currentColor" d="${d}"/></svg>`;
 const ICONS = {
@@ -24,11 +27,15 @@ export class Timeline {
   private time: HTMLElement;
   private playBtn: HTMLButtonElement;
   private loopText: HTMLElement;
+  private coverageEl: HTMLElement;
+  private trimBtn: HTMLButtonElement;
+  private clearTrimBtn: HTMLButtonElement;
+  private trimText: HTMLElement;
   private off: (() => void)[] = [];
   private pendingX: number | null = null;
   private raf = 0;
 
-  constructor(private s: Studio, private player: Seeker) {
+  constructor(private s: Studio, private player: Seeker, private onTrim?: (range: [number, number] | null) => void) {
     const btn = (testid: string, label: string, title: string, f: () => void) => {
       const b = h('button', { class: 'icon', testid, title, 'aria-label': title, onclick: f }) as HTMLButtonElement;
       b.innerHTML = label;
@@ -41,16 +48,23 @@ export class Timeline {
     this.counter = h('span', { class: 'counter mono', testid: 'frame-counter' }, '0 / 0');
     this.time = h('span', { class: 'time mono', testid: 'time-display' }, '0:00.000');
     this.loopText = h('span', { class: 'loop-text dim' }, '');
+    this.trimBtn = h('button', { class: 'chip', testid: 'trim-to-loop', disabled: true,
+      onclick: () => { if (s.loop) this.onTrim?.([s.loop.start, s.loop.end]); } }, 'Trim to loop') as HTMLButtonElement;
+    this.clearTrimBtn = h('button', { class: 'chip', testid: 'trim-clear', hidden: true, title: 'Reconstruct the whole video again',
+      onclick: () => this.onTrim?.(null) }, 'Whole video') as HTMLButtonElement;
+    this.trimText = h('span', { class: 'trim-text dim', testid: 'trim-text' }, '');
     const controls = h('div', { class: 'tl-controls' },
       btn('step-back', ICONS.back, 'One frame back (← or ,)', () => this.step(-1)), this.playBtn,
       btn('step-forward', ICONS.fwd, 'One frame forward (→ or .)', () => this.step(1)), speed,
       h('span', { class: 'sep' }), this.counter, this.time, this.loopText,
+      h('span', { class: 'sep' }), this.trimText, this.trimBtn, this.clearTrimBtn,
       h('span', { class: 'grow' }),
       h('span', { class: 'hint dim' }, 'Space play · ←/→ frame · Shift ×10 · Home/End · [ ] loop'));
     this.loopEl = h('div', { class: 'tl-loop', hidden: true });
     this.head = h('div', { class: 'tl-head' });
+    this.coverageEl = h('div', { class: 'tl-coverage', testid: 'coverage' });
     this.scrub = h('div', { class: 'tl-scrub', testid: 'timeline', role: 'slider', 'aria-label': 'Frame',
-      'aria-valuemin': '0', tabindex: '-1' }, this.loopEl, this.head);
+      'aria-valuemin': '0', tabindex: '-1' }, this.coverageEl, this.loopEl, this.head);
     this.bar = h('div', { class: 'window-bar', testid: 'window-bar' });
     this.el = h('div', { class: 'timeline' }, controls, h('div', { class: 'tl-track' }, this.scrub, this.bar));
 
@@ -72,10 +86,53 @@ export class Timeline {
     const onKey = (e: KeyboardEvent) => this.key(e);
     document.addEventListener('keydown', onKey);
     this.off.push(() => document.removeEventListener('keydown', onKey),
-      s.on('frame', () => this.update()), s.on('windows', () => this.renderWindows()), s.on('loop', () => this.update()),
+      s.on('frame', () => this.update()), s.on('windows', () => this.renderWindows()), s.on('loop', () => { this.update(); this.updateTrim(); }),
+      s.on('coverage', () => this.renderCoverage()), s.on('job', () => this.updateTrim()),
       s.on('playing', () => { this.playBtn.innerHTML = s.playing ? ICONS.pause : ICONS.play; this.playBtn.classList.toggle('on', s.playing); }));
     this.update();
     this.renderWindows();
+    this.renderCoverage();
+  }
+
+  /** Gap bands, piece edges and the frames outside the trim (rebuilt: they change once a run). */
+  private renderCoverage() {
+    const s = this.s, N = s.nFrames, c = s.coverage;
+    const band = (cls: string, testid: string, span: { first: number; last: number }, title: string) => {
+      const b = spanBand(span, N);
+      return h('div', { class: cls, testid, title, style: `left:${b.left}%;width:${b.width}%`,
+        'data-first': String(span.first), 'data-last': String(span.last) });
+    };
+    const els: HTMLElement[] = [];
+    for (const span of outsideTrim(c.trim, N)) els.push(band('tl-trim-out', 'trim-out', span, `frames ${span.first}–${span.last}: outside the trim, not reconstructed`));
+    for (const g of c.gaps) {
+      const el = band('tl-gap', 'gap-band', g, gapText(g, s.fps));
+      el.dataset.bridged = g.bridged == null ? 'unknown' : String(g.bridged);
+      els.push(el);
+    }
+    const pieces = c.pieces ?? [];
+    const cut = pieces.length > 1 || (pieces.length === 1 && (pieces[0].first > 0 || pieces[0].last < N - 1));
+    if (cut) pieces.forEach((p, k) => {
+      for (const [f, side] of [[p.first, 'start'], [p.last, 'end']] as [number, string][]) {
+        const b = spanBand({ first: f, last: f }, N);
+        els.push(h('div', { class: `tl-piece-edge ${side}`, testid: 'piece-edge', 'data-piece': String(k), 'data-frame': String(f),
+          title: `piece ${k + 1} of ${pieces.length}: frames ${p.first}–${p.last} (reconstructed separately)`,
+          style: `left:${side === 'start' ? b.left : b.left + b.width}%` }));
+      }
+    });
+    this.coverageEl.replaceChildren(...els);
+    this.updateTrim();
+  }
+
+  private updateTrim() {
+    const s = this.s, t = s.coverage.trim;
+    const busy = s.jobs.some((j) => j.state === 'queued' || j.state === 'running');
+    this.trimText.textContent = t ? `trim ${t[0]}–${t[1]}` : '';
+    this.clearTrimBtn.hidden = !t;
+    this.clearTrimBtn.disabled = busy;
+    this.trimBtn.disabled = !s.loop || busy || !this.onTrim;
+    this.trimBtn.title = busy ? 'Trim waits for the running job' : s.loop
+      ? `Reconstruct only frames ${s.loop.start}–${s.loop.end} (the loop range) from now on`
+      : 'Set a loop range first ([ and ] on the timeline), then trim the video to it';
   }
 
   private scrubTo(clientX: number, now: boolean) {

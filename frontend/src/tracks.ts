@@ -44,16 +44,28 @@ export function rotvecToQuat(x: number, y: number, z: number, out: Float32Array,
   out[o] = x * s; out[o + 1] = y * s; out[o + 2] = z * s; out[o + 3] = Math.cos(a / 2);
 }
 
-interface TrackListEntry { frames: [number, number]; n_frames: number; arrays: Record<string, ArrayRef> }
+interface TrackListEntry { frames: [number, number]; n_frames: number; runs?: [number, number][]; arrays: Record<string, ArrayRef> }
 
-/** A whole track from P/tracks (its .bin arrays), placed at its frames in a T-frame TrackData. */
+/** The video frame of each row of a track listed as runs of consecutive frames (a video in pieces
+ *  has several; older servers give only [first, last]). */
+export function rowFrames(runs: [number, number][] | undefined, frames: [number, number], n: number): Int32Array {
+  const out = new Int32Array(n);
+  const rs = runs && runs.length ? runs : [[frames[0], frames[0] + n - 1] as [number, number]];
+  let k = 0;
+  for (const [a, b] of rs) for (let f = a; f <= b && k < n; f++) out[k++] = f;
+  for (; k < n; k++) out[k] = (k ? out[k - 1] : frames[0] - 1) + 1;
+  return out;
+}
+
+/** A whole track from P/tracks (its .bin arrays), placed at its frames in a T-frame TrackData.
+ *  contacts: per row of the track (the result's `contacts`, in the order of its `frames`). */
 export async function loadTrack(pid: string, name: TrackName, T: number, J: number, Q: number,
-  contacts?: (Contact[] | null)[], contactsFirst = 0): Promise<TrackData | null> {
+  contacts?: (Contact[] | null)[]): Promise<TrackData | null> {
   const list = await getJson<{ tracks: Record<string, TrackListEntry> }>(`/api/projects/${pid}/tracks`);
   const e = list.tracks[name];
   if (!e) return null;
-  const first = e.frames[0];
   const n = e.n_frames;
+  const rows = rowFrames(e.runs, e.frames, n);
   const want = ['joints_world', 'root_pos_world', 'root_quat_world', 'joint_rotvecs', 'com_world'].filter((k) => e.arrays[k]);
   const got = await Promise.all(want.map((k) => fetchArray(e.arrays[k])));
   const arr: Record<string, Float32Array> = {};
@@ -61,22 +73,27 @@ export async function loadTrack(pid: string, name: TrackName, T: number, J: numb
   const jw = got[want.indexOf('joints_world')];
   const Jt = jw.shape[1];
   const t = new TrackData(T, Jt || J, Q);
-  n && t.jointsWorld.set(arr.joints_world.subarray(0, Math.min(n, T - first) * t.J * 3), first * t.J * 3);
-  if (arr.com_world) t.com.set(arr.com_world.subarray(0, Math.min(n, T - first) * 3), first * 3);
-  if (arr.root_pos_world && arr.root_quat_world && arr.joint_rotvecs) {
-    const m = Math.min(n, T - first);
-    t.rootPos.set(arr.root_pos_world.subarray(0, m * 3), first * 3);
-    t.rootQuat.set(arr.root_quat_world.subarray(0, m * 4), first * 4);
-    const rv = arr.joint_rotvecs;
-    const q = rv.length / (n * 3);
-    for (let f = 0; f < m; f++) for (let j = 0; j < Math.min(q, Q); j++) {
-      const b = (f * q + j) * 3;
-      rotvecToQuat(rv[b], rv[b + 1], rv[b + 2], t.jointQuat, ((first + f) * Q + j) * 4);
+  const pose = !!(arr.root_pos_world && arr.root_quat_world && arr.joint_rotvecs);
+  const q = pose && n ? arr.joint_rotvecs.length / (n * 3) : 0;
+  for (let r = 0; r < n; r++) {
+    const f = rows[r];
+    if (f < 0 || f >= T) continue;
+    t.jointsWorld.set(arr.joints_world.subarray(r * t.J * 3, (r + 1) * t.J * 3), f * t.J * 3);
+    if (arr.com_world) t.com.set(arr.com_world.subarray(r * 3, r * 3 + 3), f * 3);
+    if (pose) {
+      t.rootPos.set(arr.root_pos_world.subarray(r * 3, r * 3 + 3), f * 3);
+      t.rootQuat.set(arr.root_quat_world.subarray(r * 4, r * 4 + 4), f * 4);
+      const rv = arr.joint_rotvecs;
+      for (let j = 0; j < Math.min(q, Q); j++) {
+        const b = (r * q + j) * 3;
+        rotvecToQuat(rv[b], rv[b + 1], rv[b + 2], t.jointQuat, (f * Q + j) * 4);
+      }
     }
-    t.hasPose = true;
+    if (contacts && r < contacts.length) t.contacts[f] = contacts[r];
+    if (!t.have[f]) { t.have[f] = 1; t.count++; }
   }
-  if (contacts) contacts.forEach((c, k) => { const f = contactsFirst + k; if (f < T) t.contacts[f] = c; });
-  t.markFrames(first, Math.min(n, T - first));
+  t.hasPose = pose;
+  t.version++;
   return t;
 }
 

@@ -100,7 +100,7 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
     else if (s.playing) { s.playing = false; s.emit('playing'); }
   });
 
-  const timeline = new Timeline(s, player);
+  const timeline = new Timeline(s, player, (range) => { run.setTrim(range); });
   const plots = new Plots(s, player);
   const editor = new SceneEditor(s, view, run);
   const metrics = new MetricsPanel(s);
