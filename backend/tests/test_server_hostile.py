@@ -234,7 +234,7 @@ def bad_detections(detections: dict, how: str) -> dict:
 @pytest.mark.parametrize("how,field", [("negative score", "frames[0].keypoints[3]"), ("score above 1", "frames[0].keypoints[3]"),
                                        ("layout mismatch", "frames[0].keypoints"), ("missing keypoint", "frames[0].keypoints"),
                                        ("world landmarks of another layout", "frames[0].world_landmarks"),
-                                       ("no person", "frames"), ("long gap", None), ("one frame", "frames")])
+                                       ("no person", "frames"), ("one frame", "frames")])
 def test_detections_the_engine_would_refuse_are_refused_at_upload(client, app, detections, how, field):
     doc = bad_detections(detections, how)
     err = refused(client.post("/api/projects", json={"detections": doc}), 422, app, "invalid")
@@ -243,6 +243,12 @@ def test_detections_the_engine_would_refuse_are_refused_at_upload(client, app, d
     files = {"detections": (io.BytesIO(json.dumps(doc).encode()), "bad.json")}
     refused(client.post("/api/projects", data=files, content_type="multipart/form-data"), 422, app, "invalid")
     assert client.get("/api/projects").json["projects"] == []
+
+
+def test_a_long_gap_with_no_person_is_accepted_at_upload(client, detections):
+    """Gaps never refuse a video: a long one cuts it into pieces when it is reconstructed."""
+    r = client.post("/api/projects", json={"detections": bad_detections(detections, "long gap")})
+    assert r.status_code == 201, r.get_data(as_text=True)[:300]
 
 
 def test_a_frame_of_750000_keypoints_is_refused_at_once(client, app, detections):
