@@ -67,6 +67,9 @@ class _RolloutActor:
     def evaluate(self, X):
         return self.ev.evaluate(np.asarray(X))
 
+    def residuals(self, X):
+        return self.ev.residuals(np.asarray(X))
+
     def detail(self, x):
         return self.ev.detail(np.asarray(x))
 
@@ -177,6 +180,14 @@ class RayExecutor:
         for (i, idx), r in zip(used, refs):
             out[idx] = self._call(i, "evaluate", X[idx], r)
         return out
+
+    def residuals(self, X: np.ndarray) -> list:
+        """(B, n_params) -> B residual vectors (None where a rollout diverged), split over the actors."""
+        X = np.asarray(X)
+        chunks = np.array_split(np.arange(len(X)), self.n_workers)
+        used = [(i, idx) for i, idx in enumerate(chunks) if len(idx)]
+        refs = [self.actors[i].residuals.remote(X[idx]) for i, idx in used]
+        return [r for (i, idx), ref in zip(used, refs) for r in self._call(i, "residuals", X[idx], ref)]
 
     def detail(self, x: np.ndarray):
         return self._call(0, "detail", np.asarray(x))

@@ -6,7 +6,8 @@
   chunks. Results do not depend on N (every rollout restores the same saved state).
 - `RayExecutor` (physmotion.cluster): the same protocol on Ray actors.
 
-Protocol: `set_context(ctx)`, `evaluate(X)`, `detail(x)` for one window at a time, and for several
+Protocol: `set_context(ctx)`, `evaluate(X)`, `residuals(X)` (the loss as residual vectors, for the least-squares
+optimizer), `detail(x)` for one window at a time, and for several
 windows at once (parallel segments, physmotion.segments): `set_contexts({key: ctx})`,
 `evaluate_many([(key, X), ...])` (all rows in one batch, split evenly over the workers) and
 `detail_many([(key, x), ...])`.
@@ -99,6 +100,9 @@ class InlineExecutor:
     def evaluate(self, X: np.ndarray) -> np.ndarray:
         return self.ev.evaluate(np.asarray(X))
 
+    def residuals(self, X: np.ndarray) -> list:
+        return self.ev.residuals(np.asarray(X))
+
     def detail(self, x: np.ndarray):
         return self.ev.detail(np.asarray(x))
 
@@ -140,6 +144,8 @@ def _worker_main(conn, body, scene, dt_s, solver_iterations):
                 conn.send(("ok", multi.detail(arg)))
             elif cmd == "eval":
                 conn.send(("ok", ev.evaluate(arg)))
+            elif cmd == "res":
+                conn.send(("ok", ev.residuals(arg)))
             elif cmd == "detail":
                 conn.send(("ok", ev.detail(arg)))
             elif cmd == "stop":
@@ -194,6 +200,15 @@ class LocalExecutor:
         for c, idx in used:
             out[idx] = self._recv(c)
         return out
+
+    def residuals(self, X: np.ndarray) -> list:
+        """(B, n_params) -> B residual vectors (None where a rollout diverged), split over the workers."""
+        X = np.asarray(X)
+        chunks = np.array_split(np.arange(len(X)), self.n_workers)
+        used = [(c, idx) for c, idx in zip(self.conns, chunks) if len(idx)]
+        for c, idx in used:
+            c.send(("res", X[idx]))
+        return [r for c, _ in used for r in self._recv(c)]
 
     def detail(self, x: np.ndarray):
         self.conns[0].send(("detail", np.asarray(x)))

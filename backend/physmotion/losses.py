@@ -178,3 +178,56 @@ def total(terms: dict, w: LossWeights) -> float:
             + w.feet * terms.get("feet", 0.0) + w.skate * terms.get("skate", 0.0)
             + w.joints * terms.get("joints", 0.0) + w.joint_vel * terms.get("joint_vel", 0.0) + w.terminal * terms.get("terminal", 0.0)
             + w.offset * terms.get("offset", 0.0))
+
+
+# --- the same terms as residual vectors, for least-squares optimizers ---------------------------
+# Each returns a flat vector r with sum(r**2) equal to the weighted term as `total` adds it (to a
+# relative 1e-3 where a term sums norms: those rows are scaled by 1 / sqrt(norm + eps)), so that a
+# Gauss-Newton step on r is a step on the loss itself.
+RESIDUAL_EPS = 1e-6
+
+
+def squared_residual(v: np.ndarray, weight: float) -> np.ndarray:
+    """A term weight * sum(v**2) as a residual vector."""
+    return np.sqrt(weight) * np.ravel(v)
+
+
+def norm_residual(v: np.ndarray, weight) -> np.ndarray:
+    """A term sum(weight * ||row||) over the rows (last axis) of v as a residual vector; weight may broadcast
+    against the rows (e.g. per-row scores)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    w = np.asarray(weight, dtype=float)
+    if w.ndim:
+        w = w[..., None]
+    return (np.sqrt(w) * v / np.sqrt(n + RESIDUAL_EPS)).ravel()
+
+
+def pose_residual(root_quat, root_quat_ref, joint_quat, joint_quat_ref, weight: float, root_weight: float) -> np.ndarray:
+    """(2): arccos |<q, q_ref>| is half the relative rotation angle, the norm of half its rotation vector."""
+    from .rotation import quat_conj, quat_mul
+    F = len(root_quat)
+    root = quat_to_rotvec(quat_mul(quat_conj(root_quat_ref), root_quat)) / 2
+    joints = quat_to_rotvec(quat_mul(quat_conj(joint_quat_ref), joint_quat)) / 2
+    return np.concatenate([norm_residual(root, weight * root_weight / F), norm_residual(joints, weight / F)])
+
+
+def reproj_residual(points_world, det_xy, det_score, T_cam_world, camera, weight: float) -> np.ndarray:
+    """(3): per frame the score-weighted mean pixel error, as rows of pixel errors."""
+    err = project(points_world, T_cam_world, camera) - det_xy
+    s = det_score.sum(-1, keepdims=True)
+    share = np.where(s > 0, det_score / np.maximum(s, 1e-9), 0.0) / len(err)
+    return norm_residual(err, weight * share)
+
+
+def tv_residual(joints: np.ndarray, fps: float, weight: float) -> np.ndarray:
+    """(5): the L1 norm of the change of joint acceleration, elementwise."""
+    if joints.shape[0] < 4:
+        return np.zeros(0)
+    d = np.diff(np.diff(joints, n=2, axis=0) * fps**2, axis=0)
+    return norm_residual(d[..., None], weight / (d.shape[0] * joints.shape[1]))
+
+
+def limit_residual(joint_quat, limits: np.ndarray, weight: float, sharpness: float = 5.0, cap: float = 6.0) -> np.ndarray:
+    rv = quat_to_rotvec(joint_quat)
+    over = np.maximum(0, rv - limits[..., 1]) + np.maximum(0, limits[..., 0] - rv)
+    return np.sqrt(weight / len(joint_quat) * np.expm1(np.minimum(sharpness * over, cap))).ravel()

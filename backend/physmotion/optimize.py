@@ -136,6 +136,14 @@ class OptimizeConfig:
     moved by contact forces only)."""
     tracking: TrackingGains = field(default_factory=TrackingGains)
     """Gains and weights of the "track" controller."""
+    optimizer: str = "cma"
+    """How a window's controls are searched. "cma": CMA-ES (the paper's), popsize x iterations rollouts.
+    "lm": Levenberg-Marquardt on the loss written as residuals (losses.py), its Jacobian by finite differences
+    (n_params + 3 rollouts an iteration, in one batch), within the same number of rollouts; it stops early once
+    a step no longer lowers the loss."""
+    lm_step: float = 0.01
+    """"lm": finite-difference step of each parameter (radians of target offset; the start velocity's are scaled
+    as CMA-ES's)."""
     weights: losses.LossWeights = field(default_factory=losses.LossWeights)
     """Loss weights (paper eq. 1-5 and the joint-limit term)."""
     seed: int = 0
@@ -183,6 +191,7 @@ def config_for_budget(budget: str, **overrides) -> OptimizeConfig:
 
 
 CONTROLLERS = ("aia", "track")
+OPTIMIZERS = ("cma", "lm")
 FPS_RANGE = (5.0, 240.0)
 
 
@@ -198,6 +207,10 @@ def check_config(cfg: OptimizeConfig) -> None:
     """Clear errors, naming the field, for settings the optimizer cannot run with."""
     if cfg.controller not in CONTROLLERS:
         raise ValueError(f"controller {cfg.controller!r}: expected one of {', '.join(CONTROLLERS)}")
+    if cfg.optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer {cfg.optimizer!r}: expected one of {', '.join(OPTIMIZERS)}")
+    if not cfg.lm_step > 0:
+        raise ValueError(f"lm_step {cfg.lm_step}: the finite-difference step must be positive")
     if cfg.popsize < 2:
         raise ValueError(f"popsize {cfg.popsize}: CMA-ES needs at least 2 samples per generation")
     if cfg.iterations < 0:
@@ -670,7 +683,8 @@ def _attempt(prob, executor, cfg, k, window, prev, warm, progress, cancel, where
     s, e, keep = window
     ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
     ctx.c0 = _seam_offset(ctx, prev)
-    x, rec, history, evals = _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
+    search = _lm_window if cfg.optimizer == "lm" else _cma_window
+    x, rec, history, evals = search(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
     _check_diverged(rec, k, s, e)
     return ctx, x, rec, history, evals, _handover(prob, cfg, ctx, x, rec, keep, prev)
 
@@ -681,16 +695,64 @@ def _check_diverged(rec: WindowRecord, k: int, s: int, e: int) -> None:
                                  "check the ground plane and the body size, or raise the budget")
 
 
+def _start_params(ctx, prev, warm) -> np.ndarray:
+    """Where a window's search starts: the stored controls of a warm start, else the fit to the previous window's."""
+    x0 = _warm_start(ctx, prev)
+    if warm and ctx.start in warm:
+        try:
+            x0 = ctx.fit_params(warm[ctx.start])
+        except ValueError:  # stored under other window or control settings: not a warm start
+            pass
+    return np.asarray(x0, dtype=float)
+
+
+LM_DAMPING = (1e-6, 1e-2, 1e6)  # smallest, first and largest Levenberg-Marquardt damping (relative to diag(J^T J))
+
+
+def _lm_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
+    """Levenberg-Marquardt on the window's residuals (the loss's sum of squares): each iteration takes the
+    Jacobian by forward differences (n_params rollouts) and tries three dampings (3 rollouts), in two batches
+    the executor spreads over its workers; keeps the best step if it lowers the loss, else damps more. Stops at
+    the budget (popsize x iterations rollouts) or when the damping runs out. Returns (x, record, history,
+    evaluations); a start that diverges falls back to CMA-ES."""
+    executor.set_context(ctx)
+    x = _start_params(ctx, prev, warm)
+    r = executor.residuals(x[None])[0]
+    if r is None:
+        return _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
+    f, lam, evals, D, h = float(r @ r), LM_DAMPING[1], 1, len(x), cfg.lm_step
+    budget = cfg.popsize * cfg.iterations
+    n_iter = max(1, (budget - 1) // (D + 3))
+    history = [f]
+    for it in range(n_iter):
+        if cancel is not None and cancel.is_set():
+            raise Cancelled(f"cancelled in {where}")
+        if lam > LM_DAMPING[2]:
+            break
+        J = np.zeros((len(r), D))
+        for i, ri in enumerate(executor.residuals(x[None] + h * np.eye(D))):
+            if ri is not None:
+                J[:, i] = (ri - r) / h
+        JTJ, g = J.T @ J, J.T @ r
+        lams = (lam / 10, lam, lam * 10)
+        steps = [x - np.linalg.solve(JTJ + l * np.diag(np.diag(JTJ) + 1e-9), g) for l in lams]
+        tried = executor.residuals(np.array(steps))
+        evals += D + 3
+        fs = [np.inf if t is None else float(t @ t) for t in tried]
+        b = int(np.argmin(fs))
+        if fs[b] < f:
+            x, r, f, lam = steps[b], tried[b], fs[b], max(lams[b], LM_DAMPING[0])
+        else:
+            lam *= 100
+        history.append(f)
+        progress(it + 1, n_iter, f, evals)
+    return x, executor.detail(x), history, evals
+
+
 def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
     """CMA-ES (ask/tell) over the window's spline control points; returns (x, record, history, evaluations)."""
     executor.set_context(ctx)
-    s = ctx.start
-    x0 = _warm_start(ctx, prev)
-    if warm and s in warm:
-        try:
-            x0 = ctx.fit_params(warm[s])
-        except ValueError:  # stored under other window or control settings: not a warm start
-            pass
+    x0 = _start_params(ctx, prev, warm)
     es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float), cfg.sigma0, cma_options(cfg, ctx.window_id))
     best_x, best_f = np.asarray(x0, dtype=float), float(executor.evaluate(np.asarray([x0]))[0])
     history, evals = [best_f], 1

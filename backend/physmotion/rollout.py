@@ -16,7 +16,7 @@ import numpy as np
 
 from . import losses
 from .body import Body
-from .rotation import quat_mul, quat_to_matrix, rotvec_to_quat
+from .rotation import quat_mul, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from .sim import Sim, SimState
 from .tracking import Tracker
 
@@ -307,6 +307,50 @@ class Evaluator:
             t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
                                                  ctx.root_quat_ref, ctx.fps)
         return t
+
+    def _residuals(self, params, base_pos, base_quat, joint_quat) -> np.ndarray | None:
+        """The window's loss as a residual vector (sum of squares = the loss, see losses.py), None if diverged."""
+        ctx, sk, body, w = self.ctx, self.sk, self.body, self.ctx.weights
+        if self.diverged or not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):
+            return None
+        if np.max(np.abs(base_pos - ctx.com_ref)) > 5.0:
+            return None
+        R, p = sk.fk(body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
+        pts = sk.points(body.shape, R, p)
+        com = body.com(R, p)
+        F = len(base_pos)
+        vel = np.diff(np.concatenate([ctx.com_prev[None], com], 0), axis=0) * ctx.fps
+        joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)
+        out = [losses.squared_residual((com - ctx.com_ref) / np.sqrt(F), w.com),
+               losses.squared_residual((vel - ctx.com_vel_ref) / np.sqrt(F), w.com_vel),
+               losses.pose_residual(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref, w.pose, w.root),
+               losses.reproj_residual(pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera,
+                                      w.reproj),
+               losses.norm_residual(self.prior.z(quat_to_rotvec(joint_quat)).reshape(F, -1), w.prior / F),
+               losses.tv_residual(joints, ctx.fps, w.tv),
+               losses.limit_residual(joint_quat, sk.joint_limits, w.limit)]
+        feet = pts[:, sk.sole_points]
+        if w.feet:
+            out.append(losses.squared_residual((feet - ctx.feet_ref) / np.sqrt(F * feet.shape[1]), w.feet))
+        if w.skate:
+            d = np.diff(np.concatenate([ctx.feet_prev[None], feet], 0), axis=0)[..., [0, 2]]
+            out.append(losses.norm_residual(d, w.skate * ctx.feet_planted / F))
+        if w.joints:
+            out.append(losses.squared_residual((joints[2:] - ctx.joints_ref) / np.sqrt(F * joints.shape[1]), w.joints))
+        if w.joint_vel:
+            jv = np.diff(joints[1:], axis=0) * ctx.fps
+            out.append(losses.squared_residual((jv - ctx.joints_vel_ref) / np.sqrt(F * jv.shape[1]), w.joint_vel))
+        if w.terminal:
+            out.append(np.sqrt(w.terminal * losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
+                                                                 ctx.root_quat_ref, ctx.fps))[None])
+        if w.offset:
+            out.append(losses.squared_residual(ctx.control_points(params)[1:] / np.sqrt(ctx.control_points(params)[1:].size),
+                                               w.offset))
+        return np.concatenate(out)
+
+    def residuals(self, params_batch: np.ndarray) -> list:
+        """(B, n_params) -> B residual vectors (None for a rollout that diverged)."""
+        return [self._residuals(x, *self._simulate(np.asarray(x))) for x in np.asarray(params_batch)]
 
     def _loss(self, params, base_pos, base_quat, joint_quat) -> tuple[float, dict]:
         if self.diverged or not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(joint_quat))):

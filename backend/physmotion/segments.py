@@ -394,6 +394,9 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
                       cancel: threading.Event | None = None) -> SegmentRun:
     """Optimize in n_segments parallel segments, join, replay continuously, report the seams."""
     t0 = time.time()
+    if cfg.optimizer != "cma":
+        raise ValueError(f"optimizer {cfg.optimizer!r}: parallel segments batch CMA-ES generations together; "
+                         "use optimizer cma with segments, or one segment")
     cfg = cfg.at_fps(prob.fps)
     windows, segs = plan_segments(prob.T, cfg, n_segments, overlap_windows)
     runs, stats = optimize_segment_windows(prob, executor, cfg, windows, segs, on_progress=on_progress,

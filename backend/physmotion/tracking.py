@@ -73,6 +73,8 @@ class TrackingGains:
     """... if they are also within this of its lowest contact point now."""
     motor_force: float = 0.2
     """Fraction of each joint's torque limit its velocity motor may use (0: torques only)."""
+    free_stance_legs: bool = True
+    """Leave the legs standing on flat feet to the torques alone (no velocity motor)."""
 
 
 class Tracker:
@@ -134,7 +136,7 @@ class Tracker:
         self.sim.apply_torques(tau)
         if g.motor_force > 0:
             forces = self.motor_forces
-            if self.flat_feet:  # a leg standing on a flat foot is left to the torques: its motors would fight the balance
+            if self.flat_feet and g.free_stance_legs:  # a leg standing on a flat foot is left to the torques: its motors would fight the balance
                 forces = [[0.0] * 3 if self.leg_of[k] in self.flat_feet else f for k, f in enumerate(forces)]
             self.sim.hold_velocities(q[d.q_of_joint].reshape(-1, 4), d.joint_part(v + a * self.sim.dt_s), forces)
         return tau

@@ -9,7 +9,7 @@ from physmotion.body import build_body
 from physmotion.executor import InlineExecutor, LocalExecutor
 from physmotion.losses import project
 from physmotion.optimize import (Cancelled, PhysicsProblem, config_for_budget, initial_state, optimize_windows,
-                                 plan_windows, spline_basis, substeps_for)
+                                 plan_windows, spline_basis, substeps_for, window_context)
 from physmotion.rotation import rotvec_to_matrix
 from physmotion.sim import Sim
 
@@ -453,3 +453,44 @@ def test_a_frame_rate_outside_5_to_240_fps_is_refused(fps):
 def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         config_for_budget("fast", **{field: value})
+
+
+def test_the_residual_vector_sums_to_the_loss():
+    """Levenberg-Marquardt steps on residuals whose squares add up to the loss CMA-ES ranks by (every term on)."""
+    from physmotion.rollout import Evaluator
+    prob = standing_problem(T=9)
+    w = {"skate": 2.0, "joints": 5.0, "terminal": 1.0, "offset": 3.0}
+    cfg = config_for_budget("fast", **TINY, weights=w)
+    ctx = window_context(prob, cfg.at_fps(prob.fps), 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), True)
+    ev = Evaluator(prob.body, None, 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz)))
+    ev.set_context(ctx)
+    X = np.random.default_rng(0).normal(size=(3, ctx.n_params)) * 0.05
+    assert np.allclose([r @ r for r in ev.residuals(X)], ev.evaluate(X), rtol=1e-4)
+
+
+def test_levenberg_marquardt_lowers_a_perturbed_window_more_than_cma_es_at_the_same_budget():
+    """The spline offsets start 0.15 rad off: with the same 161 rollouts one Gauss-Newton step beats CMA-ES."""
+    prob = standing_problem(T=9)
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=())
+    n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
+    warm = {0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)}
+    cma_run = _run(prob, cfg, warm=warm)[0]
+    lm = _run(prob, replace(cfg, optimizer="lm"), warm=warm)[0]
+    h = lm.loss_history
+    assert all(b <= a for a, b in zip(h, h[1:]))  # a step is kept only when it lowers the loss
+    assert lm.evaluations <= 1 + 20 * 8
+    assert lm.record.loss < 0.8 * cma_run.record.loss  # one Jacobian step (84 parameters, 161 rollouts)
+
+
+def test_levenberg_marquardt_gives_the_same_result_with_one_or_two_workers():
+    prob = standing_problem(T=12)
+    cfg = config_for_budget("fast", optimizer="lm", **{**TINY, "iterations": 30})
+    a = _run(prob, cfg)
+    dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
+    b = _run(prob, cfg, executor=LocalExecutor(prob.body, None, dt, n_workers=2))
+    assert [w.loss_history for w in a] == [w.loss_history for w in b]
+
+
+def test_unknown_optimizer_is_refused():
+    with pytest.raises(ValueError, match="optimizer 'adam'"):
+        config_for_budget("fast", optimizer="adam")
