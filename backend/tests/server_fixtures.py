@@ -125,7 +125,8 @@ class ServerProcess:
                     return self
             except requests.RequestException:  # not listening yet, or the worker still booting
                 time.sleep(0.1)
-        raise TimeoutError(f"server on port {self.port} did not answer in {timeout} s")
+        self.kill9()  # never leave a server behind
+        raise TimeoutError(f"server on port {self.port} did not answer in {timeout} s; see {log.name}")
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
