@@ -77,7 +77,7 @@ def test_more_generations_never_end_with_a_higher_loss(run):
         assert long[:len(short)] == short
         assert long[-1] <= short[-1]
         assert all(b <= a for a, b in zip(long, long[1:]))
-        assert runs["8×5"]["loss"] == long[-1]
+        assert runs["8×5"]["loss"] == pytest.approx(long[-1], rel=1e-12)  # the replayed best: the same to rounding
 
 
 def test_the_truth_pays_less_2d_error_than_a_perturbed_truth():
