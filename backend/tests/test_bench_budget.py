@@ -74,7 +74,7 @@ def test_more_generations_never_end_with_a_higher_loss(run):
     report, _ = run
     for clip, runs in report["optimizer"]["rows"].items():
         short, long = runs["8×2"]["history"], runs["8×5"]["history"]
-        assert long[:len(short)] == short
+        assert long[:len(short)] == pytest.approx(short, rel=1e-12)  # the same samples (to rounding: numpy sums differ in the last bit with memory alignment)
         assert long[-1] <= short[-1]
         assert all(b <= a for a, b in zip(long, long[1:]))
         assert runs["8×5"]["loss"] == pytest.approx(long[-1], rel=1e-12)  # the replayed best: the same to rounding
