@@ -103,9 +103,10 @@ class KinematicConfig:
     545 mm), 2 = second differences (penalises acceleration, not steady motion; default)."""
     temporal_sigma_m: float = 0.02
     """Temporal term on body points (the result joints): a difference this large, metres per
-    frame^order, costs 1."""
+    frame^order at 30 fps, costs 1 (scaled by (30 / fps)^order at other rates, so that the same motion
+    costs the same: unscaled, 60 fps footage was smoothed 4x less per frame and 5 fps 36x more)."""
     temporal_sigma_rad: float = 0.15
-    """Temporal term on joint rotation vectors, radians per frame^order."""
+    """Temporal term on joint rotation vectors, radians per frame^order at 30 fps (scaled likewise)."""
     capsule_samples: int = 20
     """Samples along each capsule axis for the body points of eqs. (6)-(7) (lowest surface point of
     each sphere = centre minus radius along the normal)."""
@@ -399,6 +400,10 @@ def _seed_frames(det: Detections, n: int) -> np.ndarray:
     return np.sort(np.argsort(-mean, kind="stable")[: min(n, det.n_frames)])
 
 
+TEMPORAL_FPS = 30.0
+"""The frame rate the per-frame sigmas (temporal term, foot lock) are given at."""
+
+
 class _Data:
     """Observations of one clip arranged for the residuals (mapped keypoints only, M of them)."""
 
@@ -408,6 +413,9 @@ class _Data:
         self.uv = det.keypoints[:, det.kp_idx]  # (T, M, 2)
         self.w2d = np.sqrt(det.scores[:, det.kp_idx])  # (T, M)
         self.sigma_2d = float(cfg.sigma_2d_px) if cfg.sigma_2d_px else 0.015 * _person_height_px(det)
+        # the per-frame sigmas below are set for 30 fps: a frame difference of the same motion is
+        # (30 / fps) times as large at another rate, a second difference its square
+        self.frame_scale = TEMPORAL_FPS / float(det.fps)
         self.has_3d = det.world is not None
         if self.has_3d:
             names = [skel.point_names[i] for i in det.pt_idx]
@@ -628,8 +636,9 @@ class _Problem:
     def _temporal_sigma(self) -> np.ndarray:
         """(m,) the sigma of each temporal quantity: metres for the points, radians for the rotations."""
         cfg, d = self.d.cfg, self.d
-        return np.concatenate([np.full(3 * len(d.temporal_pts), cfg.temporal_sigma_m),
-                               np.full(3 * d.skel.n_joints, cfg.temporal_sigma_rad)])
+        scale = d.frame_scale ** self.order  # the same motion costs the same at any frame rate
+        return np.concatenate([np.full(3 * len(d.temporal_pts), cfg.temporal_sigma_m * scale),
+                               np.full(3 * d.skel.n_joints, cfg.temporal_sigma_rad * scale)])
 
     def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
         """(T - order, n_temporal) eq. (8) of the poses st (body points pts)."""
@@ -638,7 +647,8 @@ class _Problem:
     def lock_residuals(self, pts: np.ndarray) -> np.ndarray:
         """(T - 1, 3F) motion of the locked foot points between consecutive frames, in sigmas."""
         q = pts[:, self.d.lock_pts]
-        return (self.lock[..., None] * np.diff(q, axis=0) / self.d.cfg.foot_lock_sigma_m).reshape(self.T - 1, -1)
+        sigma = self.d.cfg.foot_lock_sigma_m * self.d.frame_scale
+        return (self.lock[..., None] * np.diff(q, axis=0) / sigma).reshape(self.T - 1, -1)
 
     def level_residuals(self, R: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """(T, 2) roll of each standing foot (R: link orientations): its lateral axis along the
@@ -712,7 +722,8 @@ class _Problem:
             coef = np.diff(np.eye(self.order + 1), n=self.order, axis=0)[0]  # np.diff's weights: [-1, 1], [1, -2, 1]
             _add_differences(band, g, Dy, np.diff(y0, n=self.order, axis=0), coef, self.n_ctx)
         if self.lock is not None:
-            q0, Dq = split(pts[:, self.d.lock_pts].reshape(len(rows), -1) / cfg.foot_lock_sigma_m)
+            sigma = cfg.foot_lock_sigma_m * self.d.frame_scale
+            q0, Dq = split(pts[:, self.d.lock_pts].reshape(len(rows), -1) / sigma)
             W = np.repeat(self.lock, 3, axis=1)  # (T - 1, 3F) each point's weight, on its x, y, z
             _add_differences(band, g, Dq, W * np.diff(q0, axis=0), np.array([-1.0, 1.0]), 0, W)
         return _BandSystem(band), g.ravel(), n + 1

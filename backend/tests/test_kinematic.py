@@ -323,3 +323,18 @@ def test_normal_equations_match_a_dense_jacobian(term):
     damping = np.full(len(x), 0.1)
     want = np.linalg.solve(J.T @ J + np.diag(damping), -g)
     assert np.abs(system.solve(damping, -g) - want).max() < 1e-4 * np.abs(want).max()
+
+
+def test_the_temporal_term_smooths_60_fps_as_it_smooths_30_fps():
+    """The temporal term's per-frame sigmas are scaled to the frame rate: the same walk (1.3 s, default noise)
+    at 60 fps is as smooth as at 30 (unscaled: velocity error 0.27 m/s against 0.17, jitter 2.0x the truth's)."""
+    from physmotion.metrics import score_track
+    from physmotion.reconstruct import reconstruct
+    from physmotion.synth import make_clip
+    scores = {}
+    for fps in (30.0, 60.0):
+        det, gt = make_clip("walk", seed=0, max_frames=int(1.3 * fps), fps=fps)
+        res = reconstruct(det, physics=False)
+        scores[fps] = score_track(res["tracks"]["kinematic"], gt, res["camera"], fps, res["joint_names"])
+    assert scores[60.0]["vel_err_m_s"] < 1.2 * scores[30.0]["vel_err_m_s"]
+    assert scores[60.0]["jitter_ratio"] < 1.2
