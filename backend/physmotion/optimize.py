@@ -104,11 +104,13 @@ class OptimizeConfig:
     re-anchorings; on 51.5 / 85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every
     seed), 6.5 / 6.4 / 7.2 / 5.0 (6.3), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized
     twice (docs/design/engine.md, "Re-anchoring")."""
-    reanchor_blend_frames: int = 3
-    """Crossfade a re-anchoring over this many frames (at most the overlap - 1; 0: a one-frame
-    jump): the frames after the jump, which the lost window also simulated, show its pose fading
-    into the restarted window's (positions linear, rotations nlerp). Shown poses only: every state
-    stays the simulated one. Longer fades cost MPJPE-G (the lost pose is off), shorter ones jitter."""
+    reanchor_blend_s: float = 0.1
+    """Crossfade a re-anchoring over this long (3 frames at 30 fps; at most the overlap - 1 frames; 0: a
+    one-frame jump): the frames after the jump, which the lost window also simulated, show its pose fading
+    into the restarted window's (positions linear, rotations nlerp). Shown poses only: every state stays the
+    simulated one. Longer fades cost MPJPE-G (the lost pose is off), shorter ones jitter."""
+    reanchor_blend_frames: int | None = None
+    """The crossfade in frames; None: reanchor_blend_s at the clip's rate."""
     start_velocity_sigma: tuple = (0.08, 0.08)
     """Search the root's start velocity too (m/s, rad/s: the initial CMA-ES step of its 3 linear and 3
     angular components; () or 0: off) in every window that starts from the kinematic state (the first,
@@ -157,7 +159,10 @@ class OptimizeConfig:
         w = self.window_frames if self.window_frames is not None else max(4, int(round(self.window_s * fps)))
         o = self.overlap_frames if self.overlap_frames is not None else min(w - 2, max(0, int(round(self.overlap_s * fps))))
         k = self.knot_every_frames if self.knot_every_frames is not None else max(1.0, self.knot_every_s * fps)
-        return replace(self, window_frames=int(w), overlap_frames=int(o), knot_every_frames=float(k))
+        b = self.reanchor_blend_frames if self.reanchor_blend_frames is not None else \
+            min(max(0, o - 1), int(round(self.reanchor_blend_s * fps)))
+        return replace(self, window_frames=int(w), overlap_frames=int(o), knot_every_frames=float(k),
+                       reanchor_blend_frames=int(b))
 
 
 # `default` was 20 x 80 until session 11. Mini bench (first 40 frames of the six training clips),
@@ -215,8 +220,8 @@ def check_config(cfg: OptimizeConfig) -> None:
         raise ValueError(f"popsize {cfg.popsize}: CMA-ES needs at least 2 samples per generation")
     if cfg.iterations < 0:
         raise ValueError(f"iterations {cfg.iterations}: give 0 (no optimization, the kinematic targets) or more")
-    for name in ("window_s", "overlap_s", "knot_every_s", "sigma0", "sim_hz"):
-        if not getattr(cfg, name) >= (0 if name == "overlap_s" else 1e-9):
+    for name in ("window_s", "overlap_s", "knot_every_s", "sigma0", "sim_hz", "reanchor_blend_s"):
+        if not getattr(cfg, name) >= (0 if name in ("overlap_s", "reanchor_blend_s") else 1e-9):
             raise ValueError(f"{name} {getattr(cfg, name)}: must be positive")
     if cfg.window_s <= cfg.overlap_s:
         raise ValueError(f"overlap_s {cfg.overlap_s} must be shorter than window_s {cfg.window_s}")

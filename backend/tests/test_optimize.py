@@ -295,7 +295,7 @@ def test_independent_windows_start_each_window_from_the_kinematic_track():
         assert w.handover.tail["base_pos"].shape == (w.end - 1 - w.keep_end, 3)
     plain = _run(prob, replace(cfg, reanchor_blend_frames=0))
     a, b = res[1].record.base_pos, plain[1].record.base_pos
-    n = min(cfg.reanchor_blend_frames, res[0].end - 1 - res[0].keep_end)
+    n = min(cfg.at_fps(prob.fps).reanchor_blend_frames, res[0].end - 1 - res[0].keep_end)
     assert not np.allclose(a[:n], b[:n]) and np.allclose(a[n:], b[n:])  # only the blended frames change
 
 

@@ -28,7 +28,8 @@ from . import storage
 
 SETTINGS_KEYS = ("window_s", "overlap_s", "knot_every_s", "window_frames", "overlap_frames", "knot_every_frames",
                  "controller", "popsize", "iterations", "sigma0", "seed", "solver_iterations", "reanchor_com_m",
-                 "reanchor_root_deg", "reanchor_retry", "reanchor_blend_frames", "independent_windows")
+                 "reanchor_root_deg", "reanchor_retry", "reanchor_blend_s", "reanchor_blend_frames",
+                 "independent_windows")
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 
 

@@ -65,6 +65,10 @@ export interface OptimizationSettings {
    */
   reanchor_retry?: boolean;
   /**
+   * re-anchoring: crossfade the shown poses from the lost window into the restarted one over this long, seconds (0: a one-frame jump; the frames field, when given, wins)
+   */
+  reanchor_blend_s?: number;
+  /**
    * re-anchoring: crossfade the shown poses from the lost window into the restarted one over this many frames (0: a one-frame jump)
    */
   reanchor_blend_frames?: number;
