@@ -309,10 +309,12 @@ def planted(feet: np.ndarray) -> np.ndarray:
 
 
 def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
-    """Kinematic pose at frame f, velocities by central differences over two frames, lifted or
-    lowered onto the ground when it nearly touches it (the kinematic track is only accurate to cm)."""
+    """Kinematic pose at frame f, velocities by central differences over +-1/15 s (two frames at 30 fps: a
+    span in time, so that a 60 fps track's frame noise does not double them), lifted or lowered onto the
+    ground when it nearly touches it (the kinematic track is only accurate to cm)."""
     T, fps = prob.T, prob.fps
-    a, b = max(0, f - 2), min(T - 1, f + 2)
+    h = max(1, int(round(fps / 15.0)))
+    a, b = max(0, f - h), min(T - 1, f + h)
     dt = (b - a) / fps if b > a else 1.0
     lin = (prob.root_pos[b] - prob.root_pos[a]) / dt
     ang = matrix_to_rotvec(prob.root_R[b] @ prob.root_R[a].T) / dt  # world frame
