@@ -14,6 +14,7 @@ one, and both as roll / pitch. Usage (video extra installed for detection):
 `--synthetic N` instead scores the ground of the first N frames of the benchmark's training clips
 (a level virtual camera) against their true planes, per prior.
 """
+
 import argparse
 import json
 import subprocess
@@ -65,8 +66,18 @@ def main() -> int:
     det_path = args.detections
     if det_path is None:
         det_path = str(Path(tempfile.mkdtemp()) / "sample.detections.json")
-        subprocess.run([sys.executable, "-m", "physmotion", "detect", str(SAMPLES / "pose2sim_single_person_cam01.mp4"),
-                        "-o", det_path], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "physmotion",
+                "detect",
+                str(SAMPLES / "pose2sim_single_person_cam01.mp4"),
+                "-o",
+                det_path,
+            ],
+            check=True,
+        )
     det = json.loads(Path(det_path).read_text())
     r, p = roll_pitch(truth)
     print(f"calibrated floor normal (camera) {np.round(truth, 3).tolist()}: roll {r:.1f} deg, pitch {p:.1f} deg")
@@ -80,8 +91,11 @@ def main() -> int:
             body = mid("l_shoulder", "r_shoulder") - mid("l_ankle", "r_ankle")
             print(f"check: ankles -> shoulders in frame 0 (standing) is {angle(body, truth):.1f} deg from it")
         r, p = roll_pitch(n)
-        print(f"ground_roll_prior {prior:g}: normal {np.round(n, 3).tolist()}, {angle(n, truth):.1f} deg off "
-              f"(roll {r:.1f}, pitch {p:.1f})", flush=True)
+        print(
+            f"ground_roll_prior {prior:g}: normal {np.round(n, 3).tolist()}, {angle(n, truth):.1f} deg off "
+            f"(roll {r:.1f}, pitch {p:.1f})",
+            flush=True,
+        )
     return 0
 
 
@@ -91,10 +105,19 @@ def synthetic(frames: int, priors: list) -> int:
 
     clips = [make_clip(name, max_frames=frames) for name in TRAIN_CLIPS]
     for prior in priors:
-        errs = [angle(np.asarray(fit_kinematic(det, KinematicConfig(ground_roll_prior=prior)).ground["normal"]),
-                      np.asarray(gt["ground"]["normal"])) for det, gt in clips]
-        print(f"ground_roll_prior {prior:g}: " + ", ".join(f"{n} {e:.1f}" for n, e in zip(TRAIN_CLIPS, errs))
-              + f" deg; mean {np.mean(errs):.1f} deg", flush=True)
+        errs = [
+            angle(
+                np.asarray(fit_kinematic(det, KinematicConfig(ground_roll_prior=prior)).ground["normal"]),
+                np.asarray(gt["ground"]["normal"]),
+            )
+            for det, gt in clips
+        ]
+        print(
+            f"ground_roll_prior {prior:g}: "
+            + ", ".join(f"{n} {e:.1f}" for n, e in zip(TRAIN_CLIPS, errs))
+            + f" deg; mean {np.mean(errs):.1f} deg",
+            flush=True,
+        )
     return 0
 
 

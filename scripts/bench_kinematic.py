@@ -7,6 +7,7 @@
 older commit) on the same clips, interleaved clip by clip with this one, each fit in its own
 process, so that both see the same load; it prints the time ratio and the largest score difference.
 """
+
 import argparse
 import json
 import os
@@ -28,8 +29,13 @@ def fit_one(clip: str, seed: int, frames: int | None) -> dict:
     wall = time.perf_counter() - t0
     track = _as_track(out)
     m = score_track(track, gt, det["camera"], det["fps"], track["joint_names"])
-    return {"clip": clip, "frames": len(det["frames"]), "wall_s": wall, "stages_s": out.info["timings_s"],
-            "scores": {k: float(m[k]) for k in KEYS}}
+    return {
+        "clip": clip,
+        "frames": len(det["frames"]),
+        "wall_s": wall,
+        "stages_s": out.info["timings_s"],
+        "scores": {k: float(m[k]) for k in KEYS},
+    }
 
 
 def run_in(backend: str | None, clip: str, seed: int, frames: int | None) -> dict:
@@ -61,8 +67,11 @@ def main() -> int:
         for k, r in res.items():
             total[k] += r["wall_s"]
             stages = " ".join(f"{s[:-2]} {v:.1f}" for s, v in r["stages_s"].items() if s != "total_s")
-            print(f"{clip:10s} {k:8s} {r['frames']:4d} frames  {r['wall_s']:6.1f} s  ({stages})  "
-                  + " ".join(f"{s} {v:.3f}" for s, v in r["scores"].items()), flush=True)
+            print(
+                f"{clip:10s} {k:8s} {r['frames']:4d} frames  {r['wall_s']:6.1f} s  ({stages})  "
+                + " ".join(f"{s} {v:.3f}" for s, v in r["scores"].items()),
+                flush=True,
+            )
         if "against" in res:
             worst = max(worst, max(abs(res["this"]["scores"][s] - res["against"]["scores"][s]) for s in KEYS))
     print("TOTAL", " ".join(f"{k} {v:.1f} s" for k, v in total.items()))

@@ -15,6 +15,7 @@ Prints one line per clip and the mean of the physics and kinematic tracks (MPJPE
 error, foot skate, jitter, re-anchorings). The physics is chaotic: compare with several --seed
 values before trusting a difference (docs/design/engine.md).
 """
+
 import argparse
 import json
 import sys
@@ -22,7 +23,6 @@ import sys
 import numpy as np
 
 import kinematic_cache
-
 from physmotion.bench import run_clip
 from physmotion.kinematic import KinematicConfig
 from physmotion.optimize import config_for_budget
@@ -34,7 +34,9 @@ KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct", "jitter_ra
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights")
+    ap.add_argument(
+        "overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights"
+    )
     ap.add_argument("--budget", default="fast")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--clips", default=",".join(TRAIN_CLIPS))
@@ -54,7 +56,9 @@ def main() -> int:
 
     def run(det, budget, workers, ground, seed):
         if not args.cache and args.body == "{}" and not args.scene:
-            return reconstruct(det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin)
+            return reconstruct(
+                det, budget=budget, workers=workers, ground=ground, seed=seed, optimize=cfg, kinematic=kin
+            )
         rec = kinematic_cache.reconstruction(det, ground, json.loads(args.kinematic), args.cache)
         kinematic_cache.set_body(rec, json.loads(args.body))
         if args.scene:
@@ -63,17 +67,34 @@ def main() -> int:
 
     rows = []
     for name in args.clips.split(","):
-        r = run_clip(name, args.budget, args.workers, args.seed, noise=args.noise, max_frames=args.frames, known_ground=args.known_ground,
-                     reconstruct=run, save_dir=args.save)
+        r = run_clip(
+            name,
+            args.budget,
+            args.workers,
+            args.seed,
+            noise=args.noise,
+            max_frames=args.frames,
+            known_ground=args.known_ground,
+            reconstruct=run,
+            save_dir=args.save,
+        )
         if r["error"]:
             print(f"{name}: FAILED {r['error']}", flush=True)
             continue
         rows.append(r)
-        print(name, f"re-anchored {len(r['reanchors'])}",
-              json.dumps({t: {k: round(r["tracks"][t][k], 3) for k in KEYS} for t in ("kinematic", "physics")}), flush=True)
+        print(
+            name,
+            f"re-anchored {len(r['reanchors'])}",
+            json.dumps({t: {k: round(r["tracks"][t][k], 3) for k in KEYS} for t in ("kinematic", "physics")}),
+            flush=True,
+        )
     for t in ("physics", "kinematic"):
         mean = {k: round(float(np.nanmean([r["tracks"][t][k] for r in rows])), 3) for k in KEYS}
-        print(f"MEAN {t}", json.dumps(mean), f"re-anchored {sum(len(r['reanchors']) for r in rows)}" if t == "physics" else "")
+        print(
+            f"MEAN {t}",
+            json.dumps(mean),
+            f"re-anchored {sum(len(r['reanchors']) for r in rows)}" if t == "physics" else "",
+        )
     return 0 if len(rows) == len(args.clips.split(",")) else 1
 
 

@@ -14,6 +14,7 @@ rotation acceleration of the simulated joints over all frames (and its ratio to 
 error at frame 6 (sag) and the cost of a bare physics step. --noise none with --known-ground takes estimation errors away
 (what is left is the physics); --no-gravity / --no-ground take the world's forces away.
 """
+
 import argparse
 import json
 import sys
@@ -21,7 +22,6 @@ import sys
 import numpy as np
 
 import kinematic_cache
-
 from physmotion.bench_budget import open_loop, open_loop_config
 from physmotion.optimize import _state_com, initial_state, tracking_error, window_context
 from physmotion.rollout import measure_rollout_overhead
@@ -47,17 +47,21 @@ def run(rec, over: dict, scene: dict) -> str:
             com, root = tracking_error(rec.prob, r.states[f - 1], f)
             cells.append(f"{f}: {100 * com:.0f} cm {root:.0f}°")
     n = min(10, len(r.states))
-    err = np.degrees(2 * quat_angle(r.joint_quat[:n], rec.prob.joint_quat[1:n + 1]))  # (n, J)
+    err = np.degrees(2 * quat_angle(r.joint_quat[:n], rec.prob.joint_quat[1 : n + 1]))  # (n, J)
     moving = np.flatnonzero(~rec.body.skeleton.joint_fixed)  # the toes are locked in the simulation
     worst = int(moving[np.argmax(err.mean(0)[moving])])
     sag = 100 * (_state_com(rec.prob, r.states[5]) - rec.prob.com[6])[1]
-    acc = _rotation_acceleration(np.concatenate([rec.prob.joint_quat[:1], r.joint_quat]), rec.prob.fps)[:, moving].mean()
-    acc_kin = _rotation_acceleration(rec.prob.joint_quat[:len(r.joint_quat) + 1], rec.prob.fps)[:, moving].mean()
+    acc = _rotation_acceleration(np.concatenate([rec.prob.joint_quat[:1], r.joint_quat]), rec.prob.fps)[
+        :, moving
+    ].mean()
+    acc_kin = _rotation_acceleration(rec.prob.joint_quat[: len(r.joint_quat) + 1], rec.prob.fps)[:, moving].mean()
     s0 = initial_state(rec.prob, 0)
     ctx = window_context(rec.prob, cfg, 0, 0, min(T, 16), s0, np.stack([rec.prob.joints[0]] * 2))
     step = measure_rollout_overhead(rec.body, scene, rec.dt_s(cfg), ctx, cfg.solver_iterations)["step_us"]
-    return (" ".join(cells) + f" | joints {err[:, moving].mean():.1f}°, worst {rec.body.skeleton.joint_names[worst]} "
-            f"{err.mean(0)[worst]:.1f}° | joint acc {acc:.0f} rad/s² ({acc / acc_kin:.2f}× kin) | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs")
+    return (
+        " ".join(cells) + f" | joints {err[:, moving].mean():.1f}°, worst {rec.body.skeleton.joint_names[worst]} "
+        f"{err.mean(0)[worst]:.1f}° | joint acc {acc:.0f} rad/s² ({acc / acc_kin:.2f}× kin) | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs"
+    )
 
 
 def main() -> int:

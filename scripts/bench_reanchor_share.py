@@ -13,6 +13,7 @@ around a re-anchoring at frame f: frames f - 1 .. f + reanchor_blend_frames (the
 crossfade), for both tracks, so that a frame pair touching them counts for neither. Prints per clip
 velocity error, foot skate and MPJPE-G of both tracks, all frames / jumps left out, then the means.
 """
+
 import argparse
 import sys
 from pathlib import Path
@@ -33,7 +34,12 @@ def _frames(track: dict) -> np.ndarray:
 def _without(track: dict, drop: np.ndarray) -> dict:
     """The track with the frames at `drop` (a boolean row mask) removed."""
     out = dict(track)
-    for k in ("joints_cam", "joints_world", "lowest_height_world", "lowest_point_world"):  # per-frame arrays score_track reads
+    for k in (
+        "joints_cam",
+        "joints_world",
+        "lowest_height_world",
+        "lowest_point_world",
+    ):  # per-frame arrays score_track reads
         if track.get(k) is not None:
             out[k] = np.asarray(track[k])[~drop]
     out["frames"] = _frames(track)[~drop]
@@ -69,8 +75,13 @@ def main() -> int:
     print("columns: MPJPE-G mm, velocity error m/s, foot skate %; each as all frames / re-anchorings left out")
     for i, label in ((0, "all frames"), (1, "re-anchorings left out")):
         means = {t: {k: float(np.nanmean([r[t][i][k] for r in rows])) for k in KEYS} for t in ("kinematic", "physics")}
-        print(f"mean, {label}: " + "; ".join(f"{t} {m['mpjpe_g_mm']:.1f} mm {m['vel_err_m_s']:.3f} m/s {m['foot_skate_pct']:.1f} %"
-                                            for t, m in means.items()))
+        print(
+            f"mean, {label}: "
+            + "; ".join(
+                f"{t} {m['mpjpe_g_mm']:.1f} mm {m['vel_err_m_s']:.3f} m/s {m['foot_skate_pct']:.1f} %"
+                for t, m in means.items()
+            )
+        )
     return 0
 
 

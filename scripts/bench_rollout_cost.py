@@ -12,6 +12,7 @@ drift out of the ratios; repeat the first configuration at the end to see the no
 per configuration the median ms per rollout, its ratio to the first configuration, and the rollout
 overhead and bare step cost (rollout.measure_rollout_overhead) at the end.
 """
+
 import argparse
 import json
 import sys
@@ -20,7 +21,6 @@ import time
 import numpy as np
 
 import kinematic_cache
-
 from physmotion.optimize import config_for_budget, control_base, initial_state, window_context
 from physmotion.rollout import Evaluator, measure_rollout_overhead
 from physmotion.synth import make_clip
@@ -44,10 +44,12 @@ def main() -> int:
         prob.control_base = control_base(prob, cfg)
         dt = rec.dt_s(cfg)
         s0 = initial_state(prob, 0)
-        ctx = window_context(prob, cfg, 0, 0, cfg.at_fps(prob.fps).window_frames, s0, np.repeat(prob.joints[:1], 2, 0), True)
+        ctx = window_context(
+            prob, cfg, 0, 0, cfg.at_fps(prob.fps).window_frames, s0, np.repeat(prob.joints[:1], 2, 0), True
+        )
         ev = Evaluator(prob.body, rec.scene, dt, cfg.solver_iterations)
         ev.set_context(ctx)
-        x = cfg.sigma0 * offsets[:, :ctx.n_params]  # the same offsets for every configuration
+        x = cfg.sigma0 * offsets[:, : ctx.n_params]  # the same offsets for every configuration
         ev.evaluate(x[:2])  # warm up
         setups.append((text, cfg, dt, ctx, ev, x, []))
     for _ in range(args.rounds):
@@ -59,8 +61,11 @@ def main() -> int:
     for text, cfg, dt, ctx, ev, x, times in setups:
         m = np.median(times)
         over = measure_rollout_overhead(prob.body, rec.scene, dt, ctx, cfg.solver_iterations)
-        print(f"{text:50s} {1000 * m:7.2f} ms a rollout  x{m / base:.3f}  overhead {over['rollout_overhead']:.3f}  "
-              f"step {over['step_us']:.0f} us", flush=True)
+        print(
+            f"{text:50s} {1000 * m:7.2f} ms a rollout  x{m / base:.3f}  overhead {over['rollout_overhead']:.3f}  "
+            f"step {over['step_us']:.0f} us",
+            flush=True,
+        )
         ev.close()
     return 0
 

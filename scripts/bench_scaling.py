@@ -13,6 +13,7 @@ Configurations are interleaved and repeated; the best repeat is reported (this i
 machine). All configurations must give the same loss histories (checked).
 Ray runs on a local Ray started here (no dashboard, no usage stats) unless RAY_ADDRESS is set.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,11 +56,13 @@ class Timed:
 def run_one(kind, n, prob, cfg, dt):
     from physmotion.executor import LocalExecutor
     from physmotion.optimize import optimize_windows
+
     t0 = time.perf_counter()
     if kind == "local":
         ex = LocalExecutor(prob.body, None, dt, n_workers=n)
     else:
         from physmotion.cluster import RayExecutor
+
         ex = RayExecutor(prob.body, None, dt, n_workers=n)
     t_start = time.perf_counter() - t0
     tex = Timed(ex)
@@ -69,8 +72,14 @@ def run_one(kind, n, prob, cfg, dt):
         wall = time.perf_counter() - t1
     finally:
         tex.close()
-    return dict(start=t_start, wall=wall, rps=tex.samples / tex.t_eval, batch_ms=1e3 * tex.t_eval / tex.batches,
-                batches=tex.batches, history=[w.loss_history for w in res])
+    return dict(
+        start=t_start,
+        wall=wall,
+        rps=tex.samples / tex.t_eval,
+        batch_ms=1e3 * tex.t_eval / tex.batches,
+        batches=tex.batches,
+        history=[w.loss_history for w in res],
+    )
 
 
 def main(argv=None) -> int:
@@ -83,10 +92,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     import ray
+    from test_optimize import standing_problem
 
     from physmotion import cluster
     from physmotion.optimize import config_for_budget, substeps_for
-    from test_optimize import standing_problem
 
     prob = standing_problem(T=a.frames)
     cfg = config_for_budget("fast", iterations=a.iterations, popsize=a.popsize)
@@ -101,8 +110,12 @@ def main(argv=None) -> int:
             for n in a.workers:
                 for kind in ("local", "ray"):
                     r = run_one(kind, n, prob, cfg, dt)
-                    print(f"# rep {rep} {kind} n={n}: {r['rps']:.1f} rollouts/s, batch {r['batch_ms']:.1f} ms, "
-                          f"wall {r['wall']:.2f} s", file=sys.stderr, flush=True)
+                    print(
+                        f"# rep {rep} {kind} n={n}: {r['rps']:.1f} rollouts/s, batch {r['batch_ms']:.1f} ms, "
+                        f"wall {r['wall']:.2f} s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     k = (kind, n)
                     if k not in best or r["rps"] > best[k]["rps"]:
                         best[k] = r
@@ -113,13 +126,19 @@ def main(argv=None) -> int:
     same = all(h == next(iter(histories.values())) for h in histories.values())
     video_s = (a.frames - 1) / prob.fps
 
-    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; Ray {ray.__version__}; "
-          f"clip {a.frames} frames ({video_s:.1f} s), windows of {cfg.at_fps(prob.fps).window_frames} frames, "
-          f"popsize {cfg.popsize} × {cfg.iterations} generations, best of {a.repeats}.")
-    print(f"Same loss histories in every configuration: {'yes' if same else 'NO'}. "
-          f"Ray start-up (once): {ray_start:.1f} s. "
-          f"Load average (1 min) before / after: {load0:.2f} / {os.getloadavg()[0]:.2f}.\n")
-    print("| executor | workers | rollouts/s | batch ms | wall s / video s | start s | Ray / local rollouts/s | Ray overhead per batch |")
+    print(
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; Ray {ray.__version__}; "
+        f"clip {a.frames} frames ({video_s:.1f} s), windows of {cfg.at_fps(prob.fps).window_frames} frames, "
+        f"popsize {cfg.popsize} × {cfg.iterations} generations, best of {a.repeats}."
+    )
+    print(
+        f"Same loss histories in every configuration: {'yes' if same else 'NO'}. "
+        f"Ray start-up (once): {ray_start:.1f} s. "
+        f"Load average (1 min) before / after: {load0:.2f} / {os.getloadavg()[0]:.2f}.\n"
+    )
+    print(
+        "| executor | workers | rollouts/s | batch ms | wall s / video s | start s | Ray / local rollouts/s | Ray overhead per batch |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for n in a.workers:
         for kind in ("local", "ray"):
@@ -130,7 +149,9 @@ def main(argv=None) -> int:
                 over = f"{r['batch_ms'] - loc['batch_ms']:+.1f} ms ({r['batch_ms'] / loc['batch_ms']:.2f}×)"
             else:
                 ratio = over = ""
-            print(f"| {kind} | {n} | {r['rps']:.1f} | {r['batch_ms']:.1f} | {r['wall'] / video_s:.2f} | {r['start']:.2f} | {ratio} | {over} |")
+            print(
+                f"| {kind} | {n} | {r['rps']:.1f} | {r['batch_ms']:.1f} | {r['wall'] / video_s:.2f} | {r['start']:.2f} | {ratio} | {over} |"
+            )
     return 0 if same else 1
 
 

@@ -12,6 +12,7 @@ join and the continuous replay). `rollouts/s` = rollouts / physics wall time; `i
 rollouts / time spent inside the executor's batch calls; the physics track is scored against the
 motion capture (MPJPE-G) and by its own window losses.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -100,62 +101,90 @@ def main(argv=None) -> int:
         res = rec.result(cfg, windows, budget=a.budget)
         sc = score_track(res["tracks"]["physics"], gt, det["camera"], det["fps"], res["joint_names"])
         n_rollouts = sum(w.evaluations for w in windows)
-        row = (dict(S=S, windows=sum(len(r["windows"]) for r in report["ranges"]) if report else len(windows),
-                         rollouts=n_rollouts, wall=wall, wall_video=wall / video_s, rps=n_rollouts / wall,
-                         rps_batch=ex.rows / ex.t, per_batch=ex.rows / ex.batches, batches=ex.batches,
-                         loss=sum(float(w.record.loss) for w in windows), mpjpe_g=sc["mpjpe_g_mm"],
-                         replay_s=report["timing"]["replay_s"] if report else 0.0))
+        row = dict(
+            S=S,
+            windows=sum(len(r["windows"]) for r in report["ranges"]) if report else len(windows),
+            rollouts=n_rollouts,
+            wall=wall,
+            wall_video=wall / video_s,
+            rps=n_rollouts / wall,
+            rps_batch=ex.rows / ex.t,
+            per_batch=ex.rows / ex.batches,
+            batches=ex.batches,
+            loss=sum(float(w.record.loss) for w in windows),
+            mpjpe_g=sc["mpjpe_g_mm"],
+            replay_s=report["timing"]["replay_s"] if report else 0.0,
+        )
         if S not in rows or row["wall"] < rows[S]["wall"]:
             rows[S] = row
         reports[S] = report
-        print(f"# S={S}: wall {wall:.1f} s, {n_rollouts} rollouts, {n_rollouts / wall:.1f}/s", file=sys.stderr, flush=True)
+        print(
+            f"# S={S}: wall {wall:.1f} s, {n_rollouts} rollouts, {n_rollouts / wall:.1f}/s", file=sys.stderr, flush=True
+        )
 
-    same = all(first[S] == first[1][:len(first[S])] for S in first) if 1 in first else None
-    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after. Clip {a.clip}: {T} frames ({video_s:.2f} s), "
-          f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, windows of {cfg.at_fps(30.0).window_frames} "
-          f"frames sharing {cfg.at_fps(30.0).overlap_frames} at 30 fps), local pool of {a.workers} workers; kinematic stage {t_kin:.1f} s (once); "
-          f"fastest of {a.repeats} interleaved repeat(s).")
+    same = all(first[S] == first[1][: len(first[S])] for S in first) if 1 in first else None
+    print(
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+        f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after. Clip {a.clip}: {T} frames ({video_s:.2f} s), "
+        f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, windows of {cfg.at_fps(30.0).window_frames} "
+        f"frames sharing {cfg.at_fps(30.0).overlap_frames} at 30 fps), local pool of {a.workers} workers; kinematic stage {t_kin:.1f} s (once); "
+        f"fastest of {a.repeats} interleaved repeat(s)."
+    )
     if same is not None:
         diff = ""
         for S in first:
             for wi, (p, q) in enumerate(zip(first[1], first[S])):
                 d = [g for g, (x, y) in enumerate(zip(p, q)) if x != y]
                 if d:
-                    diff += (f" S={S}: window {wi} differs from generation {d[0]} on ({p[d[0]]!r} vs {q[d[0]]!r}).")
+                    diff += f" S={S}: window {wi} differs from generation {d[0]} on ({p[d[0]]!r} vs {q[d[0]]!r})."
                     break
         print(f"Segment 0's windows identical to the unsegmented run's: {'yes' if same else 'NO'}.{diff}")
     if again:
-        print("Repeats identical (same seed, same pool): " + ", ".join(f"S={S} {'yes' if v else 'NO'}" for S, v in again.items())
-              + ".")
+        print(
+            "Repeats identical (same seed, same pool): "
+            + ", ".join(f"S={S} {'yes' if v else 'NO'}" for S, v in again.items())
+            + "."
+        )
     print()
-    print("| segments | windows optimized | rollouts | batches | rollouts / batch | physics wall s | wall s / video s "
-          "| rollouts/s | rollouts/s in batches | replay s | sum of window losses | MPJPE-G mm |")
+    print(
+        "| segments | windows optimized | rollouts | batches | rollouts / batch | physics wall s | wall s / video s "
+        "| rollouts/s | rollouts/s in batches | replay s | sum of window losses | MPJPE-G mm |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows.values():
-        print(f"| {r['S']} | {r['windows']} | {r['rollouts']} | {r['batches']} | {r['per_batch']:.1f} | {r['wall']:.1f} | "
-              f"{r['wall_video']:.1f} | {r['rps']:.1f} | {r['rps_batch']:.1f} | {r['replay_s']:.2f} | {r['loss']:.3f} | "
-              f"{r['mpjpe_g']:.1f} |")
+        print(
+            f"| {r['S']} | {r['windows']} | {r['rollouts']} | {r['batches']} | {r['per_batch']:.1f} | {r['wall']:.1f} | "
+            f"{r['wall_video']:.1f} | {r['rps']:.1f} | {r['rps_batch']:.1f} | {r['replay_s']:.2f} | {r['loss']:.3f} | "
+            f"{r['mpjpe_g']:.1f} |"
+        )
     for S, rep in reports.items():
         if not rep:
             continue
         print()
         ranges = ", ".join(f"{g['start']}-{g['end']}" for g in rep["ranges"])
-        print(f"S = {S}: segments (frames) {ranges}; "
-              f"sum of window losses: replay {rep['loss']['replay']:.3f} vs the segments' own {rep['loss']['segments']:.3f} "
-              f"(x{rep['loss']['ratio']:.2f}); self-metrics replay / segments: " + ", ".join(
-                  f"{k} {rep['metrics']['replay'][k]:.3g} / {rep['metrics']['segments'][k]:.3g}"
-                  for k in rep["metrics"]["replay"]))
+        print(
+            f"S = {S}: segments (frames) {ranges}; "
+            f"sum of window losses: replay {rep['loss']['replay']:.3f} vs the segments' own {rep['loss']['segments']:.3f} "
+            f"(x{rep['loss']['ratio']:.2f}); self-metrics replay / segments: "
+            + ", ".join(
+                f"{k} {rep['metrics']['replay'][k]:.3g} / {rep['metrics']['segments'][k]:.3g}"
+                for k in rep["metrics"]["replay"]
+            )
+        )
         print()
         print("| seam frame | state compared | root cm | root deg | joints deg RMS | COM velocity m/s |")
         print("|---:|---|---:|---:|---:|---:|")
         for sm in rep["seams"]:
-            for key, what in (("jump", "later segment's own vs the replay"),
-                              ("stitched_jump", "earlier vs later segment's own (stitched)"),
-                              ("start_jump", f"kinematic restart at frame {sm['shared_frames'][0]} vs the replay")):
+            for key, what in (
+                ("jump", "later segment's own vs the replay"),
+                ("stitched_jump", "earlier vs later segment's own (stitched)"),
+                ("start_jump", f"kinematic restart at frame {sm['shared_frames'][0]} vs the replay"),
+            ):
                 j = sm[key]
-                print(f"| {sm['frame']} | {what} | {100 * j['root_pos_m']:.1f} | {j['root_orient_deg']:.1f} | "
-                      f"{j['joint_rms_deg']:.1f} | {j['com_vel_mps']:.2f} |")
+                print(
+                    f"| {sm['frame']} | {what} | {100 * j['root_pos_m']:.1f} | {j['root_orient_deg']:.1f} | "
+                    f"{j['joint_rms_deg']:.1f} | {j['com_vel_mps']:.2f} |"
+                )
     return 0
 
 

@@ -12,6 +12,7 @@ Last, the benchmark's skate % of both tracks twice: as the benchmark scores it (
 joint stands in for the heel, the result format has no heel point) and with the heel point itself
 (by forward kinematics of the track's root and joint rotations): how much the stand-in costs.
 """
+
 import argparse
 import json
 import sys
@@ -19,7 +20,6 @@ import sys
 import numpy as np
 
 import kinematic_cache
-
 from physmotion.metrics import foot_skate, planted_and_slid
 from physmotion.optimize import config_for_budget
 from physmotion.rotation import quat_to_matrix, rotvec_to_matrix
@@ -56,23 +56,37 @@ def main() -> int:
             for i in np.flatnonzero(slid):
                 d = np.linalg.norm((r[i + 1] - r[i])[[0, 2]])
                 touch = sorted({c["body"] for c in contacts[i + 1] if c["body"].startswith(prefix)})
-                print(f"{prefix}{part} frame {frames[i + 1]}: slid {100 * d:.1f} cm, height {100 * r[i + 1][1]:.1f} cm, "
-                      f"truth's {100 * g[i + 1][1]:.1f} cm, on the ground: {', '.join(touch) or 'nothing'}")
+                print(
+                    f"{prefix}{part} frame {frames[i + 1]}: slid {100 * d:.1f} cm, height {100 * r[i + 1][1]:.1f} cm, "
+                    f"truth's {100 * g[i + 1][1]:.1f} cm, on the ground: {', '.join(touch) or 'nothing'}"
+                )
     print(f"{n_slid} of {n_planted} planted point-frames slid (the benchmark counts per foot, either point)")
     sk, shape = rec.body.skeleton, rec.body.shape
     for name, tr in res["tracks"].items():
         fr = np.arange(len(tr["joints_world"])) if tr.get("frames") is None else np.array(tr["frames"])
-        R, p = sk.fk(shape, np.array(tr["root_pos_world"]), quat_to_matrix(np.array(tr["root_quat_world"])),
-                     rotvec_to_matrix(np.array(tr["joint_rotvecs"])))
+        R, p = sk.fk(
+            shape,
+            np.array(tr["root_pos_world"]),
+            quat_to_matrix(np.array(tr["root_quat_world"])),
+            rotvec_to_matrix(np.array(tr["joint_rotvecs"])),
+        )
         pts, jw = sk.points(shape, R, p), np.array(tr["joints_world"])
-        gt_feet = {side: [np.array(gt["feet"][pre + "heel"])[fr], np.array(gt["feet"][pre + "toe"])[fr]]
-                   for side, pre in (("left", "l_"), ("right", "r_"))}
-        as_scored = {side: [jw[:, names.index(pre + "ankle")], jw[:, names.index(pre + "toe")]]
-                     for side, pre in (("left", "l_"), ("right", "r_"))}
-        heel = {side: [pts[:, sk.point_names.index(pre + "heel")], jw[:, names.index(pre + "toe")]]
-                for side, pre in (("left", "l_"), ("right", "r_"))}
-        print(f"{name}: skate {foot_skate(gt_feet, as_scored, fr)[0]:.1f} % as scored (ankle for the heel), "
-              f"{foot_skate(gt_feet, heel, fr)[0]:.1f} % with the heel point")
+        gt_feet = {
+            side: [np.array(gt["feet"][pre + "heel"])[fr], np.array(gt["feet"][pre + "toe"])[fr]]
+            for side, pre in (("left", "l_"), ("right", "r_"))
+        }
+        as_scored = {
+            side: [jw[:, names.index(pre + "ankle")], jw[:, names.index(pre + "toe")]]
+            for side, pre in (("left", "l_"), ("right", "r_"))
+        }
+        heel = {
+            side: [pts[:, sk.point_names.index(pre + "heel")], jw[:, names.index(pre + "toe")]]
+            for side, pre in (("left", "l_"), ("right", "r_"))
+        }
+        print(
+            f"{name}: skate {foot_skate(gt_feet, as_scored, fr)[0]:.1f} % as scored (ankle for the heel), "
+            f"{foot_skate(gt_feet, heel, fr)[0]:.1f} % with the heel point"
+        )
     return 0
 
 

@@ -14,6 +14,7 @@ mean over frame pairs and joints of |v - v_gt|, camera coordinates) and
   about the truth has a large fast part; one that drifts off and back, a large slow part.
 The last rows are the means over the clips.
 """
+
 import argparse
 import json
 import sys
@@ -36,10 +37,14 @@ def parts(track: np.ndarray, gt: np.ndarray, fps: float, window: int) -> dict:
     d = track - gt
     v = _vel(d, fps)
     slow = savgol_filter(d, window, 2, axis=0, mode="interp") if len(d) >= window else d
-    return {"all": float(np.linalg.norm(v, axis=-1).mean()),
-            "x": float(np.abs(v[..., 0]).mean()), "y": float(np.abs(v[..., 1]).mean()), "z": float(np.abs(v[..., 2]).mean()),
-            "slow": float(np.linalg.norm(_vel(slow, fps), axis=-1).mean()),
-            "fast": float(np.linalg.norm(_vel(d - slow, fps), axis=-1).mean())}
+    return {
+        "all": float(np.linalg.norm(v, axis=-1).mean()),
+        "x": float(np.abs(v[..., 0]).mean()),
+        "y": float(np.abs(v[..., 1]).mean()),
+        "z": float(np.abs(v[..., 2]).mean()),
+        "slow": float(np.linalg.norm(_vel(slow, fps), axis=-1).mean()),
+        "fast": float(np.linalg.norm(_vel(d - slow, fps), axis=-1).mean()),
+    }
 
 
 def main() -> int:

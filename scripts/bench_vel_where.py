@@ -13,6 +13,7 @@ Two tables, over every clip (and seed):
   carried along) and the rest (each joint relative to the pelvis), for physics / ground truth, kinematic /
   ground truth and physics / kinematic.
 """
+
 import argparse
 import sys
 from pathlib import Path
@@ -40,8 +41,11 @@ def vel_diff(a: np.ndarray, b: np.ndarray, fps: float) -> np.ndarray:
 def split(a: np.ndarray, b: np.ndarray, fps: float, pelvis: int) -> tuple[float, float, float]:
     """Velocity difference of joint tracks a from b (T, J, 3): (all joints, the pelvis, pelvis-relative), m/s."""
     d = vel_diff(a, b, fps)
-    return (float(np.linalg.norm(d, axis=-1).mean()), float(np.linalg.norm(d[:, pelvis], axis=-1).mean()),
-            float(np.linalg.norm(d - d[:, pelvis:pelvis + 1], axis=-1).mean()))
+    return (
+        float(np.linalg.norm(d, axis=-1).mean()),
+        float(np.linalg.norm(d[:, pelvis], axis=-1).mean()),
+        float(np.linalg.norm(d - d[:, pelvis : pelvis + 1], axis=-1).mean()),
+    )
 
 
 def main() -> int:
@@ -49,7 +53,9 @@ def main() -> int:
     ap.add_argument("folder", type=Path)
     args = ap.parse_args()
     by_pos = {"physics": {}, "kinematic": {}}
-    print("clip seed: velocity difference m/s, all joints (pelvis, pelvis-relative) — physics/GT | kinematic/GT | physics/kinematic")
+    print(
+        "clip seed: velocity difference m/s, all joints (pelvis, pelvis-relative) — physics/GT | kinematic/GT | physics/kinematic"
+    )
     for seed, clip, result, gt in saved_clips(args.folder):
         tracks, g, pelvis = _joints(result, gt)
         fps = result["fps"]
@@ -59,8 +65,11 @@ def main() -> int:
             for f, e in enumerate(err):
                 pos = f - max((s for s in starts if s <= f), default=0)
                 by_pos[t].setdefault(pos, []).append(float(e))
-        cells = [split(tracks["physics"], g, fps, pelvis), split(tracks["kinematic"], g, fps, pelvis),
-                 split(tracks["physics"], tracks["kinematic"], fps, pelvis)]
+        cells = [
+            split(tracks["physics"], g, fps, pelvis),
+            split(tracks["kinematic"], g, fps, pelvis),
+            split(tracks["physics"], tracks["kinematic"], fps, pelvis),
+        ]
         print(f"{clip:10s} {seed}: " + " | ".join("%.3f (%.3f, %.3f)" % c for c in cells))
     print("\nframe in window: frame pairs, velocity error m/s physics / kinematic, ratio")
     for pos in sorted(by_pos["physics"]):

@@ -9,6 +9,7 @@ Bones join the layout's keypoints by the body points they observe (shared/skelet
 layout draws; keypoints with score < 0.3 are left out. Frames flagged as identity switches get a
 red border.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,12 +22,31 @@ from physmotion.schema import read_json
 from physmotion.skeleton import load_skeleton
 from physmotion.video import Video
 
-BONES = [("l_shoulder", "r_shoulder"), ("l_hip", "r_hip"), ("l_shoulder", "l_hip"), ("r_shoulder", "r_hip"),
-         ("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"), ("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist"),
-         ("l_hip", "l_knee"), ("l_knee", "l_ankle"), ("r_hip", "r_knee"), ("r_knee", "r_ankle"),
-         ("l_ankle", "l_heel"), ("l_heel", "l_big_toe"), ("l_ankle", "l_big_toe"),
-         ("r_ankle", "r_heel"), ("r_heel", "r_big_toe"), ("r_ankle", "r_big_toe"),
-         ("nose", "l_eye"), ("nose", "r_eye"), ("l_eye", "l_ear"), ("r_eye", "r_ear"), ("neck", "nose")]
+BONES = [
+    ("l_shoulder", "r_shoulder"),
+    ("l_hip", "r_hip"),
+    ("l_shoulder", "l_hip"),
+    ("r_shoulder", "r_hip"),
+    ("l_shoulder", "l_elbow"),
+    ("l_elbow", "l_wrist"),
+    ("r_shoulder", "r_elbow"),
+    ("r_elbow", "r_wrist"),
+    ("l_hip", "l_knee"),
+    ("l_knee", "l_ankle"),
+    ("r_hip", "r_knee"),
+    ("r_knee", "r_ankle"),
+    ("l_ankle", "l_heel"),
+    ("l_heel", "l_big_toe"),
+    ("l_ankle", "l_big_toe"),
+    ("r_ankle", "r_heel"),
+    ("r_heel", "r_big_toe"),
+    ("r_ankle", "r_big_toe"),
+    ("nose", "l_eye"),
+    ("nose", "r_eye"),
+    ("l_eye", "l_ear"),
+    ("r_eye", "r_ear"),
+    ("neck", "nose"),
+]
 LEFT, RIGHT, MID = (255, 140, 0), (0, 160, 255), (60, 255, 60)  # RGB
 
 
@@ -36,7 +56,13 @@ def bones_for(layout: str) -> list[tuple[int, int, tuple]]:
     out = []
     for a, b in BONES:
         if a in idx and b in idx:
-            col = LEFT if a.startswith("l_") and b.startswith("l_") else RIGHT if a.startswith("r_") and b.startswith("r_") else MID
+            col = (
+                LEFT
+                if a.startswith("l_") and b.startswith("l_")
+                else RIGHT
+                if a.startswith("r_") and b.startswith("r_")
+                else MID
+            )
             out.append((idx[a], idx[b], col))
     return out
 
@@ -79,7 +105,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     docs = [read_json(d, "detections") for d in args.detections]
     n = min(len(d["frames"]) for d in docs)
-    frames = [int(f) for f in args.frames.split(",")] if args.frames else [int(round(x)) for x in np.linspace(0, n - 1, 4)]
+    frames = (
+        [int(f) for f in args.frames.split(",")] if args.frames else [int(round(x)) for x in np.linspace(0, n - 1, 4)]
+    )
     bad = [f for f in frames if not 0 <= f < n]
     if bad:
         print(f"error: frames {bad} are outside the detections' 0..{n - 1}", file=sys.stderr)

@@ -19,6 +19,7 @@ every frame, and for each re-anchoring how far the simulated body was from the k
 per joint) in the frame before the jump; each window's loss split into its weighted terms. Windows and
 re-anchorings last.
 """
+
 import argparse
 import json
 import sys
@@ -26,7 +27,6 @@ import sys
 import numpy as np
 
 import kinematic_cache
-
 from physmotion import metrics
 from physmotion.optimize import config_for_budget
 from physmotion.rotation import matrix_to_rotvec, rotvec_to_matrix
@@ -46,21 +46,41 @@ def velocity_lines(result: dict, gt: dict, fps: float, track: str) -> list[str]:
     G = np.asarray(gt["joints_cam"])[: len(P), gi]
     dv = np.linalg.norm((P[1:] - P[:-1]) - (G[1:] - G[:-1]), axis=-1) * fps  # (T-1, J)
     worst = np.argsort(-dv.mean(0))[:5]
-    out = [f"  velocity error {dv.mean():.3f} m/s; per frame pair: " + " ".join(f"{x:.2f}" for x in dv.mean(1)),
-           "  worst joints: " + ", ".join(f"{common[i]} {dv.mean(0)[i]:.2f}" for i in worst)]
+    out = [
+        f"  velocity error {dv.mean():.3f} m/s; per frame pair: " + " ".join(f"{x:.2f}" for x in dv.mean(1)),
+        "  worst joints: " + ", ".join(f"{common[i]} {dv.mean(0)[i]:.2f}" for i in worst),
+    ]
     if "pelvis" in common:  # split: the pelvis's own velocity error, and the error of the joints relative to it
         k = common.index("pelvis")
-        rel = np.linalg.norm(((P[1:] - P[1:, k:k + 1]) - (P[:-1] - P[:-1, k:k + 1]))
-                             - ((G[1:] - G[1:, k:k + 1]) - (G[:-1] - G[:-1, k:k + 1])), axis=-1) * fps
-        out.append(f"  pelvis velocity error {dv[:, k].mean():.3f} m/s, relative to the pelvis {rel.mean():.3f}; "
-                   "pelvis per frame pair: " + " ".join(f"{x:.2f}" for x in dv[:, k]))
+        rel = (
+            np.linalg.norm(
+                ((P[1:] - P[1:, k : k + 1]) - (P[:-1] - P[:-1, k : k + 1]))
+                - ((G[1:] - G[1:, k : k + 1]) - (G[:-1] - G[:-1, k : k + 1])),
+                axis=-1,
+            )
+            * fps
+        )
+        out.append(
+            f"  pelvis velocity error {dv[:, k].mean():.3f} m/s, relative to the pelvis {rel.mean():.3f}; "
+            "pelvis per frame pair: " + " ".join(f"{x:.2f}" for x in dv[:, k])
+        )
     return out
 
 
 # Bones whose direction the velocity error is split along (parent joint -> child joint).
-BONES = (("pelvis", "chest"), ("chest", "neck"), ("neck", "head_top"), ("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"),
-         ("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist"), ("l_hip", "l_knee"), ("l_knee", "l_ankle"),
-         ("r_hip", "r_knee"), ("r_knee", "r_ankle"))
+BONES = (
+    ("pelvis", "chest"),
+    ("chest", "neck"),
+    ("neck", "head_top"),
+    ("l_shoulder", "l_elbow"),
+    ("l_elbow", "l_wrist"),
+    ("r_shoulder", "r_elbow"),
+    ("r_elbow", "r_wrist"),
+    ("l_hip", "l_knee"),
+    ("l_knee", "l_ankle"),
+    ("r_hip", "r_knee"),
+    ("r_knee", "r_ankle"),
+)
 
 
 def bone_velocity_line(result: dict, gt: dict, fps: float, track: str) -> str:
@@ -94,11 +114,13 @@ def tracking_line(result: dict, fps: float) -> str:
 
     def step(R):  # rotation from each frame to the next, as a rotation vector in the joint's parent frame
         return matrix_to_rotvec(R[1:] @ np.swapaxes(R[:-1], -1, -2))
+
     dw = np.linalg.norm(step(Rp) - step(Rk), axis=-1).mean(0) * fps
     links = [link["name"] for link in result["body"]["links"][1:]]
     mark = ["*" if j in opt else " (locked)" if locked.get(n) else "" for j, n in zip(joints, links)]
-    return ("  tracking, physics against kinematic rotation (deg, rad/s; * = optimized): "
-            + " ".join(f"{j}{m}:{a:.1f}/{w:.2f}" for j, m, a, w in zip(joints, mark, angle, dw)))
+    return "  tracking, physics against kinematic rotation (deg, rad/s; * = optimized): " + " ".join(
+        f"{j}{m}:{a:.1f}/{w:.2f}" for j, m, a, w in zip(joints, mark, angle, dw)
+    )
 
 
 def joint_acceleration_line(result: dict, track: str, fps: float) -> str:
@@ -129,8 +151,9 @@ def com_line(result: dict) -> str:
     K = np.asarray(result["tracks"]["kinematic"]["com_world"])
     P = np.asarray(result["tracks"]["physics"]["com_world"])
     d = 100 * (P - K)
-    return ("COM of the physics track from the kinematic one per frame, cm (|d| horizontal/vertical): "
-            + " ".join(f"{np.linalg.norm(x[[0, 2]]):.0f}/{x[1]:+.0f}" for x in d))
+    return "COM of the physics track from the kinematic one per frame, cm (|d| horizontal/vertical): " + " ".join(
+        f"{np.linalg.norm(x[[0, 2]]):.0f}/{x[1]:+.0f}" for x in d
+    )
 
 
 def reanchor_lines(result: dict) -> list[str]:
@@ -144,8 +167,10 @@ def reanchor_lines(result: dict) -> list[str]:
             continue
         f = jump["frame"] - 1
         d = 100 * np.linalg.norm(P[f] - K[f], axis=-1)
-        out.append(f"re-anchored at {jump['frame']} (COM {100 * jump['com_m']:.0f} cm, pelvis {jump['root_deg']:.0f} deg); "
-                   f"frame {f}, physics from kinematic, cm: " + " ".join(f"{n}:{x:.0f}" for n, x in zip(names, d)))
+        out.append(
+            f"re-anchored at {jump['frame']} (COM {100 * jump['com_m']:.0f} cm, pelvis {jump['root_deg']:.0f} deg); "
+            f"frame {f}, physics from kinematic, cm: " + " ".join(f"{n}:{x:.0f}" for n, x in zip(names, d))
+        )
     return out
 
 
@@ -155,15 +180,19 @@ def loss_lines(result: dict, cfg) -> list[str]:
     for w in result.get("windows", []):
         raw = w.get("loss", {})
         parts = {k: getattr(cfg.weights, k) * v for k, v in raw.items() if getattr(cfg.weights, k, 0)}
-        lines.append(f"  frames {w['start']}-{w['end'] - 1}: total {raw.get('total', float('nan')):.4f}  "
-                     + " ".join(f"{k} {v:.4f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1])))
+        lines.append(
+            f"  frames {w['start']}-{w['end'] - 1}: total {raw.get('total', float('nan')):.4f}  "
+            + " ".join(f"{k} {v:.4f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1]))
+        )
     return lines
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("clip")
-    ap.add_argument("overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights")
+    ap.add_argument(
+        "overrides", nargs="?", default="{}", help="JSON: OptimizeConfig fields; 'weights' a dict of LossWeights"
+    )
     ap.add_argument("--budget", default="fast")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
@@ -191,8 +220,10 @@ def main() -> int:
         print(line)
     for line in loss_lines(result, cfg):
         print(line)
-    print("windows (start, end, re-anchored at):",
-          [(w["start"], w["end"], (w.get("reanchored") or {}).get("frame")) for w in result.get("windows", [])])
+    print(
+        "windows (start, end, re-anchored at):",
+        [(w["start"], w["end"], (w.get("reanchored") or {}).get("frame")) for w in result.get("windows", [])],
+    )
     return 0
 
 

@@ -1,6 +1,7 @@
 """Kinematic stage kept on disk between runs of the engine scripts (bench_mini, bench_open_loop):
 a pickled `Reconstruction`, keyed by the detections, the ground file and the kinematic settings
 (all of them, defaults included: a changed default must not hand back a stale track)."""
+
 import hashlib
 import json
 import pickle

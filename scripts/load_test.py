@@ -11,6 +11,7 @@ Without --url it starts its own server (python -m physmotion.server, or with --g
 -c deploy/gunicorn.conf.py: the same server, the production way; local executor) on a free
 loopback port with a temporary data directory, and stops it afterwards.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +42,12 @@ def start_server(data_dir: Path, workers: int, gunicorn: bool, streams: int) -> 
     port = free_port()
     log = open(data_dir / "server.log", "ab")
     (data_dir / "config.py").write_text(f"EXECUTOR = 'local'\nWORKERS = {workers}\nSTREAM_MAX_PER_CLIENT = {streams}\n")
-    env = {**os.environ, "PHYSMOTION_DATA": str(data_dir), "PHYSMOTION_BIND": f"127.0.0.1:{port}", "PHYSMOTION_ACCESS_LOG": ""}
+    env = {
+        **os.environ,
+        "PHYSMOTION_DATA": str(data_dir),
+        "PHYSMOTION_BIND": f"127.0.0.1:{port}",
+        "PHYSMOTION_ACCESS_LOG": "",
+    }
     env.pop("PHYSMOTION_TOKEN", None)
     if gunicorn:
         conf = Path(__file__).resolve().parents[1] / "deploy" / "gunicorn.conf.py"
@@ -111,7 +117,9 @@ def prepare(http, url: str, frames: int, settings: dict) -> tuple[str, str, int]
     det, _ = make_clip("walk", max_frames=frames)
     pid = http.post(f"{url}/api/projects", json={"name": "load", "detections": det}, timeout=60).json()["id"]
     v = http.get(f"{url}/api/projects/{pid}/settings", timeout=10).json()["version"]
-    http.put(f"{url}/api/projects/{pid}/settings", json=settings, headers={"If-Match": f'"{v}"'}, timeout=10).raise_for_status()
+    http.put(
+        f"{url}/api/projects/{pid}/settings", json=settings, headers={"If-Match": f'"{v}"'}, timeout=10
+    ).raise_for_status()
     kin = http.post(f"{url}/api/projects/{pid}/jobs", json={"kind": "kinematic"}, timeout=10).json()["id"]
     wait(http, url, pid, kin)
     jid = http.post(f"{url}/api/projects/{pid}/jobs", json={"kind": "physics"}, timeout=10).json()["id"]
@@ -119,7 +127,9 @@ def prepare(http, url: str, frames: int, settings: dict) -> tuple[str, str, int]
     return pid, jid, len(det["frames"])
 
 
-def client(url: str, token, pid: str, jid: str, n_frames: int, t_end: float, seed: int, out: list, errors: list) -> None:
+def client(
+    url: str, token, pid: str, jid: str, n_frames: int, t_end: float, seed: int, out: list, errors: list
+) -> None:
     """One client: a random mix of stream reads, frames, track arrays and job polls until t_end."""
     rng = random.Random(seed)
     s = session(token)
@@ -154,12 +164,16 @@ def client(url: str, token, pid: str, jid: str, n_frames: int, t_end: float, see
 
 
 def report(lat: list, errors: list, seconds: float, job: dict) -> None:
-    print(f"{len(lat)} requests in {seconds:.0f} s ({len(lat) / seconds:.0f}/s), {len(errors)} errors; "
-          f"the physics job was {job['state']} at the end, progress {job.get('progress')}")
+    print(
+        f"{len(lat)} requests in {seconds:.0f} s ({len(lat) / seconds:.0f}/s), {len(errors)} errors; "
+        f"the physics job was {job['state']} at the end, progress {job.get('progress')}"
+    )
     kinds = sorted({k for k, _ in lat})
     for k in kinds + ["all"]:
         v = np.array([t for kk, t in lat if kk == k or (k == "all" and kk != "health")]) * 1000
-        print(f"  {k:7s} n={len(v):5d}  p50 {np.percentile(v, 50):7.1f} ms  p95 {np.percentile(v, 95):7.1f} ms  max {v.max():7.1f} ms")
+        print(
+            f"  {k:7s} n={len(v):5d}  p50 {np.percentile(v, 50):7.1f} ms  p95 {np.percentile(v, 95):7.1f} ms  max {v.max():7.1f} ms"
+        )
     for e in errors[:10]:
         print("  error:", e)
 
@@ -167,7 +181,9 @@ def report(lat: list, errors: list, seconds: float, job: dict) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--url", default=None, help="a running server (default: start one)")
-    ap.add_argument("--token", default=os.environ.get("PHYSMOTION_TOKEN"), help="its access token (default $PHYSMOTION_TOKEN)")
+    ap.add_argument(
+        "--token", default=os.environ.get("PHYSMOTION_TOKEN"), help="its access token (default $PHYSMOTION_TOKEN)"
+    )
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--idle-streams", type=int, default=0, help="event streams held open and never read meanwhile")
     ap.add_argument("--seconds", type=float, default=20.0)
@@ -185,13 +201,18 @@ def main() -> int:
         api = session(token)
         try:
             pid, jid, n = prepare(api, url, args.frames, settings)
-            idle_pid = api.post(f"{url}/api/projects", json={"name": "idle", "detections": make_clip("walk", max_frames=8)[0]},
-                                timeout=60).json()["id"]
+            idle_pid = api.post(
+                f"{url}/api/projects",
+                json={"name": "idle", "detections": make_clip("walk", max_frames=8)[0]},
+                timeout=60,
+            ).json()["id"]
             socks = idle_streams(url, idle_pid, args.idle_streams, token)
             lat, errors = [], []
             t_end = time.time() + args.seconds
-            threads = [threading.Thread(target=client, args=(url, token, pid, jid, n, t_end, i, lat, errors))
-                       for i in range(args.clients)]
+            threads = [
+                threading.Thread(target=client, args=(url, token, pid, jid, n, t_end, i, lat, errors))
+                for i in range(args.clients)
+            ]
             threads.append(threading.Thread(target=health_sampler, args=(url, t_end, lat, errors)))
             for t in threads:
                 t.start()

@@ -8,6 +8,7 @@ speed: frames per second of decoding alone and of `detect_video` (decode + resiz
 + tracking), per max_side (0: frames as they are). memory: writes a synthetic noisy 4k H.264 video,
 streams it through `Video.frames` and reports the resident set size along the way (Linux).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,6 +35,7 @@ def peak_mb() -> float:
 
 def speed(videos: list[str], sides: list[int]) -> None:
     from physmotion.detect import detect_video
+
     for path in videos:
         v = Video(path)
         info = v.info
@@ -46,15 +48,18 @@ def speed(videos: list[str], sides: list[int]) -> None:
             doc = detect_video(path, max_side=side or None)
             fps = len(doc["frames"]) / (time.perf_counter() - t)
             s = doc["source"]
-            print(f"{Path(path).name:36s} {info.width}x{info.height} {info.codec:5s} max_side={side or 'full':>5}"
-                  f" ({size[0]}x{size[1]}): decode {dec:6.1f} fps, detect {fps:5.1f} fps, "
-                  f"{len(doc['frames']) - len(s['frames_without_person'])}/{len(doc['frames'])} frames with the subject",
-                  flush=True)
+            print(
+                f"{Path(path).name:36s} {info.width}x{info.height} {info.codec:5s} max_side={side or 'full':>5}"
+                f" ({size[0]}x{size[1]}): decode {dec:6.1f} fps, detect {fps:5.1f} fps, "
+                f"{len(doc['frames']) - len(s['frames_without_person'])}/{len(doc['frames'])} frames with the subject",
+                flush=True,
+            )
 
 
 def write_noise_video(path: Path, size: tuple[int, int], seconds: float, fps: int = 30) -> None:
     """Moving noise (hard to compress, so the decoder works for real), H.264 ultrafast."""
     import av
+
     w, h = size
     rng = np.random.default_rng(0)
     base = rng.integers(0, 256, (h + 64, w + 64, 3), dtype=np.uint8)
@@ -63,7 +68,7 @@ def write_noise_video(path: Path, size: tuple[int, int], seconds: float, fps: in
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
         for i in range(int(seconds * fps)):
             dx, dy = (3 * i) % 64, (2 * i) % 64
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(base[dy:dy + h, dx:dx + w]), format="rgb24")
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(base[dy : dy + h, dx : dx + w]), format="rgb24")
             for p in s.encode(frame):
                 c.mux(p)
         for p in s.encode():
@@ -75,8 +80,11 @@ def memory(seconds: float, size: tuple[int, int]) -> None:
         path = Path(tmp) / "noise_4k.mp4"
         t = time.perf_counter()
         write_noise_video(path, size, seconds)
-        print(f"wrote {path.name}: {size[0]}x{size[1]}, {seconds} s, {path.stat().st_size / 2**20:.0f} MiB "
-              f"in {time.perf_counter() - t:.0f} s", flush=True)
+        print(
+            f"wrote {path.name}: {size[0]}x{size[1]}, {seconds} s, {path.stat().st_size / 2**20:.0f} MiB "
+            f"in {time.perf_counter() - t:.0f} s",
+            flush=True,
+        )
         base = rss_mb()
         v = Video(path)
         print(f"after probe: rss {rss_mb():.0f} MiB (before: {base:.0f})", flush=True)
@@ -87,8 +95,10 @@ def memory(seconds: float, size: tuple[int, int]) -> None:
                 if f.index % 100 == 0 or f.index == v.info.frame_count - 1:
                     marks.append((f.index, round(rss_mb())))
             dt = time.perf_counter() - t
-            print(f"decode {label}: {v.info.frame_count / dt:.1f} fps; rss (frame, MiB): {marks}; peak so far {peak_mb():.0f} MiB",
-                  flush=True)
+            print(
+                f"decode {label}: {v.info.frame_count / dt:.1f} fps; rss (frame, MiB): {marks}; peak so far {peak_mb():.0f} MiB",
+                flush=True,
+            )
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,6 @@
 """The clips of a `physmotion bench --save-results` folder with their ground truth, for the scripts that
 score a run again (bench_reanchor_share.py, bench_vel_where.py)."""
+
 import json
 import sys
 from pathlib import Path
@@ -20,5 +21,7 @@ def saved_clips(folder: Path):
             if not path.exists():
                 print(f"{path} is missing; run the bench with --save-results", file=sys.stderr)
                 raise SystemExit(2)
-            _, gt = make_clip(clip, seed=seed, layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames"))
+            _, gt = make_clip(
+                clip, seed=seed, layout=cfg["layout"], noise=cfg["noise"], max_frames=cfg.get("max_frames")
+            )
             yield seed, clip, json.loads(path.read_text()), gt

@@ -5,4 +5,5 @@ schema (files in/out) -> kinematic (camera, shape, pose, ground) -> body (capsul
 -> sim (the only pybullet code) -> losses (pure terms) -> optimize (CMA-ES over windows,
 executor) -> result (tracks, contacts, metrics). `reconstruct.py` strings them together.
 """
+
 __version__ = "0.1.0"

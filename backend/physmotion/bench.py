@@ -8,6 +8,7 @@ stage's ablation (paper table 2).
 
 No quaternions in this module.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,9 +42,16 @@ TARGETS = {
 }
 
 METRIC_LABELS = {
-    "mpjpe_g_mm": "MPJPE-G mm", "mpjpe_mm": "MPJPE mm", "mpjpe_pa_mm": "MPJPE-PA mm", "err_2d_px": "2d px",
-    "vel_err_m_s": "vel m/s", "foot_skate_pct": "skate %", "float_pct": "float %", "penetration_pct": "pen. %",
-    "penetration_cm": "pen. cm", "jitter_ratio": "jitter ×GT",
+    "mpjpe_g_mm": "MPJPE-G mm",
+    "mpjpe_mm": "MPJPE mm",
+    "mpjpe_pa_mm": "MPJPE-PA mm",
+    "err_2d_px": "2d px",
+    "vel_err_m_s": "vel m/s",
+    "foot_skate_pct": "skate %",
+    "float_pct": "float %",
+    "penetration_pct": "pen. %",
+    "penetration_cm": "pen. cm",
+    "jitter_ratio": "jitter ×GT",
 }
 
 
@@ -53,40 +61,75 @@ Pose2Sim footage (bench_real.py)."""
 
 
 def add_args(parser) -> None:
-    parser.add_argument("--suite", choices=list(SUITES), default=None,
-                        help="iid: synthetic detections with independent noise (the default); detector: synthetic, errors that "
-                             "persist over frames (= --noise detector); real: the Pose2Sim footage, four calibrated views, "
-                             "each held out in turn against a pseudo ground truth triangulated from the other three")
-    parser.add_argument("--cases", default=None,
-                        help="real suite: comma-separated view:person cases (e.g. cam01:man), views or people (default: all 8)")
-    parser.add_argument("--redetect", action="store_true",
-                        help="real suite: run the detector on the four views again and rewrite the cached detections first")
+    parser.add_argument(
+        "--suite",
+        choices=list(SUITES),
+        default=None,
+        help="iid: synthetic detections with independent noise (the default); detector: synthetic, errors that "
+        "persist over frames (= --noise detector); real: the Pose2Sim footage, four calibrated views, "
+        "each held out in turn against a pseudo ground truth triangulated from the other three",
+    )
+    parser.add_argument(
+        "--cases",
+        default=None,
+        help="real suite: comma-separated view:person cases (e.g. cam01:man), views or people (default: all 8)",
+    )
+    parser.add_argument(
+        "--redetect",
+        action="store_true",
+        help="real suite: run the detector on the four views again and rewrite the cached detections first",
+    )
     parser.add_argument("--detect-only", action="store_true", help="real suite: only rewrite the cached detections")
-    parser.add_argument("--samples", default=None, metavar="DIR",
-                        help="real suite: the footage folder (default: backend/data/samples/pose2sim_multiperson)")
-    parser.add_argument("--clips", default=",".join(TRAIN_CLIPS),
-                        help="comma-separated clip names, or train / heldout / all (default: the training clips)")
+    parser.add_argument(
+        "--samples",
+        default=None,
+        metavar="DIR",
+        help="real suite: the footage folder (default: backend/data/samples/pose2sim_multiperson)",
+    )
+    parser.add_argument(
+        "--clips",
+        default=",".join(TRAIN_CLIPS),
+        help="comma-separated clip names, or train / heldout / all (default: the training clips)",
+    )
     parser.add_argument("--budget", choices=BUDGETS, default="fast", help="optimization budget preset (default: fast)")
     parser.add_argument("--out", default="bench-out", help="folder for bench.json and bench.md (default: bench-out)")
     parser.add_argument("--workers", type=int, default=None, help="rollout workers (default: number of cores)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise and of the optimizer")
-    parser.add_argument("--seeds", type=int, default=1,
-                        help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
-                             "the mean over seeds and how far the headline means move from seed to seed (default: 1)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="repeat every clip with seeds SEED, SEED+1, ... (noise and optimizer); the tables show "
+        "the mean over seeds and how far the headline means move from seed to seed (default: 1)",
+    )
     parser.add_argument("--layout", default="halpe26", help="keypoint layout of the synthetic detections")
-    parser.add_argument("--noise", default=None, help=f"noise preset of the synthetic suites: {', '.join(NOISE_PRESETS)} "
-                        "(synth.NOISE_PRESETS; default: the suite's, `default` for iid; `detector` is --suite detector)")
+    parser.add_argument(
+        "--noise",
+        default=None,
+        help=f"noise preset of the synthetic suites: {', '.join(NOISE_PRESETS)} "
+        "(synth.NOISE_PRESETS; default: the suite's, `default` for iid; `detector` is --suite detector)",
+    )
     parser.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each clip")
     parser.add_argument("--known-ground", action="store_true", help="give the reconstruction the true ground plane")
-    parser.add_argument("--independent-windows", action="store_true",
-                        help="the paper's protocol for its Human3.6M table: every window starts from the kinematic "
-                             "track, the windows are joined by a crossfade (default: windows chain through their states)")
-    parser.add_argument("--optimize", default=None, metavar="JSON",
-                        help='physics settings over the budget preset, as OptimizeConfig fields in JSON, e.g. '
-                             '\'{"iterations": 180}\' or \'{"weights": {"joint_vel": 2}}\' (the report records them)')
-    parser.add_argument("--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT, +SO+GTC)")
-    parser.add_argument("--save-results", action="store_true",
-                        help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json")
+    parser.add_argument(
+        "--independent-windows",
+        action="store_true",
+        help="the paper's protocol for its Human3.6M table: every window starts from the kinematic "
+        "track, the windows are joined by a crossfade (default: windows chain through their states)",
+    )
+    parser.add_argument(
+        "--optimize",
+        default=None,
+        metavar="JSON",
+        help="physics settings over the budget preset, as OptimizeConfig fields in JSON, e.g. "
+        '\'{"iterations": 180}\' or \'{"weights": {"joint_vel": 2}}\' (the report records them)',
+    )
+    parser.add_argument(
+        "--ablation", action="store_true", help="also run the kinematic ablation (+S ... +SO+GT, +SO+GTC)"
+    )
+    parser.add_argument(
+        "--save-results", action="store_true", help="also write DIR/<clip>.detections.json and DIR/<clip>.result.json"
+    )
 
 
 def resolve_suite(suite: str | None, noise: str | None) -> tuple[str, str | None]:
@@ -126,19 +169,33 @@ def main(args) -> int:
     except ValueError as e:
         print(f"error: --optimize: {e}")
         return 2
-    report = run_bench(clips, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed, seeds=args.seeds,
-                       layout=args.layout, noise=args.noise, max_frames=args.max_frames,
-                       known_ground=args.known_ground, save_results=args.save_results, on_log=print,
-                       independent_windows=args.independent_windows, optimize=overrides)
+    report = run_bench(
+        clips,
+        budget=args.budget,
+        out_dir=args.out,
+        workers=args.workers,
+        seed=args.seed,
+        seeds=args.seeds,
+        layout=args.layout,
+        noise=args.noise,
+        max_frames=args.max_frames,
+        known_ground=args.known_ground,
+        save_results=args.save_results,
+        on_log=print,
+        independent_windows=args.independent_windows,
+        optimize=overrides,
+    )
     if args.ablation:
-        report["ablation"] = run_ablation(clips, seed=args.seed, layout=args.layout, noise=args.noise,
-                                          max_frames=args.max_frames, on_log=print)
+        report["ablation"] = run_ablation(
+            clips, seed=args.seed, layout=args.layout, noise=args.noise, max_frames=args.max_frames, on_log=print
+        )
         write_report(report, args.out)
     print((Path(args.out) / "bench.md").read_text())
     return 0 if all(c.get("error") is None for c in report["clips"]) else 1
 
 
 # --- running --------------------------------------------------------------------------------------
+
 
 def _default_reconstruct():
     from .reconstruct import reconstruct
@@ -178,8 +235,15 @@ def _with_settings(fn, overrides: dict):
     from .optimize import config_for_budget
 
     def run(det, budget, workers, ground, seed):
-        return fn(det, budget=budget, workers=workers, ground=ground, seed=seed,
-                  optimize=config_for_budget(budget, seed=seed, **overrides))
+        return fn(
+            det,
+            budget=budget,
+            workers=workers,
+            ground=ground,
+            seed=seed,
+            optimize=config_for_budget(budget, seed=seed, **overrides),
+        )
+
     return run
 
 
@@ -198,9 +262,18 @@ def _finite(x):
     return x
 
 
-def run_clip(name: str, budget: str = "fast", workers: int | None = None, seed: int = 0, layout: str = "halpe26",
-             noise="default", max_frames: int | None = None, known_ground: bool = False, reconstruct=None,
-             save_dir: str | Path | None = None) -> dict:
+def run_clip(
+    name: str,
+    budget: str = "fast",
+    workers: int | None = None,
+    seed: int = 0,
+    layout: str = "halpe26",
+    noise="default",
+    max_frames: int | None = None,
+    known_ground: bool = False,
+    reconstruct=None,
+    save_dir: str | Path | None = None,
+) -> dict:
     """One clip end to end. Returns {"clip", "frames", "video_s", "wall_s", "tracks": {track: metrics},
     "rollouts", "rollout_overhead", "config", "error"}; exceptions become "error" (what and where).
     save_dir: also write <clip>.detections.json and <clip>.result.json there."""
@@ -270,10 +343,23 @@ def _timing(metrics: dict) -> dict:
     return out
 
 
-def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
-              layout: str = "halpe26", noise="default", max_frames: int | None = None, known_ground: bool = False,
-              reconstruct=None, save_results: bool = False, on_log=None, seeds: int = 1,
-              independent_windows: bool = False, optimize: dict | None = None) -> dict:
+def run_bench(
+    clips,
+    budget: str = "fast",
+    out_dir: str | Path = "bench-out",
+    workers: int | None = None,
+    seed: int = 0,
+    layout: str = "halpe26",
+    noise="default",
+    max_frames: int | None = None,
+    known_ground: bool = False,
+    reconstruct=None,
+    save_results: bool = False,
+    on_log=None,
+    seeds: int = 1,
+    independent_windows: bool = False,
+    optimize: dict | None = None,
+) -> dict:
     """Every clip in turn (for each of `seeds` seeds from `seed`); writes out_dir/bench.json and
     bench.md after each clip; returns the report. Each clip record carries its "seed".
     reconstruct: the reconstruction function (default physmotion.reconstruct.reconstruct).
@@ -289,23 +375,40 @@ def run_bench(clips, budget: str = "fast", out_dir: str | Path = "bench-out", wo
         overrides["independent_windows"] = True
     if overrides:
         reconstruct = _with_settings(reconstruct or _default_reconstruct(), overrides)
-    report = {"schema": "physmotion.bench/1",
-              "config": {"clips": list(clips), "budget": budget, "workers": workers, "seed": seed, "layout": layout,
-                         "seeds": seeds, "noise": noise, "max_frames": max_frames, "known_ground": known_ground,
-                         "windows": "independent" if independent_windows else "chained", "optimize": dict(optimize or {}),
-                         "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}"},
-              "clips": []}
+    report = {
+        "schema": "physmotion.bench/1",
+        "config": {
+            "clips": list(clips),
+            "budget": budget,
+            "workers": workers,
+            "seed": seed,
+            "layout": layout,
+            "seeds": seeds,
+            "noise": noise,
+            "max_frames": max_frames,
+            "known_ground": known_ground,
+            "windows": "independent" if independent_windows else "chained",
+            "optimize": dict(optimize or {}),
+            "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}",
+        },
+        "clips": [],
+    }
     for s in range(seed, seed + seeds):
         tag = f" seed {s}" if seeds > 1 else ""
         for name in clips:
             if on_log:
                 on_log(f"[bench] {name}{tag}: reconstructing ({budget})")
             save = (Path(out_dir) / f"seed{s}" if seeds > 1 else out_dir) if save_results else None
-            rec = run_clip(name, budget, workers, s, layout, noise, max_frames, known_ground, reconstruct, save_dir=save)
+            rec = run_clip(
+                name, budget, workers, s, layout, noise, max_frames, known_ground, reconstruct, save_dir=save
+            )
             rec["seed"] = s
             report["clips"].append(rec)
             if on_log:
-                on_log(f"[bench] {name}{tag}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
+                on_log(
+                    f"[bench] {name}{tag}: "
+                    + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s")
+                )
             report["summary"] = summarize(report["clips"], budget)
             write_report(report, out_dir)
     report["summary"] = summarize(report["clips"], budget)
@@ -320,6 +423,7 @@ def _cores() -> int:
 
 
 # --- summary ---------------------------------------------------------------------------------------
+
 
 def _mean(vals) -> float:
     v = [x for x in vals if x is not None and math.isfinite(x)]
@@ -359,12 +463,15 @@ def summarize(clips: list[dict], budget: str) -> dict:
     video = sum(c.get("video_s", 0) for c in ok)
     wall = sum(c.get("wall_s", 0) for c in ok)
     rollouts = [c["rollouts"] for c in ok if c.get("rollouts") is not None]
-    speed = {"video_s": video, "wall_s": wall,
-             "wall_s_per_video_s": wall / video if video else float("nan"),
-             "rollouts": int(sum(rollouts)) if rollouts else None,
-             "rollouts_per_video_s": sum(rollouts) / video if rollouts and video else float("nan"),
-             "rollouts_per_wall_s": sum(rollouts) / wall if rollouts and wall else float("nan"),
-             "rollout_overhead": _mean([c.get("rollout_overhead") for c in ok])}
+    speed = {
+        "video_s": video,
+        "wall_s": wall,
+        "wall_s_per_video_s": wall / video if video else float("nan"),
+        "rollouts": int(sum(rollouts)) if rollouts else None,
+        "rollouts_per_video_s": sum(rollouts) / video if rollouts and video else float("nan"),
+        "rollouts_per_wall_s": sum(rollouts) / wall if rollouts and wall else float("nan"),
+        "rollout_overhead": _mean([c.get("rollout_overhead") for c in ok]),
+    }
     pct = lambda r: 100 * (1 - r) if math.isfinite(r) else float("nan")
     checks = {
         "foot_skate_reduction_pct": (pct(ratio["foot_skate_pct"]), ">=", TARGETS["foot_skate_reduction_pct"]),
@@ -381,11 +488,19 @@ def summarize(clips: list[dict], budget: str) -> dict:
     for k, (value, op, limit) in checks.items():
         passed = None if not math.isfinite(value) else (value >= limit if op == ">=" else value <= limit)
         targets[k] = {"value": value, "target": f"{op} {limit}", "pass": passed}
-    return {"clips_ok": len(ok), "clips_failed": len(clips) - len(ok), "mean": means,
-            "physics_over_kinematic": ratio, "speed": speed, "targets": targets, "seeds": seed_spread(clips)}
+    return {
+        "clips_ok": len(ok),
+        "clips_failed": len(clips) - len(ok),
+        "mean": means,
+        "physics_over_kinematic": ratio,
+        "speed": speed,
+        "targets": targets,
+        "seeds": seed_spread(clips),
+    }
 
 
 # --- writing ---------------------------------------------------------------------------------------
+
 
 def _fmt(v, nd=1) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
@@ -401,13 +516,22 @@ _DIGITS = {"vel_err_m_s": 2, "jitter_ratio": 2}
 def render_markdown(report: dict) -> str:
     """The benchmark as markdown: accuracy and plausibility per clip and track, means, ratios, speed, targets."""
     cfg = report["config"]
-    lines = [f"# physmotion bench — budget `{cfg['budget']}`"
-             + (f" with `{json.dumps(cfg['optimize'])}`" if cfg.get("optimize") else ""), "",
-             f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, "
-             + (f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, " if cfg.get("seeds", 1) > 1 else f"seed {cfg['seed']}, ")
-             + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}, "
-             + f"windows {cfg.get('windows', 'chained')}"
-             + (f", first {cfg['max_frames']} frames" if cfg.get("max_frames") else "") + f". Machine: {cfg['machine']}.", ""]
+    lines = [
+        f"# physmotion bench — budget `{cfg['budget']}`"
+        + (f" with `{json.dumps(cfg['optimize'])}`" if cfg.get("optimize") else ""),
+        "",
+        f"Clips: {', '.join(cfg['clips'])}; layout {cfg['layout']}, noise `{cfg['noise']}`, "
+        + (
+            f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, "
+            if cfg.get("seeds", 1) > 1
+            else f"seed {cfg['seed']}, "
+        )
+        + f"workers {cfg['workers'] or 'all cores'}, ground {'given' if cfg['known_ground'] else 'estimated'}, "
+        + f"windows {cfg.get('windows', 'chained')}"
+        + (f", first {cfg['max_frames']} frames" if cfg.get("max_frames") else "")
+        + f". Machine: {cfg['machine']}.",
+        "",
+    ]
     head = "| clip | track | " + " | ".join(METRIC_LABELS[k] for k in METRIC_KEYS) + " |"
     lines += [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
     for name, recs in per_clip(report["clips"]).items():
@@ -415,7 +539,12 @@ def render_markdown(report: dict) -> str:
         for c in recs:
             if c.get("error"):
                 label = name + (f" seed {c.get('seed')}" if len(recs) > 1 else "")
-                lines.append(f"| {label} | FAILED | " + c["error"].replace("|", "\\|").replace("\n", " ")[:200] + " |" + " |" * (len(METRIC_KEYS) - 1))
+                lines.append(
+                    f"| {label} | FAILED | "
+                    + c["error"].replace("|", "\\|").replace("\n", " ")[:200]
+                    + " |"
+                    + " |" * (len(METRIC_KEYS) - 1)
+                )
         if not ok:
             continue
         label = name + (f" ({len(ok)} seeds)" if len(recs) > 1 else "")
@@ -423,56 +552,107 @@ def render_markdown(report: dict) -> str:
         for t in TRACKS:
             if any(t in c["tracks"] for c in ok):
                 m = m_all[t]
-                lines.append(f"| {label} | {t} | " + " | ".join(_fmt(m.get(k), _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
+                lines.append(
+                    f"| {label} | {t} | " + " | ".join(_fmt(m.get(k), _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |"
+                )
     s = report.get("summary")
     if s:
         for t in TRACKS:
-            lines.append(f"| **mean** | {t} | " + " | ".join(_fmt(s["mean"][t][k], _DIGITS.get(k, 1)) for k in METRIC_KEYS) + " |")
-        lines.append("| **physics / kinematic** | | " + " | ".join(_fmt(s["physics_over_kinematic"][k], 2) for k in METRIC_KEYS) + " |")
-    lines += ["", "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm | re-anchored at |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+            lines.append(
+                f"| **mean** | {t} | "
+                + " | ".join(_fmt(s["mean"][t][k], _DIGITS.get(k, 1)) for k in METRIC_KEYS)
+                + " |"
+            )
+        lines.append(
+            "| **physics / kinematic** | | "
+            + " | ".join(_fmt(s["physics_over_kinematic"][k], 2) for k in METRIC_KEYS)
+            + " |"
+        )
+    lines += [
+        "",
+        "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm | re-anchored at |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     several = len({c.get("seed", 0) for c in report["clips"]}) > 1
     for c in report["clips"]:
         label = f"{c['clip']} seed {c.get('seed')}" if several else c["clip"]
-        lines.append(f"| {label} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
-                     f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
-                     f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} | "
-                     f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |")
+        lines.append(
+            f"| {label} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
+            f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
+            f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} | "
+            f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |"
+        )
     if s:
         sp = s["speed"]
-        lines.append(f"| **all** | | {_fmt(sp['video_s'], 2)} | {_fmt(sp['wall_s'])} | {_fmt(sp['wall_s_per_video_s'])} | "
-                     f"{_fmt(sp['rollouts'])} | {_fmt(sp['rollouts_per_wall_s'])} | {_fmt(sp['rollouts_per_video_s'])} | "
-                     f"{_fmt(sp['rollout_overhead'], 2)} | | {sum(len(c.get('reanchors') or []) for c in report['clips'])} |")
+        lines.append(
+            f"| **all** | | {_fmt(sp['video_s'], 2)} | {_fmt(sp['wall_s'])} | {_fmt(sp['wall_s_per_video_s'])} | "
+            f"{_fmt(sp['rollouts'])} | {_fmt(sp['rollouts_per_wall_s'])} | {_fmt(sp['rollouts_per_video_s'])} | "
+            f"{_fmt(sp['rollout_overhead'], 2)} | | {sum(len(c.get('reanchors') or []) for c in report['clips'])} |"
+        )
         lines += ["", "| target | value | wanted | |", "|---|---|---|---|"]
         for k, v in s["targets"].items():
             mark = {True: "pass", False: "**FAIL**", None: "–"}[v["pass"]]
             lines.append(f"| {k} | {_fmt(v['value'], 2)} | {v['target']} | {mark} |")
     if s and len(s.get("seeds") or {}) > 1:
-        keys = [("kinematic", "mpjpe_g_mm"), ("physics", "mpjpe_g_mm"), ("kinematic", "vel_err_m_s"), ("physics", "vel_err_m_s"),
-                ("kinematic", "foot_skate_pct"), ("physics", "foot_skate_pct"), ("physics", "jitter_ratio")]
-        lines += ["", "Means of each seed (the spread is what a change must beat to be real):", "",
-                  "| seed | " + " | ".join(f"{t} {METRIC_LABELS[k]}" for t, k in keys) + " |", "|" + "---|" * (len(keys) + 1)]
+        keys = [
+            ("kinematic", "mpjpe_g_mm"),
+            ("physics", "mpjpe_g_mm"),
+            ("kinematic", "vel_err_m_s"),
+            ("physics", "vel_err_m_s"),
+            ("kinematic", "foot_skate_pct"),
+            ("physics", "foot_skate_pct"),
+            ("physics", "jitter_ratio"),
+        ]
+        lines += [
+            "",
+            "Means of each seed (the spread is what a change must beat to be real):",
+            "",
+            "| seed | " + " | ".join(f"{t} {METRIC_LABELS[k]}" for t, k in keys) + " |",
+            "|" + "---|" * (len(keys) + 1),
+        ]
         rows = s["seeds"]
         for sd, m in rows.items():
             lines.append(f"| {sd} | " + " | ".join(_fmt(m[t][k], _DIGITS.get(k, 1)) for t, k in keys) + " |")
         lo_hi = [[m[t][k] for m in rows.values() if math.isfinite(m[t][k])] for t, k in keys]
-        lines.append("| **max − min** | " + " | ".join(_fmt(max(v) - min(v) if v else None, _DIGITS.get(k, 1))
-                                                       for v, (t, k) in zip(lo_hi, keys)) + " |")
+        lines.append(
+            "| **max − min** | "
+            + " | ".join(_fmt(max(v) - min(v) if v else None, _DIGITS.get(k, 1)) for v, (t, k) in zip(lo_hi, keys))
+            + " |"
+        )
     ab = report.get("ablation")
     if ab:
         lines += ["", "## Kinematic ablation (paper table 2)", ""]
         if ab.get("error"):
             lines.append(f"Not run: {ab['error']}")
         else:
-            keys = ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct", "jitter_ratio")
-            lines += ["| variant | " + " | ".join(METRIC_LABELS[k] for k in keys) + " | failed clips |", "|" + "---|" * (len(keys) + 2)]
+            keys = (
+                "mpjpe_g_mm",
+                "mpjpe_mm",
+                "mpjpe_pa_mm",
+                "err_2d_px",
+                "vel_err_m_s",
+                "foot_skate_pct",
+                "jitter_ratio",
+            )
+            lines += [
+                "| variant | " + " | ".join(METRIC_LABELS[k] for k in keys) + " | failed clips |",
+                "|" + "---|" * (len(keys) + 2),
+            ]
             for v, row in ab["variants"].items():
-                lines.append(f"| +{v} | " + " | ".join(_fmt(row["mean"].get(k), _DIGITS.get(k, 1)) for k in keys) + f" | {len(row['failed'])} |")
-    lines += ["", "Metrics: MPJPE-G camera coordinates, no alignment; MPJPE pelvis-aligned; MPJPE-PA per-frame Procrustes "
-              "with scale; 2d px against the true projections; velocity error in camera coordinates; skate = % of planted "
-              "ground-truth foot frames where the result slides > 2 cm; float / pen. = % of frames whose lowest point is "
-              "> 5 cm above / below the ground truth's; pen. cm = mean depth below the track's own ground; jitter = mean "
-              "joint acceleration ÷ the ground truth's. See physmotion/metrics.py.", ""]
+                lines.append(
+                    f"| +{v} | "
+                    + " | ".join(_fmt(row["mean"].get(k), _DIGITS.get(k, 1)) for k in keys)
+                    + f" | {len(row['failed'])} |"
+                )
+    lines += [
+        "",
+        "Metrics: MPJPE-G camera coordinates, no alignment; MPJPE pelvis-aligned; MPJPE-PA per-frame Procrustes "
+        "with scale; 2d px against the true projections; velocity error in camera coordinates; skate = % of planted "
+        "ground-truth foot frames where the result slides > 2 cm; float / pen. = % of frames whose lowest point is "
+        "> 5 cm above / below the ground truth's; pen. cm = mean depth below the track's own ground; jitter = mean "
+        "joint acceleration ÷ the ground truth's. See physmotion/metrics.py.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -490,6 +670,7 @@ def write_report(report: dict, out_dir: str | Path) -> None:
 
 # --- kinematic ablation ----------------------------------------------------------------------------
 
+
 def _as_track(out) -> dict:
     """fit_kinematic's output -> {"joints_cam", "joints_world", "joint_names"}.
 
@@ -505,8 +686,10 @@ def _as_track(out) -> dict:
     track = get(out, "track") if get(out, "track") is not None else out
     cam = get(track, "joints_cam")
     if cam is None:
-        raise TypeError(f"fit_kinematic returned {type(out).__name__} without joints_cam; "
-                        "expected a dict or object carrying (T, J, 3) joints_cam (or a .track that does)")
+        raise TypeError(
+            f"fit_kinematic returned {type(out).__name__} without joints_cam; "
+            "expected a dict or object carrying (T, J, 3) joints_cam (or a .track that does)"
+        )
     names = get(track, "joint_names")
     if names is None:
         names = get(out, "joint_names")
@@ -515,8 +698,15 @@ def _as_track(out) -> dict:
     return {"joints_cam": cam, "joints_world": get(track, "joints_world"), "joint_names": list(names)}
 
 
-def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default", max_frames: int | None = None,
-                 variants=ABLATION_VARIANTS, on_log=None) -> dict:
+def run_ablation(
+    clips,
+    seed: int = 0,
+    layout: str = "halpe26",
+    noise="default",
+    max_frames: int | None = None,
+    variants=ABLATION_VARIANTS,
+    on_log=None,
+) -> dict:
     """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...; SO+GTC: ours) on each clip.
 
     Calls physmotion.kinematic.fit_kinematic(detections dict, KinematicConfig(variant=v)) and
@@ -539,7 +729,9 @@ def run_ablation(clips, seed: int = 0, layout: str = "halpe26", noise="default",
             except Exception as e:
                 row["failed"][name] = f"{type(e).__name__}: {e}"
             if on_log:
-                on_log(f"[ablation] {v} {name}: " + ("FAILED " + row["failed"][name] if name in row["failed"] else "done"))
+                on_log(
+                    f"[ablation] {v} {name}: " + ("FAILED " + row["failed"][name] if name in row["failed"] else "done")
+                )
         row["mean"] = {k: _mean([m.get(k) for m in row["clips"].values()]) for k in METRIC_KEYS}
         res[v] = row
     return {"variants": res}

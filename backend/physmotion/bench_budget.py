@@ -25,6 +25,7 @@ name); they pass through `config_for_budget` into every part, so a controller se
 the same command. Prints the three tables and writes DIR/budget.md and DIR/budget.json.
 Quaternions: x, y, z, w.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,17 @@ import numpy as np
 
 from .executor import InlineExecutor
 from .metrics import score_track
-from .optimize import (BUDGETS, OptimizeConfig, PhysicsProblem, config_for_budget, initial_state, plan_windows,
-                       replay_windows, tracking_error, window_context)
+from .optimize import (
+    BUDGETS,
+    OptimizeConfig,
+    PhysicsProblem,
+    config_for_budget,
+    initial_state,
+    plan_windows,
+    replay_windows,
+    tracking_error,
+    window_context,
+)
 from .reconstruct import Reconstruction
 from .result import track_dict
 from .rollout import Evaluator, WindowRecord
@@ -58,14 +68,27 @@ DEFAULT_BUDGETS = "fast,default,paper,paper4x"
 BIG_ROLLOUTS = BUDGETS["default"]["popsize"] * BUDGETS["default"]["iterations"]
 """Budgets with more rollouts per window than `default` run only on --big-clips."""
 METRICS = ("mpjpe_g_mm", "vel_err_m_s")
-ENGINE = ("body", "sim", "rollout", "optimize", "losses", "executor", "reconstruct", "kinematic", "synth", "mocap",
-          "metrics", "result")
+ENGINE = (
+    "body",
+    "sim",
+    "rollout",
+    "optimize",
+    "losses",
+    "executor",
+    "reconstruct",
+    "kinematic",
+    "synth",
+    "mocap",
+    "metrics",
+    "result",
+)
 """The modules whose state the figures depend on (the report names those that differ from the commit)."""
 
 Poses = tuple  # (base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4)): one pose per frame
 
 
 # --- budgets ---------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Budget:
@@ -97,8 +120,16 @@ class Budget:
         return f"{self.label} cut to {self.popsize}×{self.run_iterations} (of {asked})"
 
     def to_dict(self) -> dict:
-        return {"label": self.label, "name": self.name, "popsize": self.popsize, "iterations": self.iterations,
-                "run_iterations": self.run_iterations, "rollouts": self.rollouts, "cut": self.cut, "big": self.big}
+        return {
+            "label": self.label,
+            "name": self.name,
+            "popsize": self.popsize,
+            "iterations": self.iterations,
+            "run_iterations": self.run_iterations,
+            "rollouts": self.rollouts,
+            "cut": self.cut,
+            "big": self.big,
+        }
 
 
 def parse_budgets(spec: str, max_rollouts: int | None) -> list[Budget]:
@@ -110,8 +141,10 @@ def parse_budgets(spec: str, max_rollouts: int | None) -> list[Budget]:
         else:
             m = re.fullmatch(r"(\d+)x(\d+)", label)
             if not m or int(m[1]) < 2 or int(m[2]) < 1:
-                raise ValueError(f"budget {label!r}: expected one of {', '.join(PRESETS)} or POPSIZExGENERATIONS "
-                                 "(popsize at least 2), e.g. 48x240")
+                raise ValueError(
+                    f"budget {label!r}: expected one of {', '.join(PRESETS)} or POPSIZExGENERATIONS "
+                    "(popsize at least 2), e.g. 48x240"
+                )
             p, i = int(m[1]), int(m[2])
         run = i if max_rollouts is None else min(i, max_rollouts // p)
         out.append(Budget(label, p, i, run))
@@ -129,22 +162,29 @@ def parse_optimize(text: str | None) -> dict:
     except json.JSONDecodeError as e:
         raise ValueError(f"--optimize is not JSON ({e.msg} at character {e.pos}): {text!r}") from None
     if not isinstance(over, dict):
-        raise ValueError(f'--optimize: expected a JSON object of OptimizeConfig fields, e.g. {{"motor_gain": 8}}; got {text!r}')
+        raise ValueError(
+            f'--optimize: expected a JSON object of OptimizeConfig fields, e.g. {{"motor_gain": 8}}; got {text!r}'
+        )
     fixed = sorted({"popsize", "iterations", "seed"} & set(over))
     if fixed:
-        raise ValueError(f"--optimize sets {fixed}: the budgets set popsize and iterations (--budgets 48x240) and "
-                         "--seed the seed")
+        raise ValueError(
+            f"--optimize sets {fixed}: the budgets set popsize and iterations (--budgets 48x240) and --seed the seed"
+        )
     try:
         config_for_budget("default", **json.loads(text))
     except TypeError as e:  # dataclasses.replace names the unknown field
-        raise ValueError(f"--optimize: {e}; the fields are those of physmotion.optimize.OptimizeConfig "
-                         "(weights: of physmotion.losses.LossWeights)") from None
+        raise ValueError(
+            f"--optimize: {e}; the fields are those of physmotion.optimize.OptimizeConfig "
+            "(weights: of physmotion.losses.LossWeights)"
+        ) from None
     return over
 
 
 def budget_config(b: Budget, overrides: dict, seed: int) -> OptimizeConfig:
     """The optimizer's settings for budget b: `default` with b's popsize and generations run, then `overrides`."""
-    return config_for_budget("default", **{**overrides, "popsize": b.popsize, "iterations": b.run_iterations, "seed": seed})
+    return config_for_budget(
+        "default", **{**overrides, "popsize": b.popsize, "iterations": b.run_iterations, "seed": seed}
+    )
 
 
 def _at_fps(cfg: OptimizeConfig, fps: float) -> OptimizeConfig:
@@ -154,6 +194,7 @@ def _at_fps(cfg: OptimizeConfig, fps: float) -> OptimizeConfig:
 
 
 # --- one clip ---------------------------------------------------------------------------------------
+
 
 @dataclass
 class Case:
@@ -180,8 +221,11 @@ def kinematic_poses(prob: PhysicsProblem, frames) -> Poses:
 
 def rollout_poses(start: SimState, rec: WindowRecord) -> Poses:
     """The start state's pose, then every frame the rollout recorded (its whole window, overlap included)."""
-    return (np.concatenate([start.base_pos[None], rec.base_pos]), np.concatenate([start.base_quat[None], rec.base_quat]),
-            np.concatenate([start.joint_quat[None], rec.joint_quat]))
+    return (
+        np.concatenate([start.base_pos[None], rec.base_pos]),
+        np.concatenate([start.base_quat[None], rec.base_quat]),
+        np.concatenate([start.joint_quat[None], rec.joint_quat]),
+    )
 
 
 def pose_points(prob: PhysicsProblem, base_pos, base_quat, joint_quat) -> np.ndarray:
@@ -194,17 +238,21 @@ def pose_points(prob: PhysicsProblem, base_pos, base_quat, joint_quat) -> np.nda
 def score_poses(case: Case, frames, poses: Poses) -> dict:
     """The benchmark's metrics (metrics.score_track) of a pose sequence covering `frames`, against the mocap."""
     prob = case.prob
-    track, _, _ = track_dict(prob.body, poses[0], quat_to_matrix(poses[1]), quat_to_rotvec(poses[2]), prob.T_cam_world,
-                             frames=list(frames))
+    track, _, _ = track_dict(
+        prob.body, poses[0], quat_to_matrix(poses[1]), quat_to_rotvec(poses[2]), prob.T_cam_world, frames=list(frames)
+    )
     m = score_track(track, case.gt, prob.camera, prob.fps, prob.body.skeleton.result_joints)
     return {k: float(m[k]) for k in ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "err_2d_px", "jitter_ratio")}
 
 
 # --- 1. the controller ----------------------------------------------------------------------------
 
+
 def open_loop_config(T: int, overrides: dict | None = None) -> OptimizeConfig:
     """Settings of an open-loop run over T frames: one window over all of them, no re-anchoring."""
-    return config_for_budget("fast", **{**(overrides or {}), "reanchor_com_m": 0, "window_frames": T, "overlap_frames": 0})
+    return config_for_budget(
+        "fast", **{**(overrides or {}), "reanchor_com_m": 0, "window_frames": T, "overlap_frames": 0}
+    )
 
 
 def open_loop(rec: Reconstruction, cfg: OptimizeConfig, scene: dict | None = None) -> WindowRecord:
@@ -236,17 +284,25 @@ def controller_row(case: Case, overrides: dict) -> tuple[dict, WindowRecord]:
     n = max(1, min(len(err), int(round(0.33 * prob.fps))))
     frames = list(range(T))
     start = initial_state(prob, 0)
-    row = {"clip": case.name, "frames": T, "at": at,
-           "joint_err_deg_first": float(err[:n].mean()), "joint_err_first_frames": n, "joint_err_deg_all": float(err.mean()),
-           "open_loop": score_poses(case, frames, rollout_poses(start, r)),
-           "kinematic": score_poses(case, frames, kinematic_poses(prob, frames))}
+    row = {
+        "clip": case.name,
+        "frames": T,
+        "at": at,
+        "joint_err_deg_first": float(err[:n].mean()),
+        "joint_err_first_frames": n,
+        "joint_err_deg_all": float(err.mean()),
+        "open_loop": score_poses(case, frames, rollout_poses(start, r)),
+        "kinematic": score_poses(case, frames, kinematic_poses(prob, frames)),
+    }
     return row, r
 
 
 # --- the truth on the body ----------------------------------------------------------------------------
 
-def truth_on_body(prob: PhysicsProblem, gt: dict, frames, iterations: int = 30, reg_m_per_rad: float = 0.05,
-                  points=None) -> dict:
+
+def truth_on_body(
+    prob: PhysicsProblem, gt: dict, frames, iterations: int = 30, reg_m_per_rad: float = 0.05, points=None
+) -> dict:
     """The mocap mapped to this body (its shape fixed), per frame: the pose whose named points (default: the
     result joints, which the benchmark matches to the mocap by name) are closest to the mocap's. Damped
     Gauss-Newton from the kinematic pose, joint rotations within the body's limits, and a pull of
@@ -279,7 +335,7 @@ def truth_on_body(prob: PhysicsProblem, gt: dict, frames, iterations: int = 30, 
 
     X, lam, h = X0.copy(), np.full(F, 1e-3), 1e-6
     r0 = residuals(X)
-    cost = (r0 ** 2).sum(1)
+    cost = (r0**2).sum(1)
     eye = np.eye(n)
     for _ in range(iterations):
         Jac = np.empty((F, r0.shape[1], n))
@@ -294,17 +350,21 @@ def truth_on_body(prob: PhysicsProblem, gt: dict, frames, iterations: int = 30, 
         dX = -np.linalg.solve(H, np.where(act, 0.0, g)[..., None])[..., 0]
         Xn = np.clip(X + dX, lo, hi)
         rn = residuals(Xn)
-        cn = (rn ** 2).sum(1)
+        cn = (rn**2).sum(1)
         ok = cn < cost
         X[ok], r0[ok], cost[ok] = Xn[ok], rn[ok], cn[ok]
         lam = np.where(ok, lam / 3, lam * 10)
     pos, R, joint_R = pose(X)
     pts = sk.points(shape, *sk.fk(shape, pos, R, joint_R))[:, si]
-    return {"poses": (pos, matrix_to_quat(R), rotvec_to_quat(X[:, 6:].reshape(F, J, 3))),
-            "residual_mm": float(1000 * np.linalg.norm(pts - target, axis=-1).mean()), "points": len(common)}
+    return {
+        "poses": (pos, matrix_to_quat(R), rotvec_to_quat(X[:, 6:].reshape(F, J, 3))),
+        "residual_mm": float(1000 * np.linalg.norm(pts - target, axis=-1).mean()),
+        "points": len(common),
+    }
 
 
 # --- 3. the objective -----------------------------------------------------------------------------------
+
 
 class Scorer:
     """The objective of one window on any pose sequence, as if a rollout had produced it: the rollout
@@ -316,8 +376,10 @@ class Scorer:
         self.prob, self.cfg = rec.prob, cfg
         self.ev = Evaluator(rec.body, rec.scene, rec.dt_s(cfg), cfg.solver_iterations)
         if not hasattr(self.ev, "_loss"):
-            raise RuntimeError("rollout.Evaluator has no _loss(params, base_pos, base_quat, joint_quat) any more; "
-                               "bench_budget scores trajectories through it: update Scorer.__call__")
+            raise RuntimeError(
+                "rollout.Evaluator has no _loss(params, base_pos, base_quat, joint_quat) any more; "
+                "bench_budget scores trajectories through it: update Scorer.__call__"
+            )
 
     def __call__(self, start: int, end: int, poses: Poses, params: np.ndarray | None = None) -> dict:
         """poses: frames start .. end-1 (the first one the start). Returns {"loss", "terms", "weighted"}."""
@@ -347,16 +409,23 @@ def objective_row(scorer: Scorer, case: Case, window: tuple, poses: Poses, param
 
 # --- the whole run ------------------------------------------------------------------------------------------
 
+
 def _code_state() -> dict:
     """The commit the engine ran from, and which of the engine's files differed from it (figures belong to a code state)."""
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--name-only", "HEAD", "--", *(f"backend/physmotion/{m}.py" for m in ENGINE)],
-                               cwd=root, capture_output=True, text=True, timeout=10).stdout.split()
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "diff", "--name-only", "HEAD", "--", *(f"backend/physmotion/{m}.py" for m in ENGINE)],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.split()
     except (OSError, subprocess.SubprocessError):
         return {}
     return {"commit": head, "modified": sorted(Path(d).stem for d in dirty)}
@@ -367,20 +436,44 @@ def _mean(vals) -> float | None:
     return float(np.mean(v)) if v else None
 
 
-def run_budget(clips, frames: int = 40, budgets: str = DEFAULT_BUDGETS, overrides: dict | None = None, seed: int = 0,
-               workers: int | None = None, max_rollouts: int | None = 7200, big_clips=("dance_a",), on_log=print,
-               on_update=None) -> dict:
+def run_budget(
+    clips,
+    frames: int = 40,
+    budgets: str = DEFAULT_BUDGETS,
+    overrides: dict | None = None,
+    seed: int = 0,
+    workers: int | None = None,
+    max_rollouts: int | None = 7200,
+    big_clips=("dance_a",),
+    on_log=print,
+    on_update=None,
+) -> dict:
     """All three parts on `clips`; returns the report (see render_markdown). on_update(report) after every step."""
     t_all = time.time()
     overrides = dict(overrides or {})
     plan = parse_budgets(budgets, max_rollouts)
     cfg0 = budget_config(plan[0], overrides, seed)
-    report = {"config": {"clips": list(clips), "frames": frames, "seed": seed, "optimize": overrides,
-                         "budgets": [b.to_dict() for b in plan], "max_rollouts": max_rollouts,
-                         "big_clips": [c for c in big_clips if c in clips], "workers": workers,
-                         "noise": "none", "ground": "known", "load_start": list(os.getloadavg()), "code": _code_state()},
-              "controller": {"rows": []}, "optimizer": {"rows": {}, "not_run": []}, "objective": {"rows": {}},
-              "truth": {}, "checks": {}}
+    report = {
+        "config": {
+            "clips": list(clips),
+            "frames": frames,
+            "seed": seed,
+            "optimize": overrides,
+            "budgets": [b.to_dict() for b in plan],
+            "max_rollouts": max_rollouts,
+            "big_clips": [c for c in big_clips if c in clips],
+            "workers": workers,
+            "noise": "none",
+            "ground": "known",
+            "load_start": list(os.getloadavg()),
+            "code": _code_state(),
+        },
+        "controller": {"rows": []},
+        "optimizer": {"rows": {}, "not_run": []},
+        "objective": {"rows": {}},
+        "truth": {},
+        "checks": {},
+    }
     cases, scorers, windows = {}, {}, {}
 
     def update():
@@ -398,29 +491,46 @@ def run_budget(clips, frames: int = 40, budgets: str = DEFAULT_BUDGETS, override
             win = windows[name] = plan_windows(prob.T, _at_fps(cfg0, prob.fps))[0]
             s, e = win[0], win[1]
             truth = truth_on_body(prob, case.gt, range(s, e))
-            report["truth"][name] = {"residual_mm": truth["residual_mm"], "points": truth["points"], "frames": [s, e - 1]}
+            report["truth"][name] = {
+                "residual_mm": truth["residual_mm"],
+                "points": truth["points"],
+                "frames": [s, e - 1],
+            }
             sc = scorers[name] = Scorer(case.rec, cfg0)
             start = initial_state(prob, s)
-            ol_poses = tuple(a[:e - s] for a in rollout_poses(start, ol))
+            ol_poses = tuple(a[: e - s] for a in rollout_poses(start, ol))
             report["objective"]["rows"][name] = {
                 "kinematic": objective_row(sc, case, win, kinematic_poses(prob, range(s, e))),
                 "truth": objective_row(sc, case, win, truth["poses"]),
-                "open loop": objective_row(sc, case, win, ol_poses)}
+                "open loop": objective_row(sc, case, win, ol_poses),
+            }
             report["optimizer"]["rows"][name] = {}
-            on_log(f"[budget] {name}: kinematic stage, open loop and truth fit in {time.time() - t0:.1f} s "
-                   f"(truth {truth['residual_mm']:.1f} mm from the mocap's points)")
+            on_log(
+                f"[budget] {name}: kinematic stage, open loop and truth fit in {time.time() - t0:.1f} s "
+                f"(truth {truth['residual_mm']:.1f} mm from the mocap's points)"
+            )
             update()
         order = [b for b in plan if not b.big] + [b for b in plan if b.big]
         for b in order:
             names = [c for c in clips if not b.big or c in big_clips]
             if b.run_iterations < 1 or not names:
-                report["optimizer"]["not_run"].append({"budget": b.name, "why": "fewer rollouts allowed (--max-rollouts) "
-                                                       "than one generation" if b.run_iterations < 1 else
-                                                       "no --big-clips among --clips"})
+                report["optimizer"]["not_run"].append(
+                    {
+                        "budget": b.name,
+                        "why": "fewer rollouts allowed (--max-rollouts) than one generation"
+                        if b.run_iterations < 1
+                        else "no --big-clips among --clips",
+                    }
+                )
                 continue
             if b.big and len(names) < len(clips):
-                report["optimizer"]["not_run"].append({"budget": b.name, "clips": [c for c in clips if c not in names],
-                                                       "why": "over default's rollouts: only on --big-clips"})
+                report["optimizer"]["not_run"].append(
+                    {
+                        "budget": b.name,
+                        "clips": [c for c in clips if c not in names],
+                        "why": "over default's rollouts: only on --big-clips",
+                    }
+                )
             cfg = budget_config(b, overrides, seed)
             for name in names:
                 case, win, sc = cases[name], windows[name], scorers[name]
@@ -432,15 +542,23 @@ def run_budget(clips, frames: int = 40, budgets: str = DEFAULT_BUDGETS, override
                 obj = objective_row(sc, case, win, poses, w.x)
                 report["objective"]["rows"][name][b.name] = obj
                 report["optimizer"]["rows"][name][b.name] = {
-                    "loss": float(w.record.loss), "history": [float(v) for v in w.loss_history], "evaluations": int(w.evaluations),
-                    "wall_s": wall, "rollouts_per_s": w.evaluations / max(wall, 1e-9),
-                    **{k: obj[k] for k in METRICS}}
+                    "loss": float(w.record.loss),
+                    "history": [float(v) for v in w.loss_history],
+                    "evaluations": int(w.evaluations),
+                    "wall_s": wall,
+                    "rollouts_per_s": w.evaluations / max(wall, 1e-9),
+                    **{k: obj[k] for k in METRICS},
+                }
                 report["checks"].setdefault(name, {})[b.name] = {
                     "rescored_minus_loss": obj["loss"] - float(w.record.loss),
-                    "open_loop_minus_first": report["objective"]["rows"][name]["open loop"]["loss"] - float(w.loss_history[0])}
-                on_log(f"[budget] {name} {b.name}: loss {w.loss_history[0]:.4f} -> {w.record.loss:.4f}, "
-                       f"MPJPE-G {obj['mpjpe_g_mm']:.1f} mm, vel {obj['vel_err_m_s']:.3f} m/s, {w.evaluations} rollouts "
-                       f"in {wall:.0f} s")
+                    "open_loop_minus_first": report["objective"]["rows"][name]["open loop"]["loss"]
+                    - float(w.loss_history[0]),
+                }
+                on_log(
+                    f"[budget] {name} {b.name}: loss {w.loss_history[0]:.4f} -> {w.record.loss:.4f}, "
+                    f"MPJPE-G {obj['mpjpe_g_mm']:.1f} mm, vel {obj['vel_err_m_s']:.3f} m/s, {w.evaluations} rollouts "
+                    f"in {wall:.0f} s"
+                )
                 update()
     finally:
         for sc in scorers.values():
@@ -468,13 +586,17 @@ def _summaries(report: dict) -> dict:
     for t in trajs:
         have = [r[t] for r in by_clip.values() if t in r]
         keys = list(dict.fromkeys(k for h in have for k in h["weighted"]))
-        obj[t] = {"clips": len(have), "loss": _mean([h["loss"] for h in have]),
-                  "weighted": {k: _mean([h["weighted"].get(k) for h in have]) for k in keys},
-                  **{m: _mean([h[m] for h in have]) for m in METRICS}}
+        obj[t] = {
+            "clips": len(have),
+            "loss": _mean([h["loss"] for h in have]),
+            "weighted": {k: _mean([h["weighted"].get(k) for h in have]) for k in keys},
+            **{m: _mean([h[m] for h in have]) for m in METRICS},
+        }
     return {"controller": ctl, "objective": obj}
 
 
 # --- the report ---------------------------------------------------------------------------------------------
+
 
 def _f(v, nd=1) -> str:
     return "—" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
@@ -493,84 +615,136 @@ def _curve_points(runs: dict, pops: dict) -> list[int]:
 def render_markdown(report: dict) -> str:
     c = report["config"]
     summ = _summaries(report)
-    L = ["# Error budget of the physics stage", "",
-         f"Exact input: the first {c['frames']} frames of {', '.join(c['clips'])}, noise `none`, the known ground, "
-         f"seed {c['seed']}. Optimize overrides: `{json.dumps(c['optimize'])}`. "
-         f"Wall time {report.get('wall_s', 0):.0f} s; load average {c['load_start'][0]:.1f} at the start"
-         + (f", {c['load_end'][0]:.1f} at the end" if c.get("load_end") else "") + "."
-         + (f" Code: {c['code']['commit']}" + (f" with uncommitted changes to {', '.join(c['code']['modified'])}" if c["code"]["modified"]
-                                                 else "") + "." if c.get("code") else ""), ""]
+    L = [
+        "# Error budget of the physics stage",
+        "",
+        f"Exact input: the first {c['frames']} frames of {', '.join(c['clips'])}, noise `none`, the known ground, "
+        f"seed {c['seed']}. Optimize overrides: `{json.dumps(c['optimize'])}`. "
+        f"Wall time {report.get('wall_s', 0):.0f} s; load average {c['load_start'][0]:.1f} at the start"
+        + (f", {c['load_end'][0]:.1f} at the end" if c.get("load_end") else "")
+        + "."
+        + (
+            f" Code: {c['code']['commit']}"
+            + (f" with uncommitted changes to {', '.join(c['code']['modified'])}" if c["code"]["modified"] else "")
+            + "."
+            if c.get("code")
+            else ""
+        ),
+        "",
+    ]
     # part 1
-    L += ["## 1. The controller (open loop, no optimization)", "",
-          "COM distance (cm) / pelvis angle (°) from the kinematic track at each time; mean joint angle error against the "
-          "kinematic joint rotations (°, actuated joints); MPJPE-G mm / velocity error m/s against the mocap, open loop "
-          "and (for reference) the kinematic track, over all frames.", ""]
-    head = "| clip | " + " | ".join(f"{t:g} s" for t in AT_S) + " | joints first 0.33 s | joints all | open loop vs mocap | kinematic vs mocap |"
+    L += [
+        "## 1. The controller (open loop, no optimization)",
+        "",
+        "COM distance (cm) / pelvis angle (°) from the kinematic track at each time; mean joint angle error against the "
+        "kinematic joint rotations (°, actuated joints); MPJPE-G mm / velocity error m/s against the mocap, open loop "
+        "and (for reference) the kinematic track, over all frames.",
+        "",
+    ]
+    head = (
+        "| clip | "
+        + " | ".join(f"{t:g} s" for t in AT_S)
+        + " | joints first 0.33 s | joints all | open loop vs mocap | kinematic vs mocap |"
+    )
     L += [head, "|" + "---|" * (head.count("|") - 1)]
 
     def at_cell(a):
         return "—" if not a or a.get("com_cm") is None else f"{_f(a['com_cm'])} / {_f(a['pelvis_deg'], 0)}"
 
     for r in report["controller"]["rows"]:
-        L.append(f"| {r['clip']} | " + " | ".join(at_cell(r["at"][f"{t:g}"]) for t in AT_S)
-                 + f" | {_f(r['joint_err_deg_first'])} | {_f(r['joint_err_deg_all'])} | "
-                 f"{_f(r['open_loop']['mpjpe_g_mm'])} / {_f(r['open_loop']['vel_err_m_s'], 3)} | "
-                 f"{_f(r['kinematic']['mpjpe_g_mm'])} / {_f(r['kinematic']['vel_err_m_s'], 3)} |")
+        L.append(
+            f"| {r['clip']} | "
+            + " | ".join(at_cell(r["at"][f"{t:g}"]) for t in AT_S)
+            + f" | {_f(r['joint_err_deg_first'])} | {_f(r['joint_err_deg_all'])} | "
+            f"{_f(r['open_loop']['mpjpe_g_mm'])} / {_f(r['open_loop']['vel_err_m_s'], 3)} | "
+            f"{_f(r['kinematic']['mpjpe_g_mm'])} / {_f(r['kinematic']['vel_err_m_s'], 3)} |"
+        )
     s1 = summ["controller"]
     if s1:
-        L.append("| **mean** | " + " | ".join(at_cell(s1[f"{t:g}"]) for t in AT_S)
-                 + f" | {_f(s1['joint_err_deg_first'])} | {_f(s1['joint_err_deg_all'])} | "
-                 f"{_f(s1['open_loop']['mpjpe_g_mm'])} / {_f(s1['open_loop']['vel_err_m_s'], 3)} | "
-                 f"{_f(s1['kinematic']['mpjpe_g_mm'])} / {_f(s1['kinematic']['vel_err_m_s'], 3)} |")
+        L.append(
+            "| **mean** | "
+            + " | ".join(at_cell(s1[f"{t:g}"]) for t in AT_S)
+            + f" | {_f(s1['joint_err_deg_first'])} | {_f(s1['joint_err_deg_all'])} | "
+            f"{_f(s1['open_loop']['mpjpe_g_mm'])} / {_f(s1['open_loop']['vel_err_m_s'], 3)} | "
+            f"{_f(s1['kinematic']['mpjpe_g_mm'])} / {_f(s1['kinematic']['vel_err_m_s'], 3)} |"
+        )
     # part 2
     opt = report["optimizer"]
     run_names = [b["name"] for b in c["budgets"] if any(b["name"] in r for r in opt["rows"].values())]
     win = next(iter(report["truth"].values()), {}).get("frames", [0, 0])
-    L += ["", "## 2. The optimizer (CMA-ES on the first window)", "",
-          f"The first window (frames {win[0]}–{win[1]}) alone, from the kinematic state, at each budget: the window loss "
-          "CMA-ES ends with · MPJPE-G mm · velocity error m/s of the window against the mocap. `open loop` is the "
-          "zero-offset start every budget begins from (its first loss).", ""]
+    L += [
+        "",
+        "## 2. The optimizer (CMA-ES on the first window)",
+        "",
+        f"The first window (frames {win[0]}–{win[1]}) alone, from the kinematic state, at each budget: the window loss "
+        "CMA-ES ends with · MPJPE-G mm · velocity error m/s of the window against the mocap. `open loop` is the "
+        "zero-offset start every budget begins from (its first loss).",
+        "",
+    ]
     head = "| clip | kinematic | open loop | " + " | ".join(run_names) + " |"
     L += [head, "|" + "---|" * (head.count("|") - 1)]
     obj = report["objective"]["rows"]
     for name, runs in opt["rows"].items():
         o = obj[name]
-        cells = [f"{_f(o['kinematic']['loss'], 4)} · {_f(o['kinematic']['mpjpe_g_mm'])} · {_f(o['kinematic']['vel_err_m_s'], 3)}",
-                 f"{_f(o['open loop']['loss'], 4)} · {_f(o['open loop']['mpjpe_g_mm'])} · {_f(o['open loop']['vel_err_m_s'], 3)}"]
-        cells += [f"{_f(runs[b]['loss'], 4)} · {_f(runs[b]['mpjpe_g_mm'])} · {_f(runs[b]['vel_err_m_s'], 3)}" if b in runs else "not run"
-                  for b in run_names]
+        cells = [
+            f"{_f(o['kinematic']['loss'], 4)} · {_f(o['kinematic']['mpjpe_g_mm'])} · {_f(o['kinematic']['vel_err_m_s'], 3)}",
+            f"{_f(o['open loop']['loss'], 4)} · {_f(o['open loop']['mpjpe_g_mm'])} · {_f(o['open loop']['vel_err_m_s'], 3)}",
+        ]
+        cells += [
+            f"{_f(runs[b]['loss'], 4)} · {_f(runs[b]['mpjpe_g_mm'])} · {_f(runs[b]['vel_err_m_s'], 3)}"
+            if b in runs
+            else "not run"
+            for b in run_names
+        ]
         L.append(f"| {name} | " + " | ".join(cells) + " |")
     s3 = summ["objective"]
     mean_cells = []
     for t in ["kinematic", "open loop"] + run_names:
         m = s3.get(t)
-        mean_cells.append("—" if not m else f"{_f(m['loss'], 4)} · {_f(m['mpjpe_g_mm'])} · {_f(m['vel_err_m_s'], 3)}"
-                          + ("" if m["clips"] == len(opt["rows"]) else f" ({m['clips']} clip{'s' if m['clips'] > 1 else ''})"))
+        mean_cells.append(
+            "—"
+            if not m
+            else f"{_f(m['loss'], 4)} · {_f(m['mpjpe_g_mm'])} · {_f(m['vel_err_m_s'], 3)}"
+            + ("" if m["clips"] == len(opt["rows"]) else f" ({m['clips']} clip{'s' if m['clips'] > 1 else ''})")
+        )
     if opt["rows"]:
         L.append("| **mean** | " + " | ".join(mean_cells) + " |")
     timing = []
     for b in c["budgets"]:
         rs = [r[b["name"]] for r in opt["rows"].values() if b["name"] in r]
         if rs:
-            timing.append(f"{b['name']}: {b['rollouts']} rollouts a window, {_f(_mean([r['wall_s'] for r in rs]), 0)} s a "
-                          f"window ({_f(_mean([r['rollouts_per_s'] for r in rs]), 0)} rollouts/s)")
+            timing.append(
+                f"{b['name']}: {b['rollouts']} rollouts a window, {_f(_mean([r['wall_s'] for r in rs]), 0)} s a "
+                f"window ({_f(_mean([r['rollouts_per_s'] for r in rs]), 0)} rollouts/s)"
+            )
     if timing:
         L += ["", "Cost: " + "; ".join(timing) + "."]
     for nr in opt["not_run"]:
-        L.append(f"Not run: {nr['budget']}" + (f" on {', '.join(nr['clips'])}" if nr.get("clips") else "") + f" ({nr['why']}).")
+        L.append(
+            f"Not run: {nr['budget']}"
+            + (f" on {', '.join(nr['clips'])}" if nr.get("clips") else "")
+            + f" ({nr['why']})."
+        )
     cut = [b for b in c["budgets"] if b["cut"] and b["run_iterations"] > 0]
     if cut:
-        L.append("Cut budgets keep their popsize and run fewer generations; CMA-ES's covariance is diagonal below 20 000 "
-                 "rollouts a window (optimize.cma_options), so a cut run is not the start of its uncut run where that one "
-                 "would be full.")
+        L.append(
+            "Cut budgets keep their popsize and run fewer generations; CMA-ES's covariance is diagonal below 20 000 "
+            "rollouts a window (optimize.cma_options), so a cut run is not the start of its uncut run where that one "
+            "would be full."
+        )
     for name in c["big_clips"]:
         runs = opt["rows"].get(name, {})
         if not runs:
             continue
         pops = {b["name"]: b["popsize"] for b in c["budgets"]}
         pts = _curve_points(runs, pops)
-        L += ["", f"Loss history on {name} (best window loss after that many rollouts):", "",
-              "| rollouts | " + " | ".join(runs) + " |", "|" + "---|" * (len(runs) + 1)]
+        L += [
+            "",
+            f"Loss history on {name} (best window loss after that many rollouts):",
+            "",
+            "| rollouts | " + " | ".join(runs) + " |",
+            "|" + "---|" * (len(runs) + 1),
+        ]
         for p in pts:
             cells = []
             for k, r in runs.items():
@@ -578,27 +752,49 @@ def render_markdown(report: dict) -> str:
                 cells.append(_f(r["history"][g], 4) if g < len(r["history"]) else "")
             L.append(f"| {p} | " + " | ".join(cells) + " |")
     # part 3
-    L += ["", "## 3. The objective (the window's loss on trajectories no rollout produced)", "",
-          "Mean over the clips of the first window's loss and its weighted terms (as the optimizer sees them), and the "
-          "window's MPJPE-G mm / velocity error m/s against the mocap. `truth`: the mocap mapped to this body, the pose "
-          "whose joint centres are closest to the mocap's (fitted per frame; " + ", ".join(
-              f"{k} {_f(v['residual_mm'])} mm" for k, v in report["truth"].items())
-          + " from them: the body's proportions are the kinematic stage's).", ""]
+    L += [
+        "",
+        "## 3. The objective (the window's loss on trajectories no rollout produced)",
+        "",
+        "Mean over the clips of the first window's loss and its weighted terms (as the optimizer sees them), and the "
+        "window's MPJPE-G mm / velocity error m/s against the mocap. `truth`: the mocap mapped to this body, the pose "
+        "whose joint centres are closest to the mocap's (fitted per frame; "
+        + ", ".join(f"{k} {_f(v['residual_mm'])} mm" for k, v in report["truth"].items())
+        + " from them: the body's proportions are the kinematic stage's).",
+        "",
+    ]
     keys = list(dict.fromkeys(k for m in s3.values() for k in m["weighted"]))
     head = "| trajectory | clips | loss | " + " | ".join(keys) + " | MPJPE-G | vel |"
     L += [head, "|" + "---|" * (head.count("|") - 1)]
     for t, m in s3.items():
-        L.append(f"| {t} | {m['clips']} | {_f(m['loss'], 4)} | " + " | ".join(_f(m["weighted"].get(k), 4) for k in keys)
-                 + f" | {_f(m['mpjpe_g_mm'])} | {_f(m['vel_err_m_s'], 3)} |")
+        L.append(
+            f"| {t} | {m['clips']} | {_f(m['loss'], 4)} | "
+            + " | ".join(_f(m["weighted"].get(k), 4) for k in keys)
+            + f" | {_f(m['mpjpe_g_mm'])} | {_f(m['vel_err_m_s'], 3)} |"
+        )
     trajs = list(s3)
-    L += ["", "Per clip, loss (MPJPE-G mm):", "", "| clip | " + " | ".join(trajs) + " |", "|" + "---|" * (len(trajs) + 1)]
+    L += [
+        "",
+        "Per clip, loss (MPJPE-G mm):",
+        "",
+        "| clip | " + " | ".join(trajs) + " |",
+        "|" + "---|" * (len(trajs) + 1),
+    ]
     for name, rows in obj.items():
-        L.append(f"| {name} | " + " | ".join(f"{_f(rows[t]['loss'], 4)} ({_f(rows[t]['mpjpe_g_mm'])})" if t in rows else ""
-                                          for t in trajs) + " |")
+        L.append(
+            f"| {name} | "
+            + " | ".join(f"{_f(rows[t]['loss'], 4)} ({_f(rows[t]['mpjpe_g_mm'])})" if t in rows else "" for t in trajs)
+            + " |"
+        )
     worst = max((abs(v["rescored_minus_loss"]) for ch in report["checks"].values() for v in ch.values()), default=0.0)
-    worst_ol = max((abs(v["open_loop_minus_first"]) for ch in report["checks"].values() for v in ch.values()), default=0.0)
-    L += ["", f"Checks: the optimized rollouts rescored here differ from the optimizer's own loss by at most {worst:.2g}; "
-          f"the open-loop rollout's loss from each run's first loss by at most {worst_ol:.2g}."]
+    worst_ol = max(
+        (abs(v["open_loop_minus_first"]) for ch in report["checks"].values() for v in ch.values()), default=0.0
+    )
+    L += [
+        "",
+        f"Checks: the optimized rollouts rescored here differ from the optimizer's own loss by at most {worst:.2g}; "
+        f"the open-loop rollout's loss from each run's first loss by at most {worst_ol:.2g}.",
+    ]
     return "\n".join(L) + "\n"
 
 
@@ -622,14 +818,27 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m physmotion.bench_budget", description=__doc__.splitlines()[0])
     ap.add_argument("--clips", default=",".join(TRAIN_CLIPS), help="comma-separated clips, or train / heldout / all")
     ap.add_argument("--frames", type=int, default=40, help="first N frames of each clip (part 1 runs over all of them)")
-    ap.add_argument("--budgets", default=DEFAULT_BUDGETS,
-                    help=f"comma-separated: {', '.join(f'{k} ({p}x{i})' for k, (p, i) in PRESETS.items())} or POPSIZExGENERATIONS")
-    ap.add_argument("--max-rollouts", type=int, default=7200,
-                    help="cut any budget to at most this many rollouts per window (fewer generations); 0: no cut")
-    ap.add_argument("--big-clips", default="dance_a", help=f"the clips on which budgets over {BIG_ROLLOUTS} rollouts run")
-    ap.add_argument("--optimize", default=None, help="JSON: OptimizeConfig fields over every budget, as bench --optimize")
+    ap.add_argument(
+        "--budgets",
+        default=DEFAULT_BUDGETS,
+        help=f"comma-separated: {', '.join(f'{k} ({p}x{i})' for k, (p, i) in PRESETS.items())} or POPSIZExGENERATIONS",
+    )
+    ap.add_argument(
+        "--max-rollouts",
+        type=int,
+        default=7200,
+        help="cut any budget to at most this many rollouts per window (fewer generations); 0: no cut",
+    )
+    ap.add_argument(
+        "--big-clips", default="dance_a", help=f"the clips on which budgets over {BIG_ROLLOUTS} rollouts run"
+    )
+    ap.add_argument(
+        "--optimize", default=None, help="JSON: OptimizeConfig fields over every budget, as bench --optimize"
+    )
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--workers", type=int, default=None, help="rollout worker processes (default: one per core; 0: inline)")
+    ap.add_argument(
+        "--workers", type=int, default=None, help="rollout worker processes (default: one per core; 0: inline)"
+    )
     ap.add_argument("--out", default="budget-out")
     args = ap.parse_args(argv)
     try:
@@ -641,9 +850,18 @@ def main(argv=None) -> int:
     if args.frames < 4:
         ap.error(f"--frames {args.frames}: need at least 4")
     big = [s.strip() for s in args.big_clips.split(",") if s.strip()]
-    report = run_budget(clips, args.frames, args.budgets, overrides, args.seed, args.workers, args.max_rollouts or None, big,
-                        on_log=lambda m: print(m, file=sys.stderr, flush=True),
-                        on_update=lambda r: write_report(r, args.out))
+    report = run_budget(
+        clips,
+        args.frames,
+        args.budgets,
+        overrides,
+        args.seed,
+        args.workers,
+        args.max_rollouts or None,
+        big,
+        on_log=lambda m: print(m, file=sys.stderr, flush=True),
+        on_update=lambda r: write_report(r, args.out),
+    )
     print(render_markdown(report))
     print(f"written: {Path(args.out) / 'budget.md'}, {Path(args.out) / 'budget.json'}", file=sys.stderr)
     return 0

@@ -56,6 +56,7 @@ of bone lengths over frames (std / mean), how often a view was rejected as an ou
 far apart two of a person's four truths are (each pair shares two of its three views: a scale
 for how much of a score is the truth's own error, `agreement`).
 """
+
 from __future__ import annotations
 
 import json
@@ -70,8 +71,19 @@ import numpy as np
 from . import bench
 from .metrics import METRIC_KEYS, score_track
 from .skeleton import load_skeleton
-from .triangulate import (Camera, CalibrationError, fill_and_smooth, fix_mirrors, fix_swaps, read_qualisys,
-                          refine_rotations, reject_spikes, stranger_views, swap_pairs, triangulate_robust)
+from .triangulate import (
+    CalibrationError,
+    Camera,
+    fill_and_smooth,
+    fix_mirrors,
+    fix_swaps,
+    read_qualisys,
+    refine_rotations,
+    reject_spikes,
+    stranger_views,
+    swap_pairs,
+    triangulate_robust,
+)
 
 SAMPLE_DIR = Path(__file__).resolve().parents[1] / "data" / "samples" / "pose2sim_multiperson"
 CALIBRATION = "Calib.qca.txt"
@@ -83,21 +95,74 @@ SUBJECTS = {  # a pixel on each person in frame 0 of each view: the detector's s
 }
 LAYOUT = "mediapipe33"
 
-SCORED_JOINTS = {"pelvis": ("l_hip", "r_hip"), **{n: (n,) for n in (
-    "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle", "l_shoulder", "r_shoulder",
-    "l_elbow", "r_elbow")}, "head": ("l_ear", "r_ear")}
+SCORED_JOINTS = {
+    "pelvis": ("l_hip", "r_hip"),
+    **{
+        n: (n,)
+        for n in (
+            "l_hip",
+            "r_hip",
+            "l_knee",
+            "r_knee",
+            "l_ankle",
+            "r_ankle",
+            "l_shoulder",
+            "r_shoulder",
+            "l_elbow",
+            "r_elbow",
+        )
+    },
+    "head": ("l_ear", "r_ear"),
+}
 """result joint name -> the landmarks (body point names) whose mean it is compared with"""
 FEET = {"l_heel": "l_heel", "l_toe": "l_big_toe", "r_heel": "r_heel", "r_toe": "r_big_toe"}
 """the truth's foot points (metrics' names) -> landmarks"""
-LANDMARKS = ("l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist", "l_hip", "r_hip",
-             "l_knee", "r_knee", "l_ankle", "r_ankle", "l_heel", "r_heel", "l_big_toe", "r_big_toe", "l_ear", "r_ear")
+LANDMARKS = (
+    "l_shoulder",
+    "r_shoulder",
+    "l_elbow",
+    "r_elbow",
+    "l_wrist",
+    "r_wrist",
+    "l_hip",
+    "r_hip",
+    "l_knee",
+    "r_knee",
+    "l_ankle",
+    "r_ankle",
+    "l_heel",
+    "r_heel",
+    "l_big_toe",
+    "r_big_toe",
+    "l_ear",
+    "r_ear",
+)
 """the landmarks triangulated (all the scored joints and feet need)"""
-BONES = (("l_shoulder", "l_elbow"), ("r_shoulder", "r_elbow"), ("l_elbow", "l_wrist"), ("r_elbow", "r_wrist"),
-         ("l_hip", "l_knee"), ("r_hip", "r_knee"), ("l_knee", "l_ankle"), ("r_knee", "r_ankle"),
-         ("l_shoulder", "r_shoulder"), ("l_hip", "r_hip"), ("l_heel", "l_big_toe"), ("r_heel", "r_big_toe"))
+BONES = (
+    ("l_shoulder", "l_elbow"),
+    ("r_shoulder", "r_elbow"),
+    ("l_elbow", "l_wrist"),
+    ("r_elbow", "r_wrist"),
+    ("l_hip", "l_knee"),
+    ("r_hip", "r_knee"),
+    ("l_knee", "l_ankle"),
+    ("r_knee", "r_ankle"),
+    ("l_shoulder", "r_shoulder"),
+    ("l_hip", "r_hip"),
+    ("l_heel", "l_big_toe"),
+    ("r_heel", "r_big_toe"),
+)
 TORSO = ("l_shoulder", "r_shoulder", "l_hip", "r_hip")
-LIMB_CHAINS = (("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"), ("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist"),
-               ("l_hip", "l_knee"), ("l_knee", "l_ankle"), ("r_hip", "r_knee"), ("r_knee", "r_ankle"))
+LIMB_CHAINS = (
+    ("l_shoulder", "l_elbow"),
+    ("l_elbow", "l_wrist"),
+    ("r_shoulder", "r_elbow"),
+    ("r_elbow", "r_wrist"),
+    ("l_hip", "l_knee"),
+    ("l_knee", "l_ankle"),
+    ("r_hip", "r_knee"),
+    ("r_knee", "r_ankle"),
+)
 """limb bones from the body outwards: (inner, outer) landmarks"""
 
 MIN_SCORE = 0.3
@@ -126,6 +191,7 @@ class RealBenchError(ValueError):
 
 # --- detections ------------------------------------------------------------------------------
 
+
 def detections_path(sample_dir: Path, view: str, person: str) -> Path:
     return Path(sample_dir) / "detections" / f"{view}_{person}.detections.json"
 
@@ -140,14 +206,18 @@ def redetect(sample_dir: Path = SAMPLE_DIR, views=VIEWS, persons=PERSONS, on_log
         for view in views:
             video = Path(sample_dir) / f"{view}.mp4"
             if not video.is_file():
-                raise RealBenchError(f"{video}: no such video; the real suite needs the four views {', '.join(VIEWS)}.mp4 "
-                                     f"in {sample_dir}")
+                raise RealBenchError(
+                    f"{video}: no such video; the real suite needs the four views {', '.join(VIEWS)}.mp4 "
+                    f"in {sample_dir}"
+                )
             doc = detect_video(str(video), subject=SUBJECTS[person][view], subject_frame=0)
             out.append(write_detections(detections_path(sample_dir, view, person), doc))
             if on_log:
                 src = doc["source"]
-                on_log(f"[real] detected {person} in {view}: frames without them {src['frames_without_person'] or 'none'}, "
-                       f"rejected detections of others at {src['rejected_frames'] or 'none'} -> {out[-1]}")
+                on_log(
+                    f"[real] detected {person} in {view}: frames without them {src['frames_without_person'] or 'none'}, "
+                    f"rejected detections of others at {src['rejected_frames'] or 'none'} -> {out[-1]}"
+                )
     return out
 
 
@@ -159,19 +229,25 @@ def load_cached(sample_dir: Path, person: str, views=VIEWS) -> dict:
     for view in views:
         path = detections_path(sample_dir, view, person)
         if not path.is_file():
-            raise RealBenchError(f"{path}: no such file; the cached detections of the {person} in {view} are missing. "
-                                 "Make them with `physmotion bench --suite real --redetect` (needs the detect install group)")
+            raise RealBenchError(
+                f"{path}: no such file; the cached detections of the {person} in {view} are missing. "
+                "Make them with `physmotion bench --suite real --redetect` (needs the detect install group)"
+            )
         try:
             docs[view] = read_json(path, "detections")
         except SchemaError as e:
             raise RealBenchError(f"{e}; make the file again with `physmotion bench --suite real --redetect`") from None
         if docs[view]["layout"] != LAYOUT:
-            raise RealBenchError(f"{path}: layout {docs[view]['layout']!r}; the real suite triangulates {LAYOUT} landmarks")
+            raise RealBenchError(
+                f"{path}: layout {docs[view]['layout']!r}; the real suite triangulates {LAYOUT} landmarks"
+            )
     fps = {round(d["fps"], 3) for d in docs.values()}
     counts = {len(d["frames"]) for d in docs.values()}
     if len(fps) > 1 or len(counts) > 1:
-        raise RealBenchError(f"the {person}'s detections differ in frame rate {sorted(fps)} or frame count {sorted(counts)} "
-                             "between views; the views are synchronised, so make them again with --redetect")
+        raise RealBenchError(
+            f"the {person}'s detections differ in frame rate {sorted(fps)} or frame count {sorted(counts)} "
+            "between views; the views are synchronised, so make them again with --redetect"
+        )
     return docs
 
 
@@ -185,6 +261,7 @@ def landmark_arrays(doc: dict, names=LANDMARKS) -> tuple[np.ndarray, np.ndarray]
 
 # --- cameras ----------------------------------------------------------------------------------
 
+
 def load_cameras(sample_dir: Path, views=VIEWS, docs: dict | None = None) -> dict[str, Camera]:
     """The calibration's cameras of `views`; checks that each view is there and that its image size
     is the detections' (RealBenchError otherwise)."""
@@ -195,12 +272,16 @@ def load_cameras(sample_dir: Path, views=VIEWS, docs: dict | None = None) -> dic
         raise RealBenchError(str(e)) from None
     missing = [v for v in views if v not in cams]
     if missing:
-        raise RealBenchError(f"{path}: no camera {', '.join(missing)} (it has {', '.join(cams)}); expected the Qualisys "
-                             f"calibration of the views {', '.join(views)} (Pose2Sim's Demo_MultiPerson/calibration)")
+        raise RealBenchError(
+            f"{path}: no camera {', '.join(missing)} (it has {', '.join(cams)}); expected the Qualisys "
+            f"calibration of the views {', '.join(views)} (Pose2Sim's Demo_MultiPerson/calibration)"
+        )
     for v, doc in (docs or {}).items():
         if tuple(doc["image_size"]) != cams[v].size:
-            raise RealBenchError(f"{path}: camera {v} is calibrated for {cams[v].size[0]}x{cams[v].size[1]} pixels, its "
-                                 f"detections are {doc['image_size'][0]}x{doc['image_size'][1]}; is this the calibration of this footage?")
+            raise RealBenchError(
+                f"{path}: camera {v} is calibrated for {cams[v].size[0]}x{cams[v].size[1]} pixels, its "
+                f"detections are {doc['image_size'][0]}x{doc['image_size'][1]}; is this the calibration of this footage?"
+            )
     return {v: cams[v] for v in views}
 
 
@@ -218,7 +299,7 @@ def shared_detections(people: dict[str, dict], views: list) -> dict[str, np.ndar
     out = {p: np.zeros(centres[p].shape[:2], bool) for p in people}
     names = list(people)
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             d = np.linalg.norm(centres[a] - centres[b], axis=-1)
             same = d < SAME_PERSON_TORSO * np.minimum(sizes[a], sizes[b])
             out[a] |= same
@@ -264,6 +345,7 @@ def _pairs(names=LANDMARKS) -> list[tuple[int, int]]:
 
 # --- pseudo ground truth ----------------------------------------------------------------------
 
+
 @dataclass
 class PseudoGT:
     """One person triangulated from some views. X (T, K, 3) world metres, smoothed (NaN: not
@@ -290,8 +372,9 @@ def _whose(order: list[Camera], uv: np.ndarray, sc: np.ndarray, shared: np.ndarr
     return uv, np.where(strangers[..., None], 0.0, sc)
 
 
-def pseudo_ground_truth(cams: dict[str, Camera], docs: dict, views: list, fps: float,
-                        shared: np.ndarray | None = None) -> PseudoGT:
+def pseudo_ground_truth(
+    cams: dict[str, Camera], docs: dict, views: list, fps: float, shared: np.ndarray | None = None
+) -> PseudoGT:
     """The person of `docs` ({view: detections}) triangulated from `views` (protocol step 3).
     shared (T, V): view-frames whose detection is also another person's (shared_detections), not used."""
     order = [cams[v] for v in views]
@@ -316,8 +399,17 @@ def pseudo_ground_truth(cams: dict[str, Camera], docs: dict, views: list, fps: f
     X, late = drop_implausible(fill_and_smooth(X, fps, SMOOTH_HZ))  # the gaps filled keep to the bones too
     spikes |= late
     used &= ~spikes[..., None]
-    return PseudoGT(views=list(views), X=X, used=used, rejected=rejected,
-                    swapped=swapped ^ flip, uv=uv, score=sc, strangers=strangers, spikes=spikes)
+    return PseudoGT(
+        views=list(views),
+        X=X,
+        used=used,
+        rejected=rejected,
+        swapped=swapped ^ flip,
+        uv=uv,
+        score=sc,
+        strangers=strangers,
+        spikes=spikes,
+    )
 
 
 def drop_implausible(X: np.ndarray, tol: float = BONE_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
@@ -356,8 +448,14 @@ def truth_for_camera(X: np.ndarray, cam: Camera, floor_z_m: float = 0.0) -> dict
     low[~np.isfinite(stacked[..., 1]).any(1)] = np.nan
     ground = cam.ground()
     ground["point"] = cam.to_camera(np.array([0.0, 0.0, floor_z_m])).tolist()
-    return {"joint_names": list(SCORED_JOINTS), "joints_cam": cam.to_camera(J), "joints_world": to_world(J),
-            "feet": feet_w, "lowest_point_world": low, "ground": ground}
+    return {
+        "joint_names": list(SCORED_JOINTS),
+        "joints_cam": cam.to_camera(J),
+        "joints_world": to_world(J),
+        "feet": feet_w,
+        "lowest_point_world": low,
+        "ground": ground,
+    }
 
 
 def floor_check(X: np.ndarray, fps: float) -> dict:
@@ -377,8 +475,12 @@ def floor_check(X: np.ndarray, fps: float) -> dict:
     still = speed < STILL_M_S
     h_cm = float(100 * np.nanmedian(low[still])) if still.any() else float("nan")
     raised = math.isfinite(h_cm) and abs(h_cm) > FLOOR_TOLERANCE_CM
-    return {"lowest_foot_still_cm": h_cm, "still_frames": int(still.sum()),
-            "ground_z_cm": h_cm if raised else 0.0, "on": "raised surface" if raised else "calibrated floor"}
+    return {
+        "lowest_foot_still_cm": h_cm,
+        "still_frames": int(still.sum()),
+        "ground_z_cm": h_cm if raised else 0.0,
+        "on": "raised surface" if raised else "calibrated floor",
+    }
 
 
 def identity_run(gt: PseudoGT, cam: Camera, uv: np.ndarray, score: np.ndarray) -> tuple[int, int]:
@@ -411,8 +513,14 @@ def _runs(mask):
     return list(zip(d[::2], d[1::2]))
 
 
-def quality(gt: PseudoGT, cams: dict[str, Camera], held_out: str, held_uv: np.ndarray, held_score: np.ndarray,
-            frames: np.ndarray) -> dict:
+def quality(
+    gt: PseudoGT,
+    cams: dict[str, Camera],
+    held_out: str,
+    held_uv: np.ndarray,
+    held_score: np.ndarray,
+    frames: np.ndarray,
+) -> dict:
     """The pseudo ground truth's own quality over `frames`: reprojection error (median and 90th
     percentile, px) in each used view (the points it was used for) and in the held-out view (every
     landmark it detected), bone-length spread (std / mean per bone, %), the percentages of points
@@ -426,16 +534,22 @@ def quality(gt: PseudoGT, cams: dict[str, Camera], held_out: str, held_uv: np.nd
     err = np.linalg.norm(cams[held_out].project(X) - held_uv[frames], axis=-1)
     reproj[held_out] = _pct(err[(held_score[frames] >= MIN_SCORE) & np.isfinite(err)])
     seen3 = (gt.score[frames] >= MIN_SCORE).sum(1) >= 3  # (T', K)
-    lengths = {f"{a}-{b}": np.linalg.norm(X[:, LANDMARKS.index(a)] - X[:, LANDMARKS.index(b)], axis=-1) for a, b in BONES}
+    lengths = {
+        f"{a}-{b}": np.linalg.norm(X[:, LANDMARKS.index(a)] - X[:, LANDMARKS.index(b)], axis=-1) for a, b in BONES
+    }
     spread = {k: float(100 * np.nanstd(v) / np.nanmean(v)) for k, v in lengths.items()}
-    return {"reprojection_px": reproj, "held_out": held_out,
-            "bone_spread_pct": spread, "bone_spread_mean_pct": float(np.mean(list(spread.values()))),
-            "outlier_view_pct": float(100 * gt.rejected[frames].any(-1)[seen3].mean()) if seen3.any() else float("nan"),
-            "swapped_pct": float(100 * gt.swapped[frames].mean()),
-            "limb_spread_mean_pct": float(np.mean([spread[f"{a}-{b}"] for a, b in LIMB_CHAINS])),
-            "missing_pct": float(100 * np.isnan(X[..., 0]).mean()),
-            "dropped_pct": float(100 * gt.spikes[frames].mean()),
-            "stranger_view_frames": {v: int(n) for v, n in zip(gt.views, gt.strangers[frames].sum(0))}}
+    return {
+        "reprojection_px": reproj,
+        "held_out": held_out,
+        "bone_spread_pct": spread,
+        "bone_spread_mean_pct": float(np.mean(list(spread.values()))),
+        "outlier_view_pct": float(100 * gt.rejected[frames].any(-1)[seen3].mean()) if seen3.any() else float("nan"),
+        "swapped_pct": float(100 * gt.swapped[frames].mean()),
+        "limb_spread_mean_pct": float(np.mean([spread[f"{a}-{b}"] for a, b in LIMB_CHAINS])),
+        "missing_pct": float(100 * np.isnan(X[..., 0]).mean()),
+        "dropped_pct": float(100 * gt.spikes[frames].mean()),
+        "stranger_view_frames": {v: int(n) for v, n in zip(gt.views, gt.strangers[frames].sum(0))},
+    }
 
 
 def _pct(err: np.ndarray) -> dict:
@@ -447,6 +561,7 @@ def _pct(err: np.ndarray) -> dict:
 
 
 # --- cases -----------------------------------------------------------------------------------
+
 
 @dataclass
 class Footage:
@@ -470,16 +585,29 @@ def load_footage(sample_dir: str | Path = SAMPLE_DIR) -> Footage:
     person's standing surface found (protocol 1-2 and the floor check)."""
     sample_dir = Path(sample_dir)
     if not sample_dir.is_dir():
-        raise RealBenchError(f"{sample_dir}: no such folder; expected the Pose2Sim footage "
-                             "(backend/data/samples/pose2sim_multiperson)")
-    people = {p: load_cached(sample_dir, p) for p in PERSONS}  # both, whatever is benched: each tells where the other is
+        raise RealBenchError(
+            f"{sample_dir}: no such folder; expected the Pose2Sim footage (backend/data/samples/pose2sim_multiperson)"
+        )
+    people = {
+        p: load_cached(sample_dir, p) for p in PERSONS
+    }  # both, whatever is benched: each tells where the other is
     cams = load_cameras(sample_dir, VIEWS, next(iter(people.values())))
     refined, report = refine_cameras(cams, people)
     fps = float(next(iter(people[PERSONS[0]].values()))["fps"])
     shared = shared_detections(people, list(VIEWS))
-    floors = {p: floor_check(pseudo_ground_truth(refined, people[p], list(VIEWS), fps, shared[p]).X, fps) for p in PERSONS}
-    footage = Footage(sample_dir=sample_dir, cams=refined, people=people, shared=shared, fps=fps, refinement=report,
-                      floors=floors, agreement={})
+    floors = {
+        p: floor_check(pseudo_ground_truth(refined, people[p], list(VIEWS), fps, shared[p]).X, fps) for p in PERSONS
+    }
+    footage = Footage(
+        sample_dir=sample_dir,
+        cams=refined,
+        people=people,
+        shared=shared,
+        fps=fps,
+        refinement=report,
+        floors=floors,
+        agreement={},
+    )
     footage.agreement = {p: agreement(footage, p) for p in PERSONS}
     return footage
 
@@ -488,7 +616,9 @@ def held_out_truth(footage: Footage, view: str, person: str) -> PseudoGT:
     """The person triangulated from every view but `view` (protocol step 3)."""
     others = [v for v in VIEWS if v != view]
     cols = [VIEWS.index(v) for v in others]
-    return pseudo_ground_truth(footage.cams, footage.people[person], others, footage.fps, footage.shared[person][:, cols])
+    return pseudo_ground_truth(
+        footage.cams, footage.people[person], others, footage.fps, footage.shared[person][:, cols]
+    )
 
 
 def agreement(footage: Footage, person: str) -> dict:
@@ -499,16 +629,19 @@ def agreement(footage: Footage, person: str) -> dict:
     J = {v: scored_joints(held_out_truth(footage, v, person).X) for v in VIEWS}
     mm, vel = [], []
     for i, a in enumerate(VIEWS):
-        for b in VIEWS[i + 1:]:
+        for b in VIEWS[i + 1 :]:
             fr = np.flatnonzero(np.isfinite(J[a]).all((1, 2)) & np.isfinite(J[b]).all((1, 2)))
             if len(fr) > 1:
                 mm.append(1000 * mpjpe(J[a][fr], J[b][fr]))
                 vel.append(velocity_error(J[a][fr], J[b][fr], footage.fps, fr))
-    return {"mpjpe_mm": float(np.mean(mm)) if mm else float("nan"), "vel_m_s": float(np.nanmean(vel)) if vel else float("nan")}
+    return {
+        "mpjpe_mm": float(np.mean(mm)) if mm else float("nan"),
+        "vel_m_s": float(np.nanmean(vel)) if vel else float("nan"),
+    }
 
 
 def parse_cases(spec: str | None) -> list[tuple[str, str]]:
-    """"cam01:man,cam03" -> [(view, person)]: a name is a view:person case, a view (both people) or
+    """ "cam01:man,cam03" -> [(view, person)]: a name is a view:person case, a view (both people) or
     a person (every view); empty or "all": all eight. ValueError naming what is unknown."""
     if not spec or spec == "all":
         return [(v, p) for p in PERSONS for v in VIEWS]
@@ -521,8 +654,10 @@ def parse_cases(spec: str | None) -> list[tuple[str, str]]:
         persons = [person] if person else list(PERSONS)
         bad = [v for v in views if v not in VIEWS] + [p for p in persons if p not in PERSONS]
         if bad:
-            raise ValueError(f"case {tok!r}: unknown {', '.join(bad)}; expected view:person with views "
-                             f"{', '.join(VIEWS)} and people {', '.join(PERSONS)} (e.g. cam01:man), a view, or a person")
+            raise ValueError(
+                f"case {tok!r}: unknown {', '.join(bad)}; expected view:person with views "
+                f"{', '.join(VIEWS)} and people {', '.join(PERSONS)} (e.g. cam01:man), a view, or a person"
+            )
         out += [(v, p) for p in persons for v in views if (v, p) not in out]
     return out
 
@@ -552,15 +687,25 @@ def prepare_case(footage: Footage, view: str, person: str, max_frames: int | Non
     if max_frames:
         end = min(end, start + int(max_frames))
     if end - start < 2:
-        raise RealBenchError(f"{view}:{person}: the held-out view's detections are the {person} in fewer than two "
-                             "frames in a row; nothing to reconstruct")
+        raise RealBenchError(
+            f"{view}:{person}: the held-out view's detections are the {person} in fewer than two "
+            "frames in a row; nothing to reconstruct"
+        )
     frames = np.arange(start, end)
     floor = footage.floors[person]
     truth = truth_for_camera(gt.X[frames], footage.cams[view], floor["ground_z_cm"] / 100)
     scored = np.isfinite(truth["joints_cam"]).all((1, 2)) & np.isfinite(truth["lowest_point_world"]).all(1)
-    return CaseData(name=f"{view}:{person}", view=view, person=person, frames=(int(start), int(end)),
-                    detections=clip_detections(doc, footage.cams[view], start, end), truth=truth, scored=scored,
-                    quality=quality(gt, footage.cams, view, uv, sc, frames), floor=floor)
+    return CaseData(
+        name=f"{view}:{person}",
+        view=view,
+        person=person,
+        frames=(int(start), int(end)),
+        detections=clip_detections(doc, footage.cams[view], start, end),
+        truth=truth,
+        scored=scored,
+        quality=quality(gt, footage.cams, view, uv, sc, frames),
+        floor=floor,
+    )
 
 
 def clip_detections(doc: dict, cam: Camera, start: int, end: int) -> dict:
@@ -571,8 +716,11 @@ def clip_detections(doc: dict, cam: Camera, start: int, end: int) -> dict:
     if doc.get("timestamps_s"):
         t = doc["timestamps_s"][start:end]
         out["timestamps_s"] = [round(x - t[0], 6) for x in t]
-    out["source"] = {**(doc.get("source") or {}), "clip_frames": [int(start), int(end)],
-                     "camera": f"calibrated ({CALIBRATION}, {cam.name}); lens distortion not removed (at most 0.2 px here)"}
+    out["source"] = {
+        **(doc.get("source") or {}),
+        "clip_frames": [int(start), int(end)],
+        "camera": f"calibrated ({CALIBRATION}, {cam.name}); lens distortion not removed (at most 0.2 px here)",
+    }
     return out
 
 
@@ -585,7 +733,9 @@ def score_case(case: CaseData, result: dict) -> dict:
         track = (result.get("tracks") or {}).get(name)
         if track is None:
             continue
-        frames = np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"], int)
+        frames = (
+            np.arange(len(track["joints_cam"])) if track.get("frames") is None else np.asarray(track["frames"], int)
+        )
         keep = case.scored[frames]
         sub = {"frames": frames[keep]}
         for key in ("joints_cam", "joints_world", "lowest_point_world", "lowest_height_world"):
@@ -595,8 +745,18 @@ def score_case(case: CaseData, result: dict) -> dict:
     return out
 
 
-def run_case(footage: Footage, view: str, person: str, budget: str = "fast", workers: int | None = None, seed: int = 0,
-             known_ground: bool = False, max_frames: int | None = None, reconstruct=None, save_dir=None) -> dict:
+def run_case(
+    footage: Footage,
+    view: str,
+    person: str,
+    budget: str = "fast",
+    workers: int | None = None,
+    seed: int = 0,
+    known_ground: bool = False,
+    max_frames: int | None = None,
+    reconstruct=None,
+    save_dir=None,
+) -> dict:
     """One case end to end (protocol 3-6); a record like bench.run_clip's, plus "case" (view, person,
     frames), "truth_quality" and "floor". Exceptions become "error"."""
     rec = {"clip": f"{view}:{person}", "error": None, "tracks": {}}
@@ -604,12 +764,22 @@ def run_case(footage: Footage, view: str, person: str, budget: str = "fast", wor
     try:
         case = prepare_case(footage, view, person, max_frames)
         T = case.frames[1] - case.frames[0]
-        rec.update(frames=T, video_s=T / footage.fps, truth_quality=case.quality, floor=case.floor,
-                   case={"view": view, "person": person, "frames": list(case.frames), "scored_frames": int(case.scored.sum())})
+        rec.update(
+            frames=T,
+            video_s=T / footage.fps,
+            truth_quality=case.quality,
+            floor=case.floor,
+            case={"view": view, "person": person, "frames": list(case.frames), "scored_frames": int(case.scored.sum())},
+        )
         fn = reconstruct or bench._default_reconstruct()
         t1 = time.perf_counter()
-        result = fn(case.detections, budget=budget, workers=workers, ground=case.truth["ground"] if known_ground else None,
-                    seed=seed)
+        result = fn(
+            case.detections,
+            budget=budget,
+            workers=workers,
+            ground=case.truth["ground"] if known_ground else None,
+            seed=seed,
+        )
         rec["wall_s"] = time.perf_counter() - t1
         if save_dir is not None:
             stem = case.name.replace(":", "_")
@@ -625,10 +795,24 @@ def run_case(footage: Footage, view: str, person: str, budget: str = "fast", wor
 
 # --- the suite -------------------------------------------------------------------------------
 
-def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", workers: int | None = None, seed: int = 0,
-             seeds: int = 1, known_ground: bool = False, max_frames: int | None = None, optimize: dict | None = None,
-             independent_windows: bool = False, reconstruct=None, save_results: bool = False,
-             sample_dir: str | Path = SAMPLE_DIR, footage: Footage | None = None, on_log=None) -> dict:
+
+def run_real(
+    cases,
+    budget: str = "fast",
+    out_dir: str | Path = "bench-out",
+    workers: int | None = None,
+    seed: int = 0,
+    seeds: int = 1,
+    known_ground: bool = False,
+    max_frames: int | None = None,
+    optimize: dict | None = None,
+    independent_windows: bool = False,
+    reconstruct=None,
+    save_results: bool = False,
+    sample_dir: str | Path = SAMPLE_DIR,
+    footage: Footage | None = None,
+    on_log=None,
+) -> dict:
     """Every case [(view, person)] in turn (for each of `seeds` seeds); writes out_dir/bench.json and
     bench.md after each; returns the report. reconstruct, optimize and independent_windows as in
     bench.run_bench; footage: load_footage(sample_dir) already made."""
@@ -641,13 +825,28 @@ def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", wor
     if overrides:
         reconstruct = bench._with_settings(reconstruct or bench._default_reconstruct(), overrides)
     footage = footage or load_footage(sample_dir)
-    report = {"schema": "physmotion.bench/1", "suite": "real",
-              "config": {"suite": "real", "cases": [f"{v}:{p}" for v, p in cases], "budget": budget, "workers": workers,
-                         "seed": seed, "seeds": seeds, "known_ground": known_ground, "max_frames": max_frames,
-                         "windows": "independent" if independent_windows else "chained", "optimize": dict(optimize or {}),
-                         "footage": _shown(footage.sample_dir), "machine": bench_machine()},
-              "calibration": footage.refinement, "truth_agreement": footage.agreement,
-              "standing_on": footage.floors, "clips": []}
+    report = {
+        "schema": "physmotion.bench/1",
+        "suite": "real",
+        "config": {
+            "suite": "real",
+            "cases": [f"{v}:{p}" for v, p in cases],
+            "budget": budget,
+            "workers": workers,
+            "seed": seed,
+            "seeds": seeds,
+            "known_ground": known_ground,
+            "max_frames": max_frames,
+            "windows": "independent" if independent_windows else "chained",
+            "optimize": dict(optimize or {}),
+            "footage": _shown(footage.sample_dir),
+            "machine": bench_machine(),
+        },
+        "calibration": footage.refinement,
+        "truth_agreement": footage.agreement,
+        "standing_on": footage.floors,
+        "clips": [],
+    }
     for s in range(seed, seed + seeds):
         for view, person in cases:
             tag = f"{view}:{person}" + (f" seed {s}" if seeds > 1 else "")
@@ -658,7 +857,9 @@ def run_real(cases, budget: str = "fast", out_dir: str | Path = "bench-out", wor
             rec["seed"] = s
             report["clips"].append(rec)
             if on_log:
-                on_log(f"[real] {tag}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s"))
+                on_log(
+                    f"[real] {tag}: " + (f"FAILED {rec['error']}" if rec["error"] else f"done in {rec['wall_s']:.1f} s")
+                )
             write_report(report, out_dir)
     return write_report(report, out_dir)
 
@@ -702,6 +903,7 @@ def write_report(report: dict, out_dir: str | Path) -> dict:
 
 # --- the report ------------------------------------------------------------------------------
 
+
 def _f(v, k=None) -> str:
     return bench._fmt(v, bench._DIGITS.get(k, 1))
 
@@ -710,30 +912,56 @@ def render_markdown(report: dict) -> str:
     """The real suite as markdown: scores per case and track, means ± spread over cases, ratios,
     speed, the pseudo ground truth's quality and the calibration refinement."""
     cfg, s = report["config"], report.get("summary") or {}
-    lines = [f"# physmotion bench — suite `real`, budget `{cfg['budget']}`"
-             + (f" with `{json.dumps(cfg['optimize'])}`" if cfg.get("optimize") else ""), "",
-             f"Cases: {', '.join(cfg['cases'])}; " + (f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, " if cfg.get("seeds", 1) > 1
-                                                     else f"seed {cfg['seed']}, ")
-             + f"workers {cfg['workers'] or 'all cores'}, ground {'given (calibrated)' if cfg['known_ground'] else 'estimated'}, "
-             + f"windows {cfg['windows']}" + (f", at most {cfg['max_frames']} frames" if cfg.get("max_frames") else "")
-             + f". Machine: {cfg['machine']}.", ""]
+    lines = [
+        f"# physmotion bench — suite `real`, budget `{cfg['budget']}`"
+        + (f" with `{json.dumps(cfg['optimize'])}`" if cfg.get("optimize") else ""),
+        "",
+        f"Cases: {', '.join(cfg['cases'])}; "
+        + (
+            f"seeds {cfg['seed']}–{cfg['seed'] + cfg['seeds'] - 1}, "
+            if cfg.get("seeds", 1) > 1
+            else f"seed {cfg['seed']}, "
+        )
+        + f"workers {cfg['workers'] or 'all cores'}, ground {'given (calibrated)' if cfg['known_ground'] else 'estimated'}, "
+        + f"windows {cfg['windows']}"
+        + (f", at most {cfg['max_frames']} frames" if cfg.get("max_frames") else "")
+        + f". Machine: {cfg['machine']}.",
+        "",
+    ]
     lines += _score_table(report["clips"], s) + [""] + _speed_table(report["clips"], s) + [""]
-    lines += _truth_table(report["clips"]) + [""] + _agreement_lines(report) + _calibration_table(report.get("calibration") or {})
-    lines += ["", "Protocol and metrics: docs/design/bench-real.md. Truth = 3-view triangulation of the detector's landmarks "
-              "(pseudo ground truth); the held-out view is reconstructed. Scored joints: pelvis (mid-hip), hips, knees, ankles, "
-              "shoulders, elbows, head (mid-ears). MPJPE-G in the held-out camera's coordinates; skate / float / pen. "
-              "against the truth's feet on its ground; jitter = mean joint acceleration ÷ the truth's (smoothed at 6 Hz).", ""]
+    lines += (
+        _truth_table(report["clips"])
+        + [""]
+        + _agreement_lines(report)
+        + _calibration_table(report.get("calibration") or {})
+    )
+    lines += [
+        "",
+        "Protocol and metrics: docs/design/bench-real.md. Truth = 3-view triangulation of the detector's landmarks "
+        "(pseudo ground truth); the held-out view is reconstructed. Scored joints: pelvis (mid-hip), hips, knees, ankles, "
+        "shoulders, elbows, head (mid-ears). MPJPE-G in the held-out camera's coordinates; skate / float / pen. "
+        "against the truth's feet on its ground; jitter = mean joint acceleration ÷ the truth's (smoothed at 6 Hz).",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def _score_table(clips: list[dict], s: dict) -> list[str]:
     keys = METRIC_KEYS
-    lines = ["| case | track | " + " | ".join(bench.METRIC_LABELS[k] for k in keys) + " |", "|" + "---|" * (len(keys) + 2)]
+    lines = [
+        "| case | track | " + " | ".join(bench.METRIC_LABELS[k] for k in keys) + " |",
+        "|" + "---|" * (len(keys) + 2),
+    ]
     for name, recs in bench.per_clip(clips).items():
         ok = [c for c in recs if c.get("error") is None]
         for c in recs:
             if c.get("error"):
-                lines.append(f"| {name} | FAILED | " + c["error"].replace("|", "\\|").replace("\n", " ")[:200] + " |" + " |" * (len(keys) - 1))
+                lines.append(
+                    f"| {name} | FAILED | "
+                    + c["error"].replace("|", "\\|").replace("\n", " ")[:200]
+                    + " |"
+                    + " |" * (len(keys) - 1)
+                )
         if ok:
             m = bench._track_means(ok)
             for t in bench.TRACKS:
@@ -741,48 +969,72 @@ def _score_table(clips: list[dict], s: dict) -> list[str]:
                     lines.append(f"| {name} | {t} | " + " | ".join(_f(m[t].get(k), k) for k in keys) + " |")
     if s.get("mean"):
         for t in [t for t in bench.TRACKS if any(t in c["tracks"] for c in clips)]:
-            lines.append(f"| **mean ± sd** | {t} | " + " | ".join(
-                f"{_f(s['mean'][t][k], k)} ± {_f(s['spread'][t][k], k)}" for k in keys) + " |")
-        lines.append("| **physics / kinematic** | | " + " | ".join(bench._fmt(s["physics_over_kinematic"][k], 2) for k in keys) + " |")
+            lines.append(
+                f"| **mean ± sd** | {t} | "
+                + " | ".join(f"{_f(s['mean'][t][k], k)} ± {_f(s['spread'][t][k], k)}" for k in keys)
+                + " |"
+            )
+        lines.append(
+            "| **physics / kinematic** | | "
+            + " | ".join(bench._fmt(s["physics_over_kinematic"][k], 2) for k in keys)
+            + " |"
+        )
     return lines
 
 
 def _speed_table(clips: list[dict], s: dict) -> list[str]:
-    lines = ["| case | clip frames | scored | video s | wall s | wall s / video s | rollouts | rollout overhead | re-anchored at |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | clip frames | scored | video s | wall s | wall s / video s | rollouts | rollout overhead | re-anchored at |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     several = len({c.get("seed", 0) for c in clips}) > 1
     for c in clips:
         case = c.get("case") or {}
         label = f"{c['clip']} seed {c.get('seed')}" if several else c["clip"]
         fr = case.get("frames")
-        lines.append(f"| {label} | {f'{fr[0]}–{fr[1] - 1}' if fr else '–'} | {_f(case.get('scored_frames'))} | "
-                     f"{bench._fmt(c.get('video_s'), 2)} | {_f(c.get('wall_s'))} | {_f(c.get('wall_s_per_video_s'))} | "
-                     f"{_f(c.get('rollouts'))} | {bench._fmt(c.get('rollout_overhead'), 2)} | "
-                     f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |")
+        lines.append(
+            f"| {label} | {f'{fr[0]}–{fr[1] - 1}' if fr else '–'} | {_f(case.get('scored_frames'))} | "
+            f"{bench._fmt(c.get('video_s'), 2)} | {_f(c.get('wall_s'))} | {_f(c.get('wall_s_per_video_s'))} | "
+            f"{_f(c.get('rollouts'))} | {bench._fmt(c.get('rollout_overhead'), 2)} | "
+            f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |"
+        )
     sp = s.get("speed")
     if sp:
-        lines.append(f"| **all** | | | {bench._fmt(sp['video_s'], 2)} | {_f(sp['wall_s'])} | {_f(sp['wall_s_per_video_s'])} | "
-                     f"{_f(sp['rollouts'])} | {bench._fmt(sp['rollout_overhead'], 2)} | |")
+        lines.append(
+            f"| **all** | | | {bench._fmt(sp['video_s'], 2)} | {_f(sp['wall_s'])} | {_f(sp['wall_s_per_video_s'])} | "
+            f"{_f(sp['rollouts'])} | {bench._fmt(sp['rollout_overhead'], 2)} | |"
+        )
     return lines
 
 
 def _truth_table(clips: list[dict]) -> list[str]:
-    lines = ["Pseudo ground truth (per case: the three other views; reprojection median / 90th percentile px):", "",
-             "| case | used views px | held-out view px | limb bones sd/mean % | all bones % | outlier view % | "
-             "L/R repaired % | dropped % | not triangulated % | standing on |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "Pseudo ground truth (per case: the three other views; reprojection median / 90th percentile px):",
+        "",
+        "| case | used views px | held-out view px | limb bones sd/mean % | all bones % | outlier view % | "
+        "L/R repaired % | dropped % | not triangulated % | standing on |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     seen = set()
     for c in clips:
         q, fl = c.get("truth_quality"), c.get("floor") or {}
         if not q or c["clip"] in seen:
             continue
         seen.add(c["clip"])
-        used = ", ".join(f"{v} {_f(r['median'])}/{_f(r['p90'])}" for v, r in q["reprojection_px"].items() if v != q["held_out"])
+        used = ", ".join(
+            f"{v} {_f(r['median'])}/{_f(r['p90'])}" for v, r in q["reprojection_px"].items() if v != q["held_out"]
+        )
         ho = q["reprojection_px"][q["held_out"]]
-        ground = (f"{fl.get('on')} ({_f(fl.get('ground_z_cm'))} cm; feet at {_f(fl.get('lowest_foot_still_cm'))} cm)"
-                  if fl else "–")
-        lines.append(f"| {c['clip']} | {used} | {_f(ho['median'])}/{_f(ho['p90'])} | {_f(q['limb_spread_mean_pct'])} | "
-                     f"{_f(q['bone_spread_mean_pct'])} | {_f(q['outlier_view_pct'])} | {_f(q['swapped_pct'])} | "
-                     f"{_f(q['dropped_pct'])} | {_f(q['missing_pct'])} | {ground} |")
+        ground = (
+            f"{fl.get('on')} ({_f(fl.get('ground_z_cm'))} cm; feet at {_f(fl.get('lowest_foot_still_cm'))} cm)"
+            if fl
+            else "–"
+        )
+        lines.append(
+            f"| {c['clip']} | {used} | {_f(ho['median'])}/{_f(ho['p90'])} | {_f(q['limb_spread_mean_pct'])} | "
+            f"{_f(q['bone_spread_mean_pct'])} | {_f(q['outlier_view_pct'])} | {_f(q['swapped_pct'])} | "
+            f"{_f(q['dropped_pct'])} | {_f(q['missing_pct'])} | {ground} |"
+        )
     return lines
 
 
@@ -790,23 +1042,33 @@ def _agreement_lines(report: dict) -> list[str]:
     ag = report.get("truth_agreement") or {}
     if not ag:
         return []
-    return ["Two truths of one person, each pair sharing two of its three views, differ by "
-            + "; ".join(f"{p} {_f(a['mpjpe_mm'])} mm, {_f(a['vel_m_s'], 'vel_err_m_s')} m/s" for p, a in ag.items())
-            + " (mean over the six pairs): differences between tracks smaller than this are within the truth's own error.", ""]
+    return [
+        "Two truths of one person, each pair sharing two of its three views, differ by "
+        + "; ".join(f"{p} {_f(a['mpjpe_mm'])} mm, {_f(a['vel_m_s'], 'vel_err_m_s')} m/s" for p, a in ag.items())
+        + " (mean over the six pairs): differences between tracks smaller than this are within the truth's own error.",
+        "",
+    ]
 
 
 def _calibration_table(cal: dict) -> list[str]:
     if not cal:
         return []
-    lines = [f"Calibration: each camera's rotation refined against the others on {cal.get('points')} points seen by all four "
-             "views (median reprojection px of their 4-view triangulation):", "",
-             "| camera | rotation correction deg | median px before | after |", "|---|---|---|---|"]
+    lines = [
+        f"Calibration: each camera's rotation refined against the others on {cal.get('points')} points seen by all four "
+        "views (median reprojection px of their 4-view triangulation):",
+        "",
+        "| camera | rotation correction deg | median px before | after |",
+        "|---|---|---|---|",
+    ]
     for cam, deg in cal["correction_deg"].items():
-        lines.append(f"| {cam} | {bench._fmt(deg, 2)} | {_f(cal['median_px_before'][cam])} | {_f(cal['median_px_after'][cam])} |")
+        lines.append(
+            f"| {cam} | {bench._fmt(deg, 2)} | {_f(cal['median_px_before'][cam])} | {_f(cal['median_px_after'][cam])} |"
+        )
     return lines
 
 
 # --- command line ----------------------------------------------------------------------------
+
 
 def main(args) -> int:
     """`physmotion bench --suite real` (options in bench.add_args)."""
@@ -825,10 +1087,21 @@ def main(args) -> int:
             redetect(sample_dir, on_log=print)
             if args.detect_only:
                 return 0
-        report = run_real(cases, budget=args.budget, out_dir=args.out, workers=args.workers, seed=args.seed,
-                          seeds=args.seeds, known_ground=args.known_ground, max_frames=args.max_frames, optimize=overrides,
-                          independent_windows=args.independent_windows, save_results=args.save_results,
-                          sample_dir=sample_dir, on_log=print)
+        report = run_real(
+            cases,
+            budget=args.budget,
+            out_dir=args.out,
+            workers=args.workers,
+            seed=args.seed,
+            seeds=args.seeds,
+            known_ground=args.known_ground,
+            max_frames=args.max_frames,
+            optimize=overrides,
+            independent_windows=args.independent_windows,
+            save_results=args.save_results,
+            sample_dir=sample_dir,
+            on_log=print,
+        )
     except RealBenchError as e:
         print(f"error: {e}")
         return 2

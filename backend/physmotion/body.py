@@ -12,6 +12,7 @@ each capsule's inertia is that of a solid cylinder plus two hemispheres, combine
 link's centre of mass with the parallel-axis theorem. The simulation raises the smallest moments of
 the light jointed links to a floor (`Body.inertia_floor_kgm2`) so that the solver converges.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -121,7 +122,9 @@ class Body:
             lines.append("    <inertial>")
             lines.append(f'      <origin xyz="{c[0]:.6f} {c[1]:.6f} {c[2]:.6f}" rpy="0 0 0"/>')
             lines.append(f'      <mass value="{self.link_mass_kg[i]:.6f}"/>')
-            lines.append(f'      <inertia ixx="{I[0,0]:.8f}" ixy="0" ixz="0" iyy="{I[1,1]:.8f}" iyz="0" izz="{I[2,2]:.8f}"/>')
+            lines.append(
+                f'      <inertia ixx="{I[0, 0]:.8f}" ixy="0" ixz="0" iyy="{I[1, 1]:.8f}" iyz="0" izz="{I[2, 2]:.8f}"/>'
+            )
             lines.append("    </inertial>")
             for link, a, b, r in self.capsules:
                 if link != i:
@@ -130,14 +133,16 @@ class Body:
                 L = float(np.linalg.norm(b - a))
                 roll, pitch, yaw = _rpy(_frame_from_z(b - a)) if L > 1e-9 else (0.0, 0.0, 0.0)
                 lines.append("    <collision>")
-                lines.append(f'      <origin xyz="{mid[0]:.6f} {mid[1]:.6f} {mid[2]:.6f}" rpy="{roll:.6f} {pitch:.6f} {yaw:.6f}"/>')
+                lines.append(
+                    f'      <origin xyz="{mid[0]:.6f} {mid[1]:.6f} {mid[2]:.6f}" rpy="{roll:.6f} {pitch:.6f} {yaw:.6f}"/>'
+                )
                 lines.append(f'      <geometry><capsule radius="{r:.6f}" length="{max(L, 1e-4):.6f}"/></geometry>')
                 lines.append("    </collision>")
             lines.append("  </link>")
         for i in range(1, sk.n_links):
             o = off[i]
             kind = "fixed" if sk.joint_fixed[i - 1] else "spherical"
-            lines.append(f'  <joint name="{sk.joint_names[i-1]}" type="{kind}">')
+            lines.append(f'  <joint name="{sk.joint_names[i - 1]}" type="{kind}">')
             lines.append(f'    <parent link="{sk.link_names[sk.parents[i]]}"/><child link="{sk.link_names[i]}"/>')
             lines.append(f'    <origin xyz="{o[0]:.6f} {o[1]:.6f} {o[2]:.6f}" rpy="0 0 0"/><axis xyz="1 0 0"/>')
             lines.append("  </joint>")
@@ -151,22 +156,35 @@ class Body:
             "height_m": round(self.height_m, 4),
             "mass_kg": round(self.mass_kg, 3),
             "links": [
-                {"name": n, "parent": None if sk.parents[i] < 0 else sk.link_names[sk.parents[i]],
-                 "offset": np.round(self.offsets[i], 5).tolist(),
-                 "mass_kg": round(float(self.link_mass_kg[i]), 4), "com": np.round(self.link_com[i], 5).tolist(),
-                 "inertia_diag": np.round(np.diag(self.link_inertia[i]), 6).tolist(),
-                 "simulated_inertia_diag": np.round(np.diag(self.simulated_inertia(i)), 6).tolist(),
-                 "joint": None if i == 0 else sk.joint_names[i - 1],
-                 "capsules": [{"from": np.round(a, 5).tolist(), "to": np.round(b, 5).tolist(), "radius": round(float(r), 5)}
-                              for (l, a, b, r) in self.capsules if l == i]}
-                for i, n in enumerate(sk.link_names)],
+                {
+                    "name": n,
+                    "parent": None if sk.parents[i] < 0 else sk.link_names[sk.parents[i]],
+                    "offset": np.round(self.offsets[i], 5).tolist(),
+                    "mass_kg": round(float(self.link_mass_kg[i]), 4),
+                    "com": np.round(self.link_com[i], 5).tolist(),
+                    "inertia_diag": np.round(np.diag(self.link_inertia[i]), 6).tolist(),
+                    "simulated_inertia_diag": np.round(np.diag(self.simulated_inertia(i)), 6).tolist(),
+                    "joint": None if i == 0 else sk.joint_names[i - 1],
+                    "capsules": [
+                        {"from": np.round(a, 5).tolist(), "to": np.round(b, 5).tolist(), "radius": round(float(r), 5)}
+                        for (l, a, b, r) in self.capsules
+                        if l == i
+                    ],
+                }
+                for i, n in enumerate(sk.link_names)
+            ],
             "max_torque_nm": dict(zip(sk.joint_names, np.round(self.max_torque_nm, 2).tolist())),
             "inertia_floor_kgm2": self.inertia_floor_kgm2,
         }
 
 
-def build_body(shape: np.ndarray | None = None, *, height_m: float | None = None, mass_kg: float | None = None,
-               skeleton: Skeleton | None = None) -> Body:
+def build_body(
+    shape: np.ndarray | None = None,
+    *,
+    height_m: float | None = None,
+    mass_kg: float | None = None,
+    skeleton: Skeleton | None = None,
+) -> Body:
     """Body from a shape vector (segment lengths). `height_m` rescales the shape to that height;
     `mass_kg` defaults to BMI 22 at the resulting height. Torque limits scale with mass / 70 kg."""
     sk = skeleton or load_skeleton()
@@ -177,7 +195,9 @@ def build_body(shape: np.ndarray | None = None, *, height_m: float | None = None
         raise ValueError(f"body shape must be positive segment lengths, got {shape.tolist()}")
     height = sk.height(shape)
     if not 0.5 <= height <= 2.6:
-        raise ValueError(f"body height {height:.2f} m is outside 0.5–2.6 m; give the person's height (--height) or check the camera")
+        raise ValueError(
+            f"body height {height:.2f} m is outside 0.5–2.6 m; give the person's height (--height) or check the camera"
+        )
     mass = default_mass_kg(height) if mass_kg is None else float(mass_kg)
     if not 10 <= mass <= 400:
         raise ValueError(f"body mass {mass} kg is outside 10–400 kg")

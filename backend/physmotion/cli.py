@@ -1,4 +1,5 @@
 """The `physmotion` command line. Each subcommand's options live with the stage that runs it."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,7 +19,9 @@ COMMANDS = {
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Only the chosen command's module is imported (detection pulls in mediapipe, which is slow)."""
-    parser = argparse.ArgumentParser(prog="physmotion", description="Physically plausible 3d human motion from monocular video.")
+    parser = argparse.ArgumentParser(
+        prog="physmotion", description="Physically plausible 3d human motion from monocular video."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

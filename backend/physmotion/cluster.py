@@ -12,6 +12,7 @@ Fault tolerance: an actor that dies (its process killed, its node lost) is repla
 the window's context is re-sent to it and its chunk is evaluated again; at most `max_retries`
 replacements per call, then `WorkerError`. Errors raised by the rollout itself are not retried.
 """
+
 from __future__ import annotations
 
 import logging
@@ -88,9 +89,17 @@ def connect(n_cpus: int | None = None, address: str | None = None) -> bool:
 
 
 class RayExecutor:
-    def __init__(self, body: Body, scene: dict | None, dt_s: float, n_workers: int | None = None,
-                 solver_iterations: int = 10, address: str | None = None, max_retries: int = 3,
-                 start_timeout_s: float = 120.0):
+    def __init__(
+        self,
+        body: Body,
+        scene: dict | None,
+        dt_s: float,
+        n_workers: int | None = None,
+        solver_iterations: int = 10,
+        address: str | None = None,
+        max_retries: int = 3,
+        start_timeout_s: float = 120.0,
+    ):
         from .executor import default_workers
 
         self.max_retries = max_retries
@@ -114,8 +123,10 @@ class RayExecutor:
             self.pids = ray.get([a.ready.remote() for a in self.actors], timeout=start_timeout_s)  # process ids
         except GetTimeoutError:
             self.close()
-            raise WorkerError(f"Ray rollout actors did not start within {start_timeout_s:.0f} s "
-                              f"(cluster resources: {ray.cluster_resources() if ray.is_initialized() else '?'})") from None
+            raise WorkerError(
+                f"Ray rollout actors did not start within {start_timeout_s:.0f} s "
+                f"(cluster resources: {ray.cluster_resources() if ray.is_initialized() else '?'})"
+            ) from None
         except Exception:
             self.close()
             raise
@@ -130,7 +141,9 @@ class RayExecutor:
         try:
             self.pids[i] = ray.get(a.ready.remote(), timeout=self.start_timeout_s)
         except GetTimeoutError:
-            raise WorkerError(f"a replacement Ray rollout actor did not start within {self.start_timeout_s:.0f} s") from None
+            raise WorkerError(
+                f"a replacement Ray rollout actor did not start within {self.start_timeout_s:.0f} s"
+            ) from None
         if self._ctx_ref is not None:
             ray.get(a.set_context.remote(self._ctx_ref))
         if self._ctxs_ref is not None:
@@ -202,7 +215,9 @@ class RayExecutor:
         """Rows of several windows in one batch, split evenly over the actors."""
         items = [(k, np.asarray(X)) for k, X in items]
         plan = split_groups(items, self.n_workers)
-        used = [(i, parts, [(key, items[g][1][rows]) for g, key, rows in parts]) for i, parts in enumerate(plan) if parts]
+        used = [
+            (i, parts, [(key, items[g][1][rows]) for g, key, rows in parts]) for i, parts in enumerate(plan) if parts
+        ]
         refs = [self.actors[i].evaluate_many.remote(arg) for i, _, arg in used]
         if self._after_submit is not None:
             self._after_submit(self)

@@ -18,6 +18,7 @@ for a second and the detector restarts. `lock=False` runs the plain detector on 
 and only reports identity switches.
 Frames without a person get keypoints with score 0 and world_landmarks null.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,8 +32,17 @@ import numpy as np
 os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ logging: warnings and errors only
 import mediapipe as mp  # noqa: E402  (optional install group `detect`)
 
-from .keypoints import (IdentityRule, TrackReference, anchor, camera_given, camera_prior,  # noqa: E402
-                        identity_switches, keypoints_list, new_document, write_detections)
+from .keypoints import (  # noqa: E402
+    IdentityRule,
+    TrackReference,
+    anchor,
+    camera_given,
+    camera_prior,
+    identity_switches,
+    keypoints_list,
+    new_document,
+    write_detections,
+)
 from .video import Video, VideoError, scaled_size  # noqa: E402
 
 LAYOUT = "mediapipe33"
@@ -55,9 +65,15 @@ class PoseOut:
 
 
 def _new_pose(static: bool, segmentation: bool):
-    return mp.solutions.pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=True,
-                                  enable_segmentation=segmentation, smooth_segmentation=segmentation,
-                                  min_detection_confidence=0.5, min_tracking_confidence=0.5)
+    return mp.solutions.pose.Pose(
+        static_image_mode=static,
+        model_complexity=1,
+        smooth_landmarks=True,
+        enable_segmentation=segmentation,
+        smooth_segmentation=segmentation,
+        min_detection_confidence=0.5,
+        min_tracking_confidence=0.5,
+    )
 
 
 def _run_pose(pose, img: np.ndarray) -> PoseOut | None:
@@ -254,6 +270,7 @@ class SubjectTracker:
 
 # --- choosing the subject ---------------------------------------------------------------------
 
+
 def detect_in_crop(img: np.ndarray, box) -> PoseOut | None:
     """The person in img[box] (x0, y0, x1, y1), single-image mode, at the crop's resolution; img pixels."""
     pose = _new_pose(static=True, segmentation=False)
@@ -278,15 +295,21 @@ def choose_subject(img: np.ndarray, *, point=None, box=None) -> PoseOut:
             raise DetectError(f"subject box {b.tolist()}: expected x0,y0,x1,y1 with x1 > x0 and y1 > y0 (pixels)")
         out = detect_in_crop(img, grow(b, 0.15 * max(b[2] - b[0], b[3] - b[1]), size))
         if out is None:
-            raise DetectError(f"no person found inside the subject box {np.round(b).tolist()}; "
-                              "draw the box around the whole person on a frame where they are visible")
+            raise DetectError(
+                f"no person found inside the subject box {np.round(b).tolist()}; "
+                "draw the box around the whole person on a frame where they are visible"
+            )
         return out
     p = np.asarray(point, dtype=float)
     if not (0 <= p[0] < w and 0 <= p[1] < h):
         raise DetectError(f"subject point {p.tolist()} is outside the {w}x{h} image; expected pixels of the video")
     seen = []
     for frac in (0.35, 0.6, 1.0, None):
-        crop = [0, 0, w, h] if frac is None else [p[0] - frac * h / 2, p[1] - frac * h / 2, p[0] + frac * h / 2, p[1] + frac * h / 2]
+        crop = (
+            [0, 0, w, h]
+            if frac is None
+            else [p[0] - frac * h / 2, p[1] - frac * h / 2, p[0] + frac * h / 2, p[1] + frac * h / 2]
+        )
         out = detect_in_crop(img, crop)
         if out is None:
             continue
@@ -295,11 +318,14 @@ def choose_subject(img: np.ndarray, *, point=None, box=None) -> PoseOut:
         if g[0] <= p[0] <= g[2] and g[1] <= p[1] <= g[3]:
             return out
         seen.append(np.round(b).tolist())
-    raise DetectError(f"no person at the subject point {p.round().tolist()}; people found at boxes {seen or 'none'}; "
-                      "click on the person, on a frame where their whole body is visible")
+    raise DetectError(
+        f"no person at the subject point {p.round().tolist()}; people found at boxes {seen or 'none'}; "
+        "click on the person, on a frame where their whole body is visible"
+    )
 
 
 # --- the whole video --------------------------------------------------------------------------
+
 
 def _rle(mask: np.ndarray, max_side: int = 128) -> dict:
     """Person mask (h, w) in [0, 1] -> {"size": [h', w'], "counts": [...]}: the mask shrunk to at most
@@ -349,9 +375,19 @@ def _backward_frames(video: Video, stop: int, size, chunk: int = 24):
         end = begin
 
 
-def detect_video(path, *, subject=None, subject_box=None, subject_frame: int = 0, fx: float | None = None,
-                 progress=None, max_frames: int | None = None, mask: bool = False, lock: bool = True,
-                 max_side: int | None = 1280) -> dict:
+def detect_video(
+    path,
+    *,
+    subject=None,
+    subject_box=None,
+    subject_frame: int = 0,
+    fx: float | None = None,
+    progress=None,
+    max_frames: int | None = None,
+    mask: bool = False,
+    lock: bool = True,
+    max_side: int | None = 1280,
+) -> dict:
     """Detect the subject's landmarks on every frame of a video -> detections dict (validated).
 
     subject: (x, y) pixel of the upright video on frame `subject_frame`; subject_box: (x0, y0, x1, y1).
@@ -410,30 +446,52 @@ def detect_video(path, *, subject=None, subject_box=None, subject_frame: int = 0
         results[first] = FrameResult(kp=start_out.kp, world=start_out.world)
     frames = [_frame_record(r, scale, mask) for r in results]
     if not any(r.kp is not None for r in results):
-        raise DetectError(f"{path}: no person detected in any of the {n} frames; "
-                          "expected a video with a person whose whole body is mostly in view")
+        raise DetectError(
+            f"{path}: no person detected in any of the {n} frames; "
+            "expected a video with a person whose whole body is mostly in view"
+        )
     kp = np.array([f["keypoints"] for f in frames], dtype=float)
     switches = identity_switches(kp, times, LAYOUT)
     for i in switches:
         frames[i]["identity_switch"] = True
     camera = camera_given(info.width, info.height, fx) if fx is not None else camera_prior(info.width, info.height)
-    source = {"detector": DETECTOR, "video": os.path.basename(info.path), "frames_in_video": info.frame_count,
-              "rotation_deg": info.rotation_deg, "detection_size": list(size), "variable_frame_rate": info.variable_frame_rate,
-              "subject": {"mode": "point" if subject is not None else "box" if subject_box is not None else "first person",
-                          "point": list(map(float, subject)) if subject is not None else None,
-                          "box": list(map(float, subject_box)) if subject_box is not None else None,
-                          "frame": int(subject_frame), "locked": bool(lock)},
-              "identity_switches": switches, "rejected_frames": sorted(rejected),
-              "frames_without_person": [i for i, r in enumerate(results) if r.kp is None],
-              "seconds": round(time.perf_counter() - t0, 3)}
+    source = {
+        "detector": DETECTOR,
+        "video": os.path.basename(info.path),
+        "frames_in_video": info.frame_count,
+        "rotation_deg": info.rotation_deg,
+        "detection_size": list(size),
+        "variable_frame_rate": info.variable_frame_rate,
+        "subject": {
+            "mode": "point" if subject is not None else "box" if subject_box is not None else "first person",
+            "point": list(map(float, subject)) if subject is not None else None,
+            "box": list(map(float, subject_box)) if subject_box is not None else None,
+            "frame": int(subject_frame),
+            "locked": bool(lock),
+        },
+        "identity_switches": switches,
+        "rejected_frames": sorted(rejected),
+        "frames_without_person": [i for i, r in enumerate(results) if r.kp is None],
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
     if mask:
-        source["mask_encoding"] = "rle: the person mask shrunk to at most 128 px a side, row-major run lengths, off first"
-    doc = new_document(fps=info.fps, image_size=(info.width, info.height), layout=LAYOUT, frames=frames,
-                       camera=camera, timestamps_s=times, source=source)
+        source["mask_encoding"] = (
+            "rle: the person mask shrunk to at most 128 px a side, row-major run lengths, off first"
+        )
+    doc = new_document(
+        fps=info.fps,
+        image_size=(info.width, info.height),
+        layout=LAYOUT,
+        frames=frames,
+        camera=camera,
+        timestamps_s=times,
+        source=source,
+    )
     return doc
 
 
 # --- command line -----------------------------------------------------------------------------
+
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     try:
@@ -449,15 +507,34 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("video", help="video file (mp4, mov, webm, mkv)")
     p.add_argument("-o", "--output", required=True, help="detections file to write (physmotion.detections/1 JSON)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--subject", type=lambda s: _floats(s, 2, "--subject"), metavar="X,Y",
-                   help="follow the person at this pixel of --subject-frame")
-    g.add_argument("--subject-box", type=lambda s: _floats(s, 4, "--subject-box"), metavar="X0,Y0,X1,Y1",
-                   help="follow the person inside this box of --subject-frame")
-    p.add_argument("--subject-frame", type=int, default=0, help="frame index where --subject/--subject-box is given (default 0)")
-    p.add_argument("--fx", type=float, help="focal length in pixels (default: estimated from a 53 degree diagonal field of view)")
+    g.add_argument(
+        "--subject",
+        type=lambda s: _floats(s, 2, "--subject"),
+        metavar="X,Y",
+        help="follow the person at this pixel of --subject-frame",
+    )
+    g.add_argument(
+        "--subject-box",
+        type=lambda s: _floats(s, 4, "--subject-box"),
+        metavar="X0,Y0,X1,Y1",
+        help="follow the person inside this box of --subject-frame",
+    )
+    p.add_argument(
+        "--subject-frame", type=int, default=0, help="frame index where --subject/--subject-box is given (default 0)"
+    )
+    p.add_argument(
+        "--fx", type=float, help="focal length in pixels (default: estimated from a 53 degree diagonal field of view)"
+    )
     p.add_argument("--mask", action="store_true", help="also store a compact person mask per frame")
-    p.add_argument("--no-lock", action="store_true", help="plain detector on the whole frame: identity switches are only reported")
-    p.add_argument("--max-side", type=int, default=1280, help="shrink frames to this longer side before detection (0: full size; the detector sees a crop around the subject, so this barely changes its speed)")
+    p.add_argument(
+        "--no-lock", action="store_true", help="plain detector on the whole frame: identity switches are only reported"
+    )
+    p.add_argument(
+        "--max-side",
+        type=int,
+        default=1280,
+        help="shrink frames to this longer side before detection (0: full size; the detector sees a crop around the subject, so this barely changes its speed)",
+    )
     p.add_argument("--max-frames", type=int, help="only the first N frames")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -471,16 +548,27 @@ def main(args) -> int:
             print(f"{chr(13) if live else ''}detect: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
 
     try:
-        doc = detect_video(args.video, subject=args.subject, subject_box=args.subject_box, subject_frame=args.subject_frame,
-                           fx=args.fx, progress=progress, max_frames=args.max_frames, mask=args.mask,
-                           lock=not args.no_lock, max_side=args.max_side or None)
+        doc = detect_video(
+            args.video,
+            subject=args.subject,
+            subject_box=args.subject_box,
+            subject_frame=args.subject_frame,
+            fx=args.fx,
+            progress=progress,
+            max_frames=args.max_frames,
+            mask=args.mask,
+            lock=not args.no_lock,
+            max_side=args.max_side or None,
+        )
         write_detections(args.output, doc)
     except (VideoError, DetectError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     src = doc["source"]
     n = len(doc["frames"])
-    print(f"{args.output}: {n} frames, {n - len(src['frames_without_person'])} with the subject; "
-          f"identity switches at {src['identity_switches'] or 'none'}; rejected detections of others at "
-          f"{src['rejected_frames'] or 'none'}; {n / max(src['seconds'], 1e-9):.1f} frames/s")
+    print(
+        f"{args.output}: {n} frames, {n - len(src['frames_without_person'])} with the subject; "
+        f"identity switches at {src['identity_switches'] or 'none'}; rejected detections of others at "
+        f"{src['rejected_frames'] or 'none'}; {n / max(src['seconds'], 1e-9):.1f} frames/s"
+    )
     return 0

@@ -11,6 +11,7 @@ the pelvis frame, pelvis angular velocity in the pelvis frame, each joint's angu
 link's frame). Generalized forces on a spherical joint are torques in the child link's frame, as pybullet's
 TORQUE_CONTROL takes them. World: +y up.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -42,7 +43,9 @@ def build_model(body: Body, gravity_mps2: float = 9.81) -> pin.Model:
     model.gravity.linear = np.array([0.0, -gravity_mps2, 0.0])
     where = {}  # link -> (pinocchio joint id, the link frame's placement in that joint's frame)
     for i in _depth_first(sk.parents):
-        inertia = pin.Inertia(float(body.link_mass_kg[i]), body.link_com[i].copy(), np.diag(np.diag(body.simulated_inertia(i))))
+        inertia = pin.Inertia(
+            float(body.link_mass_kg[i]), body.link_com[i].copy(), np.diag(np.diag(body.simulated_inertia(i)))
+        )
         if i == 0:
             joint, place = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root"), pin.SE3.Identity()
         else:

@@ -12,6 +12,7 @@ windows at once (parallel segments, physmotion.segments): `set_contexts({key: ct
 `evaluate_many([(key, X), ...])` (all rows in one batch, split evenly over the workers) and
 `detail_many([(key, x), ...])`.
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -162,7 +163,9 @@ class WorkerError(RuntimeError):
 class LocalExecutor:
     """N worker processes with pipes; spawn start method (safe inside a threaded server)."""
 
-    def __init__(self, body: Body, scene: dict | None, dt_s: float, n_workers: int | None = None, solver_iterations: int = 10):
+    def __init__(
+        self, body: Body, scene: dict | None, dt_s: float, n_workers: int | None = None, solver_iterations: int = 10
+    ):
         self.n_workers = n_workers or default_workers()
         ctx = mp.get_context("spawn")
         self.conns, self.procs = [], []

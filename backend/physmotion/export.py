@@ -12,6 +12,7 @@ longest.
 
     physmotion export result.json --format bvh|glb|csv|json -o FILE [--track physics|kinematic] [--piece K]
 """
+
 from __future__ import annotations
 
 import io
@@ -25,8 +26,13 @@ from scipy.spatial.transform import Rotation
 
 FORMATS = ("bvh", "glb", "csv", "json")
 BVH_EULER = "ZXY"  # channel order of every joint; R = Rz @ Rx @ Ry (intrinsic)
-END_SITES_M = {"head": (0.0, 0.12, 0.0), "l_hand": (0.0, -0.08, 0.0), "r_hand": (0.0, -0.08, 0.0),
-               "l_toes": (0.0, 0.0, 0.05), "r_toes": (0.0, 0.0, 0.05)}
+END_SITES_M = {
+    "head": (0.0, 0.12, 0.0),
+    "l_hand": (0.0, -0.08, 0.0),
+    "r_hand": (0.0, -0.08, 0.0),
+    "l_toes": (0.0, 0.0, 0.05),
+    "r_toes": (0.0, 0.0, 0.05),
+}
 
 
 class ExportError(ValueError):
@@ -38,8 +44,10 @@ def pick_track(result: dict, track: str | None = None) -> tuple[str, dict]:
     tracks = result.get("tracks") or {}
     name = track or ("physics" if "physics" in tracks else "kinematic")
     if name not in tracks:
-        raise ExportError(f"the result has no {name!r} track (it has: {', '.join(tracks) or 'none'}); "
-                          "pick another with --track, or run the physics stage first")
+        raise ExportError(
+            f"the result has no {name!r} track (it has: {', '.join(tracks) or 'none'}); "
+            "pick another with --track, or run the physics stage first"
+        )
     t = tracks[name]
     for key in ("root_pos_world", "root_quat_world", "joint_rotvecs", "joints_world"):
         if key not in t:
@@ -167,8 +175,15 @@ def joints_csv(result: dict, track: str | None = None, coords: str = "world") ->
 
 def joints_json(result: dict, track: str | None = None) -> dict:
     name, t = pick_track(result, track)
-    return {"schema": "physmotion.joints/1", "track": name, "fps": result.get("fps"), "joint_names": result["joint_names"],
-            "frames": track_frames(t).tolist(), "joints_world": t["joints_world"], "joints_cam": t.get("joints_cam")}
+    return {
+        "schema": "physmotion.joints/1",
+        "track": name,
+        "fps": result.get("fps"),
+        "joint_names": result["joint_names"],
+        "frames": track_frames(t).tolist(),
+        "joints_world": t["joints_world"],
+        "joints_cam": t.get("joints_cam"),
+    }
 
 
 # --- GLB -------------------------------------------------------------------------------------
@@ -214,8 +229,9 @@ def glb_bytes(result: dict, track: str | None = None) -> bytes:
         animate(0, "rotation", _unit(root_q[rows]), "VEC4")
         for i in range(1, len(links)):
             animate(i, "rotation", _unit(joint_q[rows, i - 1]), "VEC4")
-        animations.append({"name": "motion" if len(groups) == 1 else f"piece {k + 1}", "samplers": samplers,
-                           "channels": channels})
+        animations.append(
+            {"name": "motion" if len(groups) == 1 else f"piece {k + 1}", "samplers": samplers, "channels": channels}
+        )
     kids = _children(links)
     index = {l["name"]: i for i, l in enumerate(links)}
     nodes = []
@@ -225,15 +241,26 @@ def glb_bytes(result: dict, track: str | None = None) -> bytes:
             node["children"] = [index[k] for k in kids[l["name"]]]
         nodes.append(node)
     binary = b"".join(blobs)
-    doc = {"asset": {"version": "2.0", "generator": "physmotion export"}, "scene": 0,
-           "scenes": [{"nodes": [0]}], "nodes": nodes,
-           "animations": animations,
-           "buffers": [{"byteLength": len(binary)}], "bufferViews": views, "accessors": accessors}
+    doc = {
+        "asset": {"version": "2.0", "generator": "physmotion export"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": nodes,
+        "animations": animations,
+        "buffers": [{"byteLength": len(binary)}],
+        "bufferViews": views,
+        "accessors": accessors,
+    }
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * (-len(js) % 4)
     total = 12 + 8 + len(js) + 8 + len(binary)
-    return (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(js), b"JSON") + js
-            + struct.pack("<I4s", len(binary), b"BIN\0") + binary)
+    return (
+        struct.pack("<4sII", b"glTF", 2, total)
+        + struct.pack("<I4s", len(js), b"JSON")
+        + js
+        + struct.pack("<I4s", len(binary), b"BIN\0")
+        + binary
+    )
 
 
 def _unit(q: np.ndarray) -> np.ndarray:
@@ -260,15 +287,23 @@ def export_bytes(result: dict, fmt: str, track: str | None = None, piece: int | 
 
 def add_args(p):
     p.add_argument("result", help="a physmotion.result/1 JSON file")
-    p.add_argument("--format", choices=FORMATS, required=True, help="bvh (Blender/Maya/Unity), glb (glTF), csv or json of joints")
+    p.add_argument(
+        "--format", choices=FORMATS, required=True, help="bvh (Blender/Maya/Unity), glb (glTF), csv or json of joints"
+    )
     p.add_argument("-o", "--output", required=True, help="file to write")
     p.add_argument("--track", choices=["physics", "kinematic"], default=None, help="default: physics if present")
-    p.add_argument("--piece", type=int, default=None, metavar="K",
-                   help="BVH of a video in pieces (long gaps with no person): piece K (0-based; default the longest)")
+    p.add_argument(
+        "--piece",
+        type=int,
+        default=None,
+        metavar="K",
+        help="BVH of a video in pieces (long gaps with no person): piece K (0-based; default the longest)",
+    )
 
 
 def main(args) -> int:
     from .schema import SchemaError, read_json
+
     try:
         result = read_json(args.result, "result")
         data = export_bytes(result, args.format, args.track, args.piece)

@@ -18,6 +18,7 @@ frame, or the one nearest `--subject X,Y`), frame to frame by the nearest hip ce
 a frame empty (score 0) when only someone else is there (`keypoints.IdentityRule`).
 Pixels need the image size: from `--video`, `--width/--height`; the rate from `--video` or `--fps`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,8 +30,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .keypoints import (TrackReference, anchor, camera_given, camera_prior, identity_switches, keypoints_list,
-                        new_document, write_detections)
+from .keypoints import (
+    TrackReference,
+    anchor,
+    camera_given,
+    camera_prior,
+    identity_switches,
+    keypoints_list,
+    new_document,
+    write_detections,
+)
 from .schema import SchemaError
 from .skeleton import load_skeleton
 
@@ -56,6 +65,7 @@ class Parsed:
 
 
 # --- reading each format ----------------------------------------------------------------------
+
 
 def _frame_number(key, fallback: int) -> int:
     """An image id or file name -> its frame number (the last integer in it)."""
@@ -99,16 +109,20 @@ def _mmpose_instances(instances, what: str) -> list[np.ndarray]:
             xy = xy[0]
         sc = np.asarray(inst.get("keypoint_scores", np.ones(len(xy))), dtype=float).reshape(-1)
         if xy.ndim != 2 or xy.shape[1] < 2 or len(sc) != len(xy):
-            raise KeypointImportError(f"{what}[{j}]: keypoints {xy.shape} and keypoint_scores ({len(sc)}) do not match; "
-                               "expected [[x, y], ...] and one score per keypoint")
+            raise KeypointImportError(
+                f"{what}[{j}]: keypoints {xy.shape} and keypoint_scores ({len(sc)}) do not match; "
+                "expected [[x, y], ...] and one score per keypoint"
+            )
         people.append(np.column_stack([xy[:, :2], sc]))
     return people
 
 
 def parse_mmpose(doc) -> Parsed:
     frames = doc["instance_info"] if isinstance(doc, dict) else doc
-    items = [(_frame_number(f.get("frame_id", i), i), _mmpose_instances(f["instances"], f"frame {i} instances"))
-             for i, f in enumerate(frames)]
+    items = [
+        (_frame_number(f.get("frame_id", i), i), _mmpose_instances(f["instances"], f"frame {i} instances"))
+        for i, f in enumerate(frames)
+    ]
     return Parsed(_group(items), "mmpose")
 
 
@@ -121,7 +135,9 @@ def _yolo_people(dets, what: str) -> list[np.ndarray]:
         x, y = np.asarray(k["x"], float), np.asarray(k["y"], float)
         v = np.asarray(k.get("visible", np.ones(len(x))), float)
         if not (len(x) == len(y) == len(v)):
-            raise KeypointImportError(f"{what}[{j}].keypoints: x, y and visible differ in length ({len(x)}, {len(y)}, {len(v)})")
+            raise KeypointImportError(
+                f"{what}[{j}].keypoints: x, y and visible differ in length ({len(x)}, {len(y)}, {len(v)})"
+            )
         people.append(np.column_stack([x, y, v]))
     return people
 
@@ -134,14 +150,20 @@ def _mp_landmarks(lms, what: str) -> np.ndarray:
     if isinstance(lms, dict):
         lms = lms.get("landmark", lms.get("landmarks"))
     if not isinstance(lms, list) or len(lms) != 33:
-        raise KeypointImportError(f"{what}: expected 33 MediaPipe landmarks, found {len(lms) if isinstance(lms, list) else type(lms).__name__}")
+        raise KeypointImportError(
+            f"{what}: expected 33 MediaPipe landmarks, found {len(lms) if isinstance(lms, list) else type(lms).__name__}"
+        )
     return np.array([[l["x"], l["y"], l.get("z", 0.0), l.get("visibility", 1.0)] for l in lms], dtype=float)
 
 
 def parse_mediapipe(frames: list) -> Parsed:
     people, world = [], []
     for i, f in enumerate(frames):
-        if f is None or f == [] or (isinstance(f, dict) and not (f.get("pose_landmarks") or f.get("landmark") or f.get("landmarks"))):
+        if (
+            f is None
+            or f == []
+            or (isinstance(f, dict) and not (f.get("pose_landmarks") or f.get("landmark") or f.get("landmarks")))
+        ):
             people.append([])
             world.append(None)
             continue
@@ -165,8 +187,10 @@ def parse_openpose_folder(files: list[Path]) -> Parsed:
     items = []
     for i, p in enumerate(files):
         doc = _load_json(p)
-        people = [_flat_to_kp(q["pose_keypoints_2d"], f"{p.name} people[{j}].pose_keypoints_2d")
-                  for j, q in enumerate(doc.get("people", []))]
+        people = [
+            _flat_to_kp(q["pose_keypoints_2d"], f"{p.name} people[{j}].pose_keypoints_2d")
+            for j, q in enumerate(doc.get("people", []))
+        ]
         # OpenPose writes (0, 0, 0) for keypoints it did not find
         items.append((_frame_number(p.stem.replace("_keypoints", ""), i), people))
     return Parsed(_group(items), "openpose")
@@ -182,7 +206,9 @@ def parse_yolo_txt_folder(files: list[Path]) -> Parsed:
                 continue
             nums = np.asarray(vals[5:], dtype=float)
             if nums.size % 3:
-                raise KeypointImportError(f"{p}:{ln + 1}: {nums.size} keypoint numbers; expected x y visibility triples after 'cls cx cy w h'")
+                raise KeypointImportError(
+                    f"{p}:{ln + 1}: {nums.size} keypoint numbers; expected x y visibility triples after 'cls cx cy w h'"
+                )
             people.append(nums.reshape(-1, 3))
         items.append((_frame_number(p.stem, i), people))
     return Parsed(_group(items), "yolo-txt", normalized=True)
@@ -190,11 +216,14 @@ def parse_yolo_txt_folder(files: list[Path]) -> Parsed:
 
 # --- finding the format -----------------------------------------------------------------------
 
+
 def _load_json(path: Path):
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise KeypointImportError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}); expected keypoints JSON") from None
+        raise KeypointImportError(
+            f"{path}: not valid JSON ({e.msg} at line {e.lineno}); expected keypoints JSON"
+        ) from None
     except UnicodeDecodeError:
         raise KeypointImportError(f"{path}: not a text file; expected keypoints JSON (or a folder of them)") from None
 
@@ -225,8 +254,10 @@ def parse_document(doc) -> Parsed:
                 return parse_mediapipe(doc)
         if isinstance(item, dict) and ({"pose_landmarks", "landmark", "landmarks"} & set(item)):
             return parse_mediapipe(doc)
-    raise KeypointImportError("unrecognised keypoints JSON; expected COCO results (a list of {image_id, keypoints}), MMPose "
-                       "predictions ({instance_info: [...]}), YOLO-pose to_json() frames or MediaPipe landmarks")
+    raise KeypointImportError(
+        "unrecognised keypoints JSON; expected COCO results (a list of {image_id, keypoints}), MMPose "
+        "predictions ({instance_info: [...]}), YOLO-pose to_json() frames or MediaPipe landmarks"
+    )
 
 
 def parse_input(path: str | Path) -> Parsed:
@@ -256,6 +287,7 @@ def parse_input(path: str | Path) -> Parsed:
 
 # --- one person, one layout -------------------------------------------------------------------
 
+
 def wholebody_to_halpe(kp: np.ndarray) -> np.ndarray:
     """(133, 3) COCO-WholeBody keypoints -> (26, 3) Halpe-26 (three of them missing)."""
     out = np.zeros((26, 3))
@@ -274,12 +306,16 @@ def _layout_for(parsed: Parsed, layout: str | None) -> str:
     if not counts:
         raise KeypointImportError(f"{parsed.fmt} input: no person in any frame; nothing to import")
     if len(counts) > 1:
-        raise KeypointImportError(f"{parsed.fmt} input: people with different keypoint counts {sorted(counts)}; expected one layout")
+        raise KeypointImportError(
+            f"{parsed.fmt} input: people with different keypoint counts {sorted(counts)}; expected one layout"
+        )
     k = counts.pop()
     if layout is None:
         if k not in LAYOUT_BY_COUNT:
-            raise KeypointImportError(f"{parsed.fmt} input: {k} keypoints a person; expected 17 (COCO), 26 (Halpe), 25 (OpenPose "
-                               "BODY_25), 33 (MediaPipe) or 133 (COCO-WholeBody); name the layout with --layout")
+            raise KeypointImportError(
+                f"{parsed.fmt} input: {k} keypoints a person; expected 17 (COCO), 26 (Halpe), 25 (OpenPose "
+                "BODY_25), 33 (MediaPipe) or 133 (COCO-WholeBody); name the layout with --layout"
+            )
         return LAYOUT_BY_COUNT[k]
     n = len(load_skeleton().layouts[layout])
     if n != k:
@@ -295,7 +331,9 @@ def _size_of(kp: np.ndarray) -> float:
     return float(span[0] * span[1]) * float(kp[ok, 2].mean())
 
 
-def follow_one(frames: list[list[np.ndarray]], layout: str, times_s: np.ndarray, subject=None) -> list[np.ndarray | None]:
+def follow_one(
+    frames: list[list[np.ndarray]], layout: str, times_s: np.ndarray, subject=None
+) -> list[np.ndarray | None]:
     """One person a frame: start with the largest confident person (or the one nearest `subject`
     (x, y) on the first frame with people), then the nearest hip centre that is not a switch."""
     track = TrackReference()
@@ -322,8 +360,17 @@ def follow_one(frames: list[list[np.ndarray]], layout: str, times_s: np.ndarray,
     return out
 
 
-def to_document(parsed: Parsed, *, fps: float, width: int, height: int, layout: str | None = None,
-                fx: float | None = None, subject=None, source_name: str = "") -> dict:
+def to_document(
+    parsed: Parsed,
+    *,
+    fps: float,
+    width: int,
+    height: int,
+    layout: str | None = None,
+    fx: float | None = None,
+    subject=None,
+    source_name: str = "",
+) -> dict:
     """Parsed keypoints -> a detections document (validated by write_detections)."""
     layout = _layout_for(parsed, layout)
     K = len(load_skeleton().layouts[layout])
@@ -334,7 +381,9 @@ def to_document(parsed: Parsed, *, fps: float, width: int, height: int, layout: 
     times = np.arange(len(frames)) / fps
     picked = follow_one(frames, layout, times, subject)
     if not any(p is not None for p in picked):
-        raise KeypointImportError(f"{parsed.fmt} input: no frame has a person with shoulders and hips; nothing to import")
+        raise KeypointImportError(
+            f"{parsed.fmt} input: no frame has a person with shoulders and hips; nothing to import"
+        )
     recs = []
     for t, p in enumerate(picked):
         rec = {"keypoints": keypoints_list(p) if p is not None else [[0.0, 0.0, 0.0]] * K}
@@ -345,22 +394,33 @@ def to_document(parsed: Parsed, *, fps: float, width: int, height: int, layout: 
     for i in identity_switches(kp, times, layout):
         recs[i]["identity_switch"] = True
     camera = camera_given(width, height, fx) if fx is not None else camera_prior(width, height)
-    source = {"importer": parsed.fmt, "input": source_name, "people_per_frame_max": max(len(p) for p in frames),
-              "frames_without_person": [t for t, p in enumerate(picked) if p is None]}
+    source = {
+        "importer": parsed.fmt,
+        "input": source_name,
+        "people_per_frame_max": max(len(p) for p in frames),
+        "frames_without_person": [t for t, p in enumerate(picked) if p is None],
+    }
     return new_document(fps=fps, image_size=(width, height), layout=layout, frames=recs, camera=camera, source=source)
 
 
 # --- command line -----------------------------------------------------------------------------
 
+
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", help="keypoints JSON file, or a folder (OpenPose *_keypoints.json, per-frame JSON, YOLO *.txt)")
+    p.add_argument(
+        "input", help="keypoints JSON file, or a folder (OpenPose *_keypoints.json, per-frame JSON, YOLO *.txt)"
+    )
     p.add_argument("-o", "--output", required=True, help="detections file to write (physmotion.detections/1 JSON)")
-    p.add_argument("--layout", choices=sorted(LAYOUT_BY_COUNT.values()), help="keypoint layout (default: from the count)")
+    p.add_argument(
+        "--layout", choices=sorted(LAYOUT_BY_COUNT.values()), help="keypoint layout (default: from the count)"
+    )
     p.add_argument("--video", help="the video the keypoints came from: gives the image size and the frame rate")
     p.add_argument("--fps", type=float, help="frames per second (without --video)")
     p.add_argument("--width", type=int, help="image width in pixels (without --video)")
     p.add_argument("--height", type=int, help="image height in pixels (without --video)")
-    p.add_argument("--fx", type=float, help="focal length in pixels (default: the field-of-view prior, marked estimated)")
+    p.add_argument(
+        "--fx", type=float, help="focal length in pixels (default: the field-of-view prior, marked estimated)"
+    )
     p.add_argument("--subject", help="X,Y: follow the person nearest this pixel on the first frame with people")
 
 
@@ -368,14 +428,19 @@ def _size_and_rate(args) -> tuple[int, int, float]:
     width, height, fps = args.width, args.height, args.fps
     if args.video:
         from .video import probe  # PyAV only when a video is named
+
         info = probe(args.video)
         width, height, fps = width or info.width, height or info.height, fps or info.fps
     missing = [n for n, v in (("--width", width), ("--height", height), ("--fps", fps)) if not v]
     if missing:
-        raise KeypointImportError(f"{' '.join(missing)} unknown: keypoint files do not say the image size and frame rate; "
-                           "pass --video VIDEO, or --width W --height H --fps F")
+        raise KeypointImportError(
+            f"{' '.join(missing)} unknown: keypoint files do not say the image size and frame rate; "
+            "pass --video VIDEO, or --width W --height H --fps F"
+        )
     if width <= 0 or height <= 0 or not 0 < fps <= 1000:
-        raise KeypointImportError(f"image size {width}x{height} / rate {fps} fps: expected positive pixels and 0 < fps <= 1000")
+        raise KeypointImportError(
+            f"image size {width}x{height} / rate {fps} fps: expected positive pixels and 0 < fps <= 1000"
+        )
     return int(width), int(height), float(fps)
 
 
@@ -386,14 +451,24 @@ def main(args) -> int:
             raise KeypointImportError(f"--subject {args.subject!r}: expected X,Y in pixels")
         width, height, fps = _size_and_rate(args)
         parsed = parse_input(args.input)
-        doc = to_document(parsed, fps=fps, width=width, height=height, layout=args.layout, fx=args.fx,
-                          subject=subject, source_name=Path(args.input).name)
+        doc = to_document(
+            parsed,
+            fps=fps,
+            width=width,
+            height=height,
+            layout=args.layout,
+            fx=args.fx,
+            subject=subject,
+            source_name=Path(args.input).name,
+        )
         write_detections(args.output, doc)
     except (KeypointImportError, SchemaError, ValueError, KeyError, TypeError) as e:
         msg = f"missing field {e}" if isinstance(e, KeyError) else str(e)
         print(f"error: {args.input}: {msg}", file=sys.stderr)
         return 2
     n = len(doc["frames"])
-    print(f"{args.output}: {n} frames ({doc['layout']}, from {doc['source']['importer']}), "
-          f"{n - len(doc['source']['frames_without_person'])} with the subject")
+    print(
+        f"{args.output}: {n} frames ({doc['layout']}, from {doc['source']['importer']}), "
+        f"{n - len(doc['source']['frames_without_person'])} with the subject"
+    )
     return 0

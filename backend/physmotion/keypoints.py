@@ -3,6 +3,7 @@
 Shared by the detector (detect.py) and the importers; needs neither mediapipe nor PyAV.
 Keypoints are (K, 3) arrays [x_px, y_px, score] in a layout's order; score 0 means missing.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,16 +31,23 @@ def camera_prior(width: int, height: int) -> dict:
     return {"fx": f, "fy": f, "cx": width / 2.0, "cy": height / 2.0, "estimated": True}
 
 
-def camera_given(width: int, height: int, fx: float, fy: float | None = None,
-                 cx: float | None = None, cy: float | None = None) -> dict:
+def camera_given(
+    width: int, height: int, fx: float, fy: float | None = None, cx: float | None = None, cy: float | None = None
+) -> dict:
     """Intrinsics from a user-given focal length (pixels); fy defaults to fx, the centre to the image centre."""
     if not (fx and fx > 0 and math.isfinite(fx)):
         raise ValueError(f"focal length fx = {fx!r} px is not a positive number; expected e.g. --fx 1400 (pixels)")
-    return {"fx": float(fx), "fy": float(fy or fx), "cx": float(width / 2.0 if cx is None else cx),
-            "cy": float(height / 2.0 if cy is None else cy), "estimated": False}
+    return {
+        "fx": float(fx),
+        "fy": float(fy or fx),
+        "cx": float(width / 2.0 if cx is None else cx),
+        "cy": float(height / 2.0 if cy is None else cy),
+        "estimated": False,
+    }
 
 
 # --- identity checks ------------------------------------------------------------------------
+
 
 def _idx(layout: str, names: list[str]) -> list[int]:
     kp_names = [n for n, _ in load_skeleton().layouts[layout]]
@@ -120,13 +128,14 @@ class TrackReference:
         return self.ref is not None and self.rule.is_switch(self.ref, cur, abs(t_s - self.t_s))
 
     def update(self, cur: Anchor, t_s: float) -> None:
-        self.torsos = (self.torsos + (cur.torso_px,))[-self.history:]
+        self.torsos = (self.torsos + (cur.torso_px,))[-self.history :]
         self.ref = Anchor(hip=cur.hip, torso_px=float(np.median(self.torsos)))
         self.t_s = t_s
 
 
-def identity_switches(keypoints: np.ndarray, times_s: np.ndarray, layout: str,
-                      rule: IdentityRule = IdentityRule()) -> list[int]:
+def identity_switches(
+    keypoints: np.ndarray, times_s: np.ndarray, layout: str, rule: IdentityRule = IdentityRule()
+) -> list[int]:
     """Frames where the track jumps to someone else.
 
     keypoints (T, K, 3), times_s (T,). A frame is flagged when its person moved or changed size
@@ -148,11 +157,24 @@ def identity_switches(keypoints: np.ndarray, times_s: np.ndarray, layout: str,
 
 # --- the file -------------------------------------------------------------------------------
 
-def new_document(*, fps: float, image_size: tuple[int, int], layout: str, frames: list[dict],
-                 camera: dict | None = None, timestamps_s=None, source: dict | None = None) -> dict:
+
+def new_document(
+    *,
+    fps: float,
+    image_size: tuple[int, int],
+    layout: str,
+    frames: list[dict],
+    camera: dict | None = None,
+    timestamps_s=None,
+    source: dict | None = None,
+) -> dict:
     """A detections document (not yet validated); frames are dicts with at least 'keypoints'."""
-    doc = {"schema": SCHEMA, "fps": float(fps), "image_size": [int(image_size[0]), int(image_size[1])],
-           "layout": layout}
+    doc = {
+        "schema": SCHEMA,
+        "fps": float(fps),
+        "image_size": [int(image_size[0]), int(image_size[1])],
+        "layout": layout,
+    }
     if camera is not None:
         doc["camera"] = camera
     if timestamps_s is not None:

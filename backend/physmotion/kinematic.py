@@ -35,6 +35,7 @@ normal (up), origin the ground point below frame 0's pelvis, z the camera's forw
 onto the ground, x = y cross z.
 Rotations are rotation vectors (axis * angle, radians) or 3x3 matrices; no quaternions here.
 """
+
 from __future__ import annotations
 
 import math
@@ -57,6 +58,7 @@ VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
 @dataclass
 class KinematicConfig:
     """Settings of the kinematic stage. Residuals are divided by their sigma (a 1-sigma error costs 1)."""
+
     variant: str = "SO+GTC"
     """How far to go, as in the paper's table 2: "S" (shape from seed frames, direct per-frame
     estimate), "SO" (+ per-frame non-linear fit), "SO+G" (+ ground term), "SO+T" (+ temporal term),
@@ -152,6 +154,7 @@ class KinematicConfig:
 @dataclass
 class KinematicTrack:
     """The kinematic estimate of one clip. T frames, J joints, P named body points."""
+
     fps: float
     camera: dict
     """fx fy cx cy pixels (+ "estimated": bool)."""
@@ -216,9 +219,17 @@ class KinematicTrack:
 # ---------------------------------------------------------------------------------------------
 # entry point
 
-def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None = None,
-                  height_m: float | None = None, fx: float | None = None, progress=None, *,
-                  config: KinematicConfig | None = None) -> KinematicTrack:
+
+def fit_kinematic(
+    det,
+    cfg: KinematicConfig | None = None,
+    ground: dict | None = None,
+    height_m: float | None = None,
+    fx: float | None = None,
+    progress=None,
+    *,
+    config: KinematicConfig | None = None,
+) -> KinematicTrack:
     """Detections -> KinematicTrack (see the module docstring for the stages).
 
     det: `Detections`, or a detections dict / file path (read with `load_detections`).
@@ -263,27 +274,37 @@ def fit_kinematic(det, cfg: KinematicConfig | None = None, ground: dict | None =
         state, losses["temporal"] = timed("temporal", 0.5, _fit_frames, data, shape, state, None, True)
     plane = given if given is not None else timed("ground", 0.7, _fit_ground, data, shape, state)
     if use_g:
-        state, losses["refine"] = timed("refine", 0.8, _fit_frames, data, shape, state, plane, use_t,
-                                        cfg.max_iter_refine if use_t else cfg.max_iter)
+        state, losses["refine"] = timed(
+            "refine", 0.8, _fit_frames, data, shape, state, plane, use_t, cfg.max_iter_refine if use_t else cfg.max_iter
+        )
         if not use_t:
             state = _bridge(state, unobserved)
     locked = None
     if use_g and use_t and "C" in cfg.variant and cfg.foot_lock_sigma_m > 0 and det.n_frames > 1:
         locked = _planted_foot_points(data, shape, state, plane)
         if locked.any():
-            state, losses["contact"] = timed("contact", 0.9, _fit_frames, data, shape, state, plane, True,
-                                             cfg.max_iter_contact, locked)
+            state, losses["contact"] = timed(
+                "contact", 0.9, _fit_frames, data, shape, state, plane, True, cfg.max_iter_contact, locked
+            )
     report("done", 1.0)
     timings = timed.seconds
 
     total = time.perf_counter() - t_start
     timings["total_s"] = total
-    info = {"variant": cfg.variant, "seed_frames": [int(s) for s in seeds], "loss": losses, "timings_s": timings,
-            "time_per_frame_ms": 1000.0 * total / det.n_frames, "sigma_2d_px": data.sigma_2d,
-            "ground_source": "given" if given is not None else "estimated", "config": asdict(cfg),
-            "interpolated_frames": [int(i) for i in np.flatnonzero(~full.frame_valid & full.in_piece)],
-            "pieces": [[int(a), int(b)] for a, b in full.pieces], "fitted_frames": int(len(fitted)),
-            "locked_foot_points": 0 if locked is None else int(locked.sum())}
+    info = {
+        "variant": cfg.variant,
+        "seed_frames": [int(s) for s in seeds],
+        "loss": losses,
+        "timings_s": timings,
+        "time_per_frame_ms": 1000.0 * total / det.n_frames,
+        "sigma_2d_px": data.sigma_2d,
+        "ground_source": "given" if given is not None else "estimated",
+        "config": asdict(cfg),
+        "interpolated_frames": [int(i) for i in np.flatnonzero(~full.frame_valid & full.in_piece)],
+        "pieces": [[int(a), int(b)] for a, b in full.pieces],
+        "fitted_frames": int(len(fitted)),
+        "locked_foot_points": 0 if locked is None else int(locked.sum()),
+    }
     if len(fitted) < full.n_frames:  # back on the video's frames: outside the pieces, the nearest fitted pose
         state = state.take(_nearest_rows(fitted, full.n_frames))
     return _make_track(det, cam, shape, state, plane, info)
@@ -362,6 +383,7 @@ class _Stopwatch:
 # ---------------------------------------------------------------------------------------------
 # inputs
 
+
 def _camera(det: Detections, fx: float | None) -> dict:
     """Intrinsics: the file's, else the prior of `estimate_camera`; `fx` overrides the focal length."""
     if det.camera is not None:
@@ -381,14 +403,19 @@ def _ground_from_dict(g: dict) -> tuple[np.ndarray, float]:
         n = np.asarray(g["normal"], dtype=float).reshape(3)
         p = np.asarray(g["point"], dtype=float).reshape(3)
     except (KeyError, ValueError, TypeError) as e:
-        raise SchemaError(f"ground: expected {{'normal': [nx, ny, nz], 'point': [px, py, pz]}} in camera coordinates ({e})",
-                          field="ground") from None
+        raise SchemaError(
+            f"ground: expected {{'normal': [nx, ny, nz], 'point': [px, py, pz]}} in camera coordinates ({e})",
+            field="ground",
+        ) from None
     if not (np.isfinite(n).all() and np.isfinite(p).all()):
         raise SchemaError(f"ground: normal {n.tolist()} / point {p.tolist()} must be finite numbers", field="ground")
     norm = np.linalg.norm(n)
     if norm < 1e-9:
-        raise SchemaError(f"ground.normal: {n.tolist()} has zero length; give the up direction of the floor in camera "
-                          "coordinates, e.g. [0, -1, 0] for a level camera", field="ground.normal")
+        raise SchemaError(
+            f"ground.normal: {n.tolist()} has zero length; give the up direction of the floor in camera "
+            "coordinates, e.g. [0, -1, 0] for a level camera",
+            field="ground.normal",
+        )
     n = n / norm
     return n, -float(n @ p)
 
@@ -431,7 +458,9 @@ class _Data:
         self.caps = _capsule_sets(skel, cfg.capsule_samples)
         self.temporal_pts = skel.result_idx
         names = skel.point_names  # heel, toe, big and small toe of each foot: the foot's rigid motion
-        self.lock_pts = np.array([names.index(f"{s}_{p}") for s in "lr" for p in ("heel", "toe", "big_toe", "small_toe")])
+        self.lock_pts = np.array(
+            [names.index(f"{s}_{p}") for s in "lr" for p in ("heel", "toe", "big_toe", "small_toe")]
+        )
         self.foot_links = np.array([skel.link_names.index(f"{s}_foot") for s in "lr"])
 
 
@@ -447,9 +476,11 @@ def _person_height_px(det: Detections) -> float:
 # ---------------------------------------------------------------------------------------------
 # parameters: per frame [root position (3), root rotation delta (3), joint rotation vectors (3J)]
 
+
 @dataclass
 class _State:
     """Per-frame pose: root_pos (T, 3) camera metres, root_R (T, 3, 3), joint_rv (T, J, 3)."""
+
     root_pos: np.ndarray
     root_R: np.ndarray
     joint_rv: np.ndarray
@@ -484,6 +515,7 @@ def _clip_inside(X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # residuals
 
+
 def _capsule_sets(skel: Skeleton, n_samples: int) -> dict:
     """Sample points along every capsule: link (N,), fractions, capsule index, set masks."""
     link = np.array([c.link for c in skel.capsules])
@@ -512,8 +544,9 @@ def _capsule_local(skel: Skeleton, caps: dict, shape: np.ndarray):
     return W, r
 
 
-def _plane_distances(caps: dict, W: np.ndarray, radius: np.ndarray, R: np.ndarray, p: np.ndarray,
-                     n: np.ndarray, off: float) -> np.ndarray:
+def _plane_distances(
+    caps: dict, W: np.ndarray, radius: np.ndarray, R: np.ndarray, p: np.ndarray, n: np.ndarray, off: float
+) -> np.ndarray:
     """(T, N) signed distance of each sample sphere's lowest point to the plane n.x + off = 0.
 
     R (T, L, 3, 3), p (T, L, 3) link frames in the plane's coordinates; the lowest point of a
@@ -553,9 +586,19 @@ def _project(cam: dict, X: np.ndarray) -> np.ndarray:
 class _Problem:
     """One least-squares problem over frames `idx`: parameters [shape (S) if free] + (T, 6 + 3J)."""
 
-    def __init__(self, data: _Data, idx: np.ndarray, R_ref: np.ndarray, shape: np.ndarray, free_shape: bool,
-                 plane=None, temporal: bool = False, height=None, context: _State | None = None,
-                 lock: np.ndarray | None = None):
+    def __init__(
+        self,
+        data: _Data,
+        idx: np.ndarray,
+        R_ref: np.ndarray,
+        shape: np.ndarray,
+        free_shape: bool,
+        plane=None,
+        temporal: bool = False,
+        height=None,
+        context: _State | None = None,
+        lock: np.ndarray | None = None,
+    ):
         """context: fixed poses of the frames just before `idx` (a chunk's predecessor's solution),
         part of the temporal term only, so that the chunk continues them smoothly. lock: (T - 1, F)
         1 where foot point data.lock_pts[f] is held still from frame t to t + 1 (contact term)."""
@@ -583,7 +626,7 @@ class _Problem:
 
     def split(self, x: np.ndarray):
         shape = x[: self.S] if self.free_shape else self.shape0
-        return shape, x[self.S:].reshape(self.T, self.n_pf)
+        return shape, x[self.S :].reshape(self.T, self.n_pf)
 
     def frame_residuals(self, shape, st: _State, rows: np.ndarray | None = None, joint_R: np.ndarray | None = None):
         """(N, n_frame) residuals of each frame, the body points (N, P, 3) and the link
@@ -636,9 +679,13 @@ class _Problem:
     def _temporal_sigma(self) -> np.ndarray:
         """(m,) the sigma of each temporal quantity: metres for the points, radians for the rotations."""
         cfg, d = self.d.cfg, self.d
-        scale = d.frame_scale ** self.order  # the same motion costs the same at any frame rate
-        return np.concatenate([np.full(3 * len(d.temporal_pts), cfg.temporal_sigma_m * scale),
-                               np.full(3 * d.skel.n_joints, cfg.temporal_sigma_rad * scale)])
+        scale = d.frame_scale**self.order  # the same motion costs the same at any frame rate
+        return np.concatenate(
+            [
+                np.full(3 * len(d.temporal_pts), cfg.temporal_sigma_m * scale),
+                np.full(3 * d.skel.n_joints, cfg.temporal_sigma_rad * scale),
+            ]
+        )
 
     def temporal_residuals(self, st: _State, pts: np.ndarray) -> np.ndarray:
         """(T - order, n_temporal) eq. (8) of the poses st (body points pts)."""
@@ -750,13 +797,20 @@ class _Problem:
         for i in range(S):
             stepped = shape.copy()
             stepped[i] += hs[i]
-            cols.append(np.concatenate([(self.frame_residuals(stepped, st)[0] - r_loc).ravel(),
-                                        self.shape_residuals(stepped) - self.shape_residuals(shape)]) / hs[i])
+            cols.append(
+                np.concatenate(
+                    [
+                        (self.frame_residuals(stepped, st)[0] - r_loc).ravel(),
+                        self.shape_residuals(stepped) - self.shape_residuals(shape),
+                    ]
+                )
+                / hs[i]
+            )
         nf = r_loc.shape[1]
         J = np.zeros((T * nf + 1 + S, S + T * n))
         J[:, :S] = np.stack(cols, axis=1)
         for t in range(T):
-            J[t * nf:(t + 1) * nf, S + t * n:S + (t + 1) * n] = D_loc[t].T
+            J[t * nf : (t + 1) * nf, S + t * n : S + (t + 1) * n] = D_loc[t].T
         r = np.concatenate([r_loc.ravel(), self.shape_residuals(shape)])
         return _DenseSystem(J.T @ J), J.T @ r, n + 1 + S
 
@@ -766,8 +820,9 @@ def _step(x: np.ndarray) -> np.ndarray:
     return (x + 1e-6 * np.maximum(1.0, np.abs(x))) - x
 
 
-def _add_differences(band: np.ndarray, g: np.ndarray, D: np.ndarray, r: np.ndarray, coef: np.ndarray, c: int,
-                     W: np.ndarray | None = None) -> None:
+def _add_differences(
+    band: np.ndarray, g: np.ndarray, D: np.ndarray, r: np.ndarray, coef: np.ndarray, c: int, W: np.ndarray | None = None
+) -> None:
     """Add to J^T J (band) and J^T r (g) the residual rows r_i = W_i * sum_j coef_j y_(i - c + j), where
     y_t is a per-frame quantity with transposed Jacobian D[t] (n, m); frames before 0 are the fixed
     context (no parameters). Row i's block at frame t is coef_j W_i D[t]^T, so frames t < s share
@@ -786,7 +841,7 @@ def _add_differences(band: np.ndarray, g: np.ndarray, D: np.ndarray, r: np.ndarr
                 t = i - c + j
                 ok = (t >= 0) & (t + d < T)
                 w[t[ok]] += coef[j] * coef[j + d]
-            band[:T - d, d] += w[:, None, None] * (D[:T - d] @ D[d:].transpose(0, 2, 1))
+            band[: T - d, d] += w[:, None, None] * (D[: T - d] @ D[d:].transpose(0, 2, 1))
         return
     for j, cj in enumerate(coef):
         t = i - c + j
@@ -841,8 +896,7 @@ def _solve(prob: _Problem, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_i
     return _levenberg_marquardt(prob, prob.normal_equations, np.clip(x0, lo, hi), lo, hi, max_iter)
 
 
-def _levenberg_marquardt(fun, normal, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int,
-                         ftol: float = 1e-4):
+def _levenberg_marquardt(fun, normal, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int, ftol: float = 1e-4):
     """Projected Levenberg-Marquardt. normal(x) -> (system with .diagonal() and .solve(damping, rhs)
     of J^T J, J^T r, evaluations it took). Steps are clipped to the bounds [lo, hi]. Returns (x, cost,
     evaluations)."""
@@ -879,6 +933,7 @@ def _levenberg_marquardt(fun, normal, x: np.ndarray, lo: np.ndarray, hi: np.ndar
 # ---------------------------------------------------------------------------------------------
 # stages
 
+
 def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: float, h_sigma: float, plane):
     """+S: shape (S,) jointly with the seed frames' poses. Returns (shape, cost)."""
     skel = data.skel
@@ -892,8 +947,15 @@ def _fit_seed_shape(data: _Data, seeds: np.ndarray, shape0: np.ndarray, h0: floa
     return x[: len(shape0)].copy(), cost
 
 
-def _fit_frames(data: _Data, shape: np.ndarray, st: _State, plane, temporal: bool, max_iter: int | None = None,
-                lock: np.ndarray | None = None):
+def _fit_frames(
+    data: _Data,
+    shape: np.ndarray,
+    st: _State,
+    plane,
+    temporal: bool,
+    max_iter: int | None = None,
+    lock: np.ndarray | None = None,
+):
     """+O / +G / +T (and the contact term, `lock`): all frames at once, shape fixed (temporal fits
     of long clips: in overlapping chunks, `_fit_chunks`). Returns (state, info dict)."""
     T = st.root_pos.shape[0]
@@ -937,7 +999,12 @@ def _fit_blocks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
         lo, hi = _bounds(data.skel, b - a)
         x, c, n = _solve(prob, X[a:b].ravel(), lo.ravel(), hi.ravel(), max_iter)
         X[a:b], cost, nfev = x.reshape(b - a, -1), cost + c, nfev + n
-    return _unpack(X, st.root_R), {"cost": cost, "evaluations": nfev, "s": time.perf_counter() - t0, "chunks": len(spans)}
+    return _unpack(X, st.root_R), {
+        "cost": cost,
+        "evaluations": nfev,
+        "s": time.perf_counter() - t0,
+        "chunks": len(spans),
+    }
 
 
 def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int, lock: np.ndarray | None = None):
@@ -961,9 +1028,18 @@ def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
     spans = _chunk_spans(T, cfg.temporal_chunk_frames, cfg.temporal_chunk_overlap)
     for a, b in spans:
         c = min(cfg.temporal_order, a) if done else 0
-        ctx = _unpack(X[a - c:a], st.root_R[a - c:a]) if c else None
-        prob = _Problem(data, np.arange(a, b), st.root_R[a:b], shape, False, plane=plane, temporal=True, context=ctx,
-                        lock=None if lock is None else lock[a:b - 1])
+        ctx = _unpack(X[a - c : a], st.root_R[a - c : a]) if c else None
+        prob = _Problem(
+            data,
+            np.arange(a, b),
+            st.root_R[a:b],
+            shape,
+            False,
+            plane=plane,
+            temporal=True,
+            context=ctx,
+            lock=None if lock is None else lock[a : b - 1],
+        )
         lo, hi = _bounds(skel, b - a)
         x, _, n = _solve(prob, X[a:b].ravel(), lo.ravel(), hi.ravel(), max_iter)
         nfev += n
@@ -983,10 +1059,16 @@ def _fit_chunks(data: _Data, shape: np.ndarray, st: _State, plane, max_iter: int
 # --- direct per-frame estimate (init) --------------------------------------------------------
 
 # (link whose joint is set, point at its joint, point it aims at, bend partner point, bend sign)
-_LIMBS = [("l_thigh", "l_hip", "l_knee", "l_ankle", 1.0), ("r_thigh", "r_hip", "r_knee", "r_ankle", 1.0),
-          ("l_shin", "l_knee", "l_ankle", None, 0.0), ("r_shin", "r_knee", "r_ankle", None, 0.0),
-          ("l_upper_arm", "l_shoulder", "l_elbow", "l_wrist", -1.0), ("r_upper_arm", "r_shoulder", "r_elbow", "r_wrist", -1.0),
-          ("l_forearm", "l_elbow", "l_wrist", None, 0.0), ("r_forearm", "r_elbow", "r_wrist", None, 0.0)]
+_LIMBS = [
+    ("l_thigh", "l_hip", "l_knee", "l_ankle", 1.0),
+    ("r_thigh", "r_hip", "r_knee", "r_ankle", 1.0),
+    ("l_shin", "l_knee", "l_ankle", None, 0.0),
+    ("r_shin", "r_knee", "r_ankle", None, 0.0),
+    ("l_upper_arm", "l_shoulder", "l_elbow", "l_wrist", -1.0),
+    ("r_upper_arm", "r_shoulder", "r_elbow", "r_wrist", -1.0),
+    ("l_forearm", "l_elbow", "l_wrist", None, 0.0),
+    ("r_forearm", "r_elbow", "r_wrist", None, 0.0),
+]
 _TORSO = ("l_hip", "r_hip", "l_shoulder", "r_shoulder")
 
 
@@ -1061,7 +1143,9 @@ def _aim_limbs(data: _Data, shape: np.ndarray, idx: np.ndarray, root_R: np.ndarr
         x_hint = R_par[:, :, 0]
         if c is not None and c in data.col:
             bend = np.cross(bone, xyz[:, data.col[c]] - xyz[:, cb])
-            strong = (np.linalg.norm(bend, axis=-1) > 0.2 * np.linalg.norm(bone, axis=-1) ** 2) & (w[:, data.col[c]] > 0.1)
+            strong = (np.linalg.norm(bend, axis=-1) > 0.2 * np.linalg.norm(bone, axis=-1) ** 2) & (
+                w[:, data.col[c]] > 0.1
+            )
             x_hint = np.where(strong[:, None], sign * bend, x_hint)
         R_link = _frame_from_axes(y_world, x_hint)
         # correct for the rest bone not being exactly along -y
@@ -1126,6 +1210,7 @@ def _best_yaw(data: _Data, shape: np.ndarray, idx: np.ndarray):
 
 # --- ground -----------------------------------------------------------------------------------
 
+
 def _link_frames(data: _Data, shape: np.ndarray, st: _State):
     """(R (T, L, 3, 3), p (T, L, 3)) link frames of a state, camera coordinates."""
     return data.skel.fk(shape, st.root_pos, st.root_R, rotvec_to_matrix(st.joint_rv))
@@ -1161,18 +1246,30 @@ def _fit_ground(data: _Data, shape: np.ndarray, st: _State) -> tuple[np.ndarray,
 
     def objective(z):
         n, off = plane(z)
-        terms = _ground_terms(_plane_distances(data.caps, local, radius, R, p, n, off), data.caps, cfg.ground_k,
-                              cfg.ground_delta_m)
-        return (sum(np.linalg.norm(g, axis=1).sum() for g in terms) + cfg.ground_up_prior * T * (1.0 - n @ up)
-                + cfg.ground_roll_prior * T * n[0] ** 2)
+        terms = _ground_terms(
+            _plane_distances(data.caps, local, radius, R, p, n, off), data.caps, cfg.ground_k, cfg.ground_delta_m
+        )
+        return (
+            sum(np.linalg.norm(g, axis=1).sum() for g in terms)
+            + cfg.ground_up_prior * T * (1.0 - n @ up)
+            + cfg.ground_roll_prior * T * n[0] ** 2
+        )
 
     lowest = np.min(_plane_distances(data.caps, local, radius, R, p, up, 0.0), axis=1)
     best = None
     for q in (10, 50):  # start from a low and a typical per-frame lowest point
         z0 = np.array([0.0, 0.0, -np.percentile(lowest, q)])
-        res = scipy.optimize.minimize(objective, z0, method="Nelder-Mead",
-                                      options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 2000,
-                                               "initial_simplex": z0 + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05]])})
+        res = scipy.optimize.minimize(
+            objective,
+            z0,
+            method="Nelder-Mead",
+            options={
+                "xatol": 1e-5,
+                "fatol": 1e-6,
+                "maxiter": 2000,
+                "initial_simplex": z0 + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0, 0, 0.05]]),
+            },
+        )
         if best is None or res.fun < best.fun:
             best = res
     return plane(best.x)
@@ -1193,21 +1290,27 @@ def _check_ground(data: _Data, shape: np.ndarray, st: _State, plane) -> None:
     pelvis_h = st.root_pos @ n + off
     frac_below = float(np.mean(pelvis_h < 0.0))
     if frac_below > 0.5:
-        raise SchemaError(f"ground: the ground file's plane is above the person's pelvis in {100 * frac_below:.0f} % of "
-                          f"the frames (median pelvis height {np.median(pelvis_h):.2f} m); the normal must point up, away "
-                          "from the floor, in camera coordinates (OpenCV: y down, so a level camera's floor normal is about "
-                          "[0, -1, 0]) and the point must lie on the floor", field="ground.normal")
+        raise SchemaError(
+            f"ground: the ground file's plane is above the person's pelvis in {100 * frac_below:.0f} % of "
+            f"the frames (median pelvis height {np.median(pelvis_h):.2f} m); the normal must point up, away "
+            "from the floor, in camera coordinates (OpenCV: y down, so a level camera's floor normal is about "
+            "[0, -1, 0]) and the point must lie on the floor",
+            field="ground.normal",
+        )
     R, p = _link_frames(data, shape, st)
     W, radius = _capsule_local(data.skel, data.caps, shape)
     lowest = np.abs(np.min(_plane_distances(data.caps, W, radius, R, p, n, off), axis=1))
     if np.mean(lowest > 0.5) > 0.9:
-        raise SchemaError(f"ground: the body never comes within 0.5 m of the ground file's plane (median distance of its "
-                          f"lowest point {np.median(lowest):.2f} m); the body cannot stand on it. Check the normal and point "
-                          "(camera coordinates, metres, normal pointing up) or leave the ground out to estimate it",
-                          field="ground")
+        raise SchemaError(
+            f"ground: the body never comes within 0.5 m of the ground file's plane (median distance of its "
+            f"lowest point {np.median(lowest):.2f} m); the body cannot stand on it. Check the normal and point "
+            "(camera coordinates, metres, normal pointing up) or leave the ground out to estimate it",
+            field="ground",
+        )
 
 
 # --- output -----------------------------------------------------------------------------------
+
 
 def _world_from_camera(n: np.ndarray, off: float, pelvis0: np.ndarray) -> np.ndarray:
     """(4, 4) camera -> world: y = n, origin below frame 0's pelvis, z = camera z on the ground."""
@@ -1227,7 +1330,15 @@ def _make_track(det: Detections, cam: dict, shape, st: _State, plane, info: dict
     n, off = plane
     T_wc = _world_from_camera(n, off, st.root_pos[0])
     origin = -T_wc[:3, :3].T @ T_wc[:3, 3]
-    return KinematicTrack(fps=det.fps, camera=dict(cam), shape=np.asarray(shape, float).copy(),
-                          height_m=load_skeleton().height(shape), root_pos_cam=st.root_pos.copy(),
-                          root_R_cam=st.root_R.copy(), joint_rotvec=st.joint_rv.copy(),
-                          ground={"normal": n.tolist(), "point": origin.tolist()}, T_world_cam=T_wc, info=info)
+    return KinematicTrack(
+        fps=det.fps,
+        camera=dict(cam),
+        shape=np.asarray(shape, float).copy(),
+        height_m=load_skeleton().height(shape),
+        root_pos_cam=st.root_pos.copy(),
+        root_R_cam=st.root_R.copy(),
+        joint_rotvec=st.joint_rv.copy(),
+        ground={"normal": n.tolist(), "point": origin.tolist()},
+        T_world_cam=T_wc,
+        info=info,
+    )

@@ -21,6 +21,7 @@ the window (so weights do not depend on window length). Quaternions: x, y, z, w.
     alone; a small budget does not: the simulated foot lands late and the metric counts it as
     sliding. They pull on where the feet are, not on how the body gets there.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -146,15 +147,20 @@ def terminal_term(com, com_ref, com_prev, com_vel_ref, root_quat, root_quat_ref,
     """Deviation of the last frame: COM position, COM velocity and root orientation."""
     prev = com[-2] if len(com) > 1 else com_prev
     vel = (com[-1] - prev) * fps
-    return float(np.sum((com[-1] - com_ref[-1]) ** 2) + 0.1 * np.sum((vel - com_vel_ref[-1]) ** 2)
-                 + quat_angle(root_quat[-1], root_quat_ref[-1]))
+    return float(
+        np.sum((com[-1] - com_ref[-1]) ** 2)
+        + 0.1 * np.sum((vel - com_vel_ref[-1]) ** 2)
+        + quat_angle(root_quat[-1], root_quat_ref[-1])
+    )
 
 
 def feet_terms(feet: np.ndarray, feet_ref: np.ndarray, feet_prev: np.ndarray, planted: np.ndarray):
     """feet (F, P, 3), feet_ref (F, P, 3), feet_prev (P, 3) at the frame before, planted (F, P) 0/1."""
     d = np.diff(np.concatenate([feet_prev[None], feet], 0), axis=0)[..., [0, 2]]
-    return (float(np.mean(np.sum((feet - feet_ref) ** 2, -1))),
-            float(np.mean(np.sum(planted * np.linalg.norm(d, axis=-1), -1))))
+    return (
+        float(np.mean(np.sum((feet - feet_ref) ** 2, -1))),
+        float(np.mean(np.sum(planted * np.linalg.norm(d, axis=-1), -1))),
+    )
 
 
 def joints_term(joints: np.ndarray, joints_ref: np.ndarray) -> float:
@@ -173,11 +179,21 @@ def offset_term(control_points: np.ndarray) -> float:
 
 
 def total(terms: dict, w: LossWeights) -> float:
-    return (w.com * terms["com"] + w.com_vel * terms["com_vel"] + w.pose * terms["pose"] + w.reproj * terms["reproj"]
-            + w.prior * terms["prior"] + w.tv * terms["tv"] + w.limit * terms["limit"]
-            + w.feet * terms.get("feet", 0.0) + w.skate * terms.get("skate", 0.0)
-            + w.joints * terms.get("joints", 0.0) + w.joint_vel * terms.get("joint_vel", 0.0) + w.terminal * terms.get("terminal", 0.0)
-            + w.offset * terms.get("offset", 0.0))
+    return (
+        w.com * terms["com"]
+        + w.com_vel * terms["com_vel"]
+        + w.pose * terms["pose"]
+        + w.reproj * terms["reproj"]
+        + w.prior * terms["prior"]
+        + w.tv * terms["tv"]
+        + w.limit * terms["limit"]
+        + w.feet * terms.get("feet", 0.0)
+        + w.skate * terms.get("skate", 0.0)
+        + w.joints * terms.get("joints", 0.0)
+        + w.joint_vel * terms.get("joint_vel", 0.0)
+        + w.terminal * terms.get("terminal", 0.0)
+        + w.offset * terms.get("offset", 0.0)
+    )
 
 
 # --- the same terms as residual vectors, for least-squares optimizers ---------------------------
@@ -202,9 +218,12 @@ def norm_residual(v: np.ndarray, weight) -> np.ndarray:
     return (np.sqrt(w) * v / np.sqrt(n + RESIDUAL_EPS)).ravel()
 
 
-def pose_residual(root_quat, root_quat_ref, joint_quat, joint_quat_ref, weight: float, root_weight: float) -> np.ndarray:
+def pose_residual(
+    root_quat, root_quat_ref, joint_quat, joint_quat_ref, weight: float, root_weight: float
+) -> np.ndarray:
     """(2): arccos |<q, q_ref>| is half the relative rotation angle, the norm of half its rotation vector."""
     from .rotation import quat_conj, quat_mul
+
     F = len(root_quat)
     root = quat_to_rotvec(quat_mul(quat_conj(root_quat_ref), root_quat)) / 2
     joints = quat_to_rotvec(quat_mul(quat_conj(joint_quat_ref), joint_quat)) / 2
@@ -227,7 +246,9 @@ def tv_residual(joints: np.ndarray, fps: float, weight: float) -> np.ndarray:
     return norm_residual(d[..., None], weight / (d.shape[0] * joints.shape[1]))
 
 
-def limit_residual(joint_quat, limits: np.ndarray, weight: float, sharpness: float = 5.0, cap: float = 6.0) -> np.ndarray:
+def limit_residual(
+    joint_quat, limits: np.ndarray, weight: float, sharpness: float = 5.0, cap: float = 6.0
+) -> np.ndarray:
     rv = quat_to_rotvec(joint_quat)
     over = np.maximum(0, rv - limits[..., 1]) + np.maximum(0, limits[..., 0] - rv)
     return np.sqrt(weight / len(joint_quat) * np.expm1(np.minimum(sharpness * over, cap))).ravel()

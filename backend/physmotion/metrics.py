@@ -17,6 +17,7 @@ above the ground truth's" means exactly "lowest joint more than 5 cm above the g
 lowest joint". A track that carries its own lowest surface point, ``lowest_point_world`` (T, 3)
 or its height ``lowest_height_world`` (T,), in its world, is used as it is instead.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,6 +34,7 @@ FLOAT_MARGIN_M = 0.05
 
 # --- pose accuracy ----------------------------------------------------------------------------
 
+
 def mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
     """Mean per-joint position error, no alignment: mean over frames and joints of ||pred - gt||, metres."""
     return float(np.linalg.norm(np.asarray(pred) - np.asarray(gt), axis=-1).mean())
@@ -41,7 +43,7 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
 def mpjpe_root_aligned(pred: np.ndarray, gt: np.ndarray, root: int) -> float:
     """MPJPE after subtracting each frame's root joint (index `root`) from both, metres."""
     pred, gt = np.asarray(pred), np.asarray(gt)
-    return mpjpe(pred - pred[:, root:root + 1], gt - gt[:, root:root + 1])
+    return mpjpe(pred - pred[:, root : root + 1], gt - gt[:, root : root + 1])
 
 
 def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -55,7 +57,7 @@ def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     D = np.ones((X.shape[0], 3))
     D[:, 2] = d
     R = np.einsum("tji,tj,tkj->tik", Vt, D, U)  # V D U^T
-    var = (Xc ** 2).sum((1, 2))
+    var = (Xc**2).sum((1, 2))
     s = (S * D).sum(1) / np.where(var > 0, var, 1.0)
     return s[:, None, None] * np.einsum("tij,tkj->tki", R, Xc) + my
 
@@ -79,12 +81,13 @@ def error_2d_px(pred_cam: np.ndarray, gt_cam: np.ndarray, camera: dict) -> float
 
 # --- motion quality ---------------------------------------------------------------------------
 
+
 def _consecutive(frames: np.ndarray, k: int) -> np.ndarray:
     """Indices t such that frames[t .. t+k] are consecutive frame numbers."""
     f = np.asarray(frames)
     ok = np.ones(max(len(f) - k, 0), bool)
     for i in range(k):
-        ok &= (f[i + 1:len(f) - k + i + 1] - f[i:len(f) - k + i]) == 1
+        ok &= (f[i + 1 : len(f) - k + i + 1] - f[i : len(f) - k + i]) == 1
     return np.flatnonzero(ok)
 
 
@@ -133,7 +136,9 @@ def planted_motion(gt_point: np.ndarray, res_point: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(r, axis=0), axis=-1)[planted_between(g[:-1], g[1:])]
 
 
-def planted_and_slid(g_a: np.ndarray, g_b: np.ndarray, r_a: np.ndarray, r_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def planted_and_slid(
+    g_a: np.ndarray, g_b: np.ndarray, r_a: np.ndarray, r_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """A ground-truth foot point at two consecutive frames (g_a, g_b) and the result's matching point
     (r_a, r_b), each (..., 3) -> (planted, slid): the truth point is planted over the pair
     (planted_between), and it is and the result point moves more than SKATE_MOVE_M horizontally."""
@@ -178,9 +183,11 @@ def ground_contact(res_low_y: np.ndarray, gt_low_y: np.ndarray) -> dict:
     penetration_cm: mean over all frames of max(0, -res_low_y), centimetres (depth below its ground).
     """
     r, g = np.asarray(res_low_y, float), np.asarray(gt_low_y, float)
-    return {"float_pct": float(100.0 * np.mean(r > g + FLOAT_MARGIN_M)),
-            "penetration_pct": float(100.0 * np.mean(r < g - FLOAT_MARGIN_M)),
-            "penetration_cm": float(100.0 * np.mean(np.maximum(0.0, -r)))}
+    return {
+        "float_pct": float(100.0 * np.mean(r > g + FLOAT_MARGIN_M)),
+        "penetration_pct": float(100.0 * np.mean(r < g - FLOAT_MARGIN_M)),
+        "penetration_cm": float(100.0 * np.mean(np.maximum(0.0, -r))),
+    }
 
 
 # --- one track ----------------------------------------------------------------------------------
@@ -206,26 +213,39 @@ def score_track(track: dict, gt: dict, camera: dict, fps: float, joint_names) ->
     gt_names = list(gt["joint_names"])
     common = [n for n in names if n in gt_names]
     if not common:
-        raise ValueError(f"track and ground truth share no joints; track has {names[:5]}..., ground truth {gt_names[:5]}...")
+        raise ValueError(
+            f"track and ground truth share no joints; track has {names[:5]}..., ground truth {gt_names[:5]}..."
+        )
     P_cam = np.asarray(track["joints_cam"], float)
     frames = np.arange(len(P_cam)) if track.get("frames") is None else np.asarray(track["frames"], int)
     n_gt = len(gt["joints_cam"])
     if len(frames) != len(P_cam) or (len(frames) and (frames.min() < 0 or frames.max() >= n_gt)):
-        raise ValueError(f"track has {len(P_cam)} frames covering frame numbers {frames[:1]}..{frames[-1:]}; "
-                         f"expected frame numbers within the ground truth's {n_gt} frames")
+        raise ValueError(
+            f"track has {len(P_cam)} frames covering frame numbers {frames[:1]}..{frames[-1:]}; "
+            f"expected frame numbers within the ground truth's {n_gt} frames"
+        )
     ri = [names.index(n) for n in common]
     gi = [gt_names.index(n) for n in common]
     pc, gc = P_cam[:, ri], np.asarray(gt["joints_cam"], float)[frames][:, gi]
-    out = {"frames": int(len(frames)), "joints": len(common),
-           "mpjpe_g_mm": 1000 * mpjpe(pc, gc), "mpjpe_pa_mm": 1000 * mpjpe_pa(pc, gc),
-           "err_2d_px": error_2d_px(pc, gc, camera),
-           "vel_err_m_s": velocity_error(pc, gc, fps, frames),
-           "jitter_ratio": jitter_ratio(pc, gc, fps, frames)}
+    out = {
+        "frames": int(len(frames)),
+        "joints": len(common),
+        "mpjpe_g_mm": 1000 * mpjpe(pc, gc),
+        "mpjpe_pa_mm": 1000 * mpjpe_pa(pc, gc),
+        "err_2d_px": error_2d_px(pc, gc, camera),
+        "vel_err_m_s": velocity_error(pc, gc, fps, frames),
+        "jitter_ratio": jitter_ratio(pc, gc, fps, frames),
+    }
     root = _pelvis_index(common)
     out["mpjpe_mm"] = 1000 * mpjpe_root_aligned(pc, gc, root) if root is not None else float("nan")
 
     if track.get("joints_world") is None:
-        out.update(foot_skate_pct=float("nan"), float_pct=float("nan"), penetration_pct=float("nan"), penetration_cm=float("nan"))
+        out.update(
+            foot_skate_pct=float("nan"),
+            float_pct=float("nan"),
+            penetration_pct=float("nan"),
+            penetration_cm=float("nan"),
+        )
         return out
     pw = np.asarray(track["joints_world"], float)[:, ri]
     gw = np.asarray(gt["joints_world"], float)[frames][:, gi]
@@ -260,6 +280,16 @@ def _skate(pw, common, names, all_world, gt, frames) -> dict:
     return {"foot_skate_pct": pct, "planted_frames": planted}
 
 
-METRIC_KEYS = ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct",
-               "float_pct", "penetration_pct", "penetration_cm", "jitter_ratio")
+METRIC_KEYS = (
+    "mpjpe_g_mm",
+    "mpjpe_mm",
+    "mpjpe_pa_mm",
+    "err_2d_px",
+    "vel_err_m_s",
+    "foot_skate_pct",
+    "float_pct",
+    "penetration_pct",
+    "penetration_cm",
+    "jitter_ratio",
+)
 """The metrics a benchmark table shows, in order."""

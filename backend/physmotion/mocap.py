@@ -39,6 +39,7 @@ the top of its head 1.62 m. Our body points (``shared/skeleton.json``) are read 
 The lowest body point per frame is computed exactly from the collision shapes (spheres,
 capsules, boxes) of every link, not from their axis-aligned boxes.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -58,11 +59,18 @@ GLOBAL_SCALING = 0.25
 # Spherical joints (4 numbers in the clip) and revolute joints (1 number), in clip order:
 # (pybullet joint name, first column in the clip row, number of columns).
 CLIP_JOINTS = [
-    ("chest", 8, 4), ("neck", 12, 4),
-    ("right_hip", 16, 4), ("right_knee", 20, 1), ("right_ankle", 21, 4),
-    ("right_shoulder", 25, 4), ("right_elbow", 29, 1),
-    ("left_hip", 30, 4), ("left_knee", 34, 1), ("left_ankle", 35, 4),
-    ("left_shoulder", 39, 4), ("left_elbow", 43, 1),
+    ("chest", 8, 4),
+    ("neck", 12, 4),
+    ("right_hip", 16, 4),
+    ("right_knee", 20, 1),
+    ("right_ankle", 21, 4),
+    ("right_shoulder", 25, 4),
+    ("right_elbow", 29, 1),
+    ("left_hip", 30, 4),
+    ("left_knee", 34, 1),
+    ("left_ankle", 35, 4),
+    ("left_shoulder", 39, 4),
+    ("left_elbow", 43, 1),
 ]
 
 _HEAD_C = 0.175  # neck joint -> head sphere centre, metres (0.7 * 0.25)
@@ -74,33 +82,62 @@ _TORSO = (_CHEST_Z + _SHOULDER[1]) / 0.91  # the skeleton's torso (pelvis to nec
 # Our point name -> (pybullet link name, offset in that link's frame: x forward, y up, z right), metres.
 # "left" points are at -z, "right" ones at +z. The pelvis (midpoint of the hips) is computed.
 POINT_OFFSETS: dict[str, tuple[str, tuple[float, float, float]]] = {
-    "l_hip": ("left_hip", (0, 0, 0)), "r_hip": ("right_hip", (0, 0, 0)),
-    "l_knee": ("left_knee", (0, 0, 0)), "r_knee": ("right_knee", (0, 0, 0)),
-    "l_ankle": ("left_ankle", (0, 0, 0)), "r_ankle": ("right_ankle", (0, 0, 0)),
-    "l_shoulder": ("left_shoulder", (0, 0, 0)), "r_shoulder": ("right_shoulder", (0, 0, 0)),
-    "l_elbow": ("left_elbow", (0, 0, 0)), "r_elbow": ("right_elbow", (0, 0, 0)),
-    "l_wrist": ("left_wrist", (0, 0, 0)), "r_wrist": ("right_wrist", (0, 0, 0)),
+    "l_hip": ("left_hip", (0, 0, 0)),
+    "r_hip": ("right_hip", (0, 0, 0)),
+    "l_knee": ("left_knee", (0, 0, 0)),
+    "r_knee": ("right_knee", (0, 0, 0)),
+    "l_ankle": ("left_ankle", (0, 0, 0)),
+    "r_ankle": ("right_ankle", (0, 0, 0)),
+    "l_shoulder": ("left_shoulder", (0, 0, 0)),
+    "r_shoulder": ("right_shoulder", (0, 0, 0)),
+    "l_elbow": ("left_elbow", (0, 0, 0)),
+    "r_elbow": ("right_elbow", (0, 0, 0)),
+    "l_wrist": ("left_wrist", (0, 0, 0)),
+    "r_wrist": ("right_wrist", (0, 0, 0)),
     "spine": ("root", (-0.01, 0.2 * _TORSO, 0)),
     "chest": ("chest", (_SHOULDER[0], _SHOULDER[1] - 0.36 * _TORSO, 0)),
     "neck": ("chest", (_SHOULDER[0], _SHOULDER[1] + 0.09 * _TORSO, 0)),
-    "head": ("neck", (0, _HEAD_C, 0)), "head_top": ("neck", (0, _HEAD_C + _HEAD_R, 0)),
+    "head": ("neck", (0, _HEAD_C, 0)),
+    "head_top": ("neck", (0, _HEAD_C + _HEAD_R, 0)),
     "nose": ("neck", (_HEAD_R + 0.005, _HEAD_C - 0.015, 0)),
-    "l_eye": ("neck", (0.09, _HEAD_C + 0.025, -0.035)), "r_eye": ("neck", (0.09, _HEAD_C + 0.025, 0.035)),
-    "l_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, -0.02)), "r_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, 0.02)),
-    "l_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, -0.055)), "r_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, 0.055)),
-    "l_ear": ("neck", (-0.005, _HEAD_C, -0.07)), "r_ear": ("neck", (-0.005, _HEAD_C, 0.07)),
-    "mouth_l": ("neck", (0.092, _HEAD_C - 0.045, -0.025)), "mouth_r": ("neck", (0.092, _HEAD_C - 0.045, 0.025)),
-    "l_heel": ("left_ankle", (-0.0435, -0.04, 0)), "r_heel": ("right_ankle", (-0.0435, -0.04, 0)),
-    "l_toe": ("left_ankle", (0.09, -0.03, 0)), "r_toe": ("right_ankle", (0.09, -0.03, 0)),
-    "l_big_toe": ("left_ankle", (0.1335, -0.04, 0.02)), "r_big_toe": ("right_ankle", (0.1335, -0.04, -0.02)),
-    "l_small_toe": ("left_ankle", (0.11, -0.04, -0.035)), "r_small_toe": ("right_ankle", (0.11, -0.04, 0.035)),
-    "l_index": ("left_wrist", (0.02, -0.075, 0)), "r_index": ("right_wrist", (0.02, -0.075, 0)),
-    "l_pinky": ("left_wrist", (-0.02, -0.07, 0)), "r_pinky": ("right_wrist", (-0.02, -0.07, 0)),
-    "l_thumb": ("left_wrist", (0.035, -0.035, 0)), "r_thumb": ("right_wrist", (0.035, -0.035, 0)),
+    "l_eye": ("neck", (0.09, _HEAD_C + 0.025, -0.035)),
+    "r_eye": ("neck", (0.09, _HEAD_C + 0.025, 0.035)),
+    "l_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, -0.02)),
+    "r_eye_inner": ("neck", (0.095, _HEAD_C + 0.025, 0.02)),
+    "l_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, -0.055)),
+    "r_eye_outer": ("neck", (0.08, _HEAD_C + 0.025, 0.055)),
+    "l_ear": ("neck", (-0.005, _HEAD_C, -0.07)),
+    "r_ear": ("neck", (-0.005, _HEAD_C, 0.07)),
+    "mouth_l": ("neck", (0.092, _HEAD_C - 0.045, -0.025)),
+    "mouth_r": ("neck", (0.092, _HEAD_C - 0.045, 0.025)),
+    "l_heel": ("left_ankle", (-0.0435, -0.04, 0)),
+    "r_heel": ("right_ankle", (-0.0435, -0.04, 0)),
+    "l_toe": ("left_ankle", (0.09, -0.03, 0)),
+    "r_toe": ("right_ankle", (0.09, -0.03, 0)),
+    "l_big_toe": ("left_ankle", (0.1335, -0.04, 0.02)),
+    "r_big_toe": ("right_ankle", (0.1335, -0.04, -0.02)),
+    "l_small_toe": ("left_ankle", (0.11, -0.04, -0.035)),
+    "r_small_toe": ("right_ankle", (0.11, -0.04, 0.035)),
+    "l_index": ("left_wrist", (0.02, -0.075, 0)),
+    "r_index": ("right_wrist", (0.02, -0.075, 0)),
+    "l_pinky": ("left_wrist", (-0.02, -0.07, 0)),
+    "r_pinky": ("right_wrist", (-0.02, -0.07, 0)),
+    "l_thumb": ("left_wrist", (0.035, -0.035, 0)),
+    "r_thumb": ("right_wrist", (0.035, -0.035, 0)),
 }
 
-FOOT_POINTS = ("l_heel", "l_toe", "l_big_toe", "l_small_toe", "l_ankle",
-               "r_heel", "r_toe", "r_big_toe", "r_small_toe", "r_ankle")
+FOOT_POINTS = (
+    "l_heel",
+    "l_toe",
+    "l_big_toe",
+    "l_small_toe",
+    "l_ankle",
+    "r_heel",
+    "r_toe",
+    "r_big_toe",
+    "r_small_toe",
+    "r_ankle",
+)
 
 
 @dataclass(frozen=True)
@@ -131,6 +168,7 @@ class MocapMotion:
 
 # --- clip files -------------------------------------------------------------------------------
 
+
 def motions_dir() -> Path:
     import pybullet_data
 
@@ -139,7 +177,7 @@ def motions_dir() -> Path:
 
 def available_clips() -> list[str]:
     """Names of the humanoid clips that ship with pybullet_data (walk, run, ...)."""
-    return sorted(p.stem[len("humanoid3d_"):] for p in motions_dir().glob("humanoid3d_*.txt"))
+    return sorted(p.stem[len("humanoid3d_") :] for p in motions_dir().glob("humanoid3d_*.txt"))
 
 
 def load_clip_frames(name: str) -> np.ndarray:
@@ -190,17 +228,20 @@ def resample_clip(frames: np.ndarray, fps: float = CLIP_FPS) -> dict:
     k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
     a = (t - times[k]) / (times[k + 1] - times[k])
     lerp = lambda x: x[k] + a[:, None] * (x[k + 1] - x[k]) if x.ndim == 2 else x[k] + a * (x[k + 1] - x[k])
-    out = {"root_pos": lerp(frames[:, 1:4]),
-           "root_quat": slerp(wxyz_to_xyzw(frames[k, 4:8]), wxyz_to_xyzw(frames[k + 1, 4:8]), a)}
+    out = {
+        "root_pos": lerp(frames[:, 1:4]),
+        "root_quat": slerp(wxyz_to_xyzw(frames[k, 4:8]), wxyz_to_xyzw(frames[k + 1, 4:8]), a),
+    }
     for joint, col, n in CLIP_JOINTS:
         if n == 4:
-            out[joint] = slerp(wxyz_to_xyzw(frames[k, col:col + 4]), wxyz_to_xyzw(frames[k + 1, col:col + 4]), a)
+            out[joint] = slerp(wxyz_to_xyzw(frames[k, col : col + 4]), wxyz_to_xyzw(frames[k + 1, col : col + 4]), a)
         else:
             out[joint] = lerp(frames[:, col])
     return out
 
 
 # --- the humanoid -----------------------------------------------------------------------------
+
 
 @contextlib.contextmanager
 def _quiet_stdout():
@@ -234,7 +275,9 @@ class Humanoid:
         with _quiet_stdout():
             self.body = pybullet.loadURDF(URDF, globalScaling=GLOBAL_SCALING, physicsClientId=self.client)
         n = pybullet.getNumJoints(self.body, physicsClientId=self.client)
-        self.link_index = {pybullet.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode(): j for j in range(n)}
+        self.link_index = {
+            pybullet.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode(): j for j in range(n)
+        }
         # Collision shapes: (link, type, dims, local pos, local quat x,y,z,w) relative to the link's inertial frame.
         self.shapes = []
         for link in [-1] + list(range(n)):
@@ -255,7 +298,9 @@ class Humanoid:
     def set_pose(self, pose: dict, i: int) -> None:
         """Pose frame i of a resample_clip() dict."""
         p, c, b = self.p, self.client, self.body
-        p.resetBasePositionAndOrientation(b, pose["root_pos"][i].tolist(), pose["root_quat"][i].tolist(), physicsClientId=c)
+        p.resetBasePositionAndOrientation(
+            b, pose["root_pos"][i].tolist(), pose["root_quat"][i].tolist(), physicsClientId=c
+        )
         for joint, _, n in CLIP_JOINTS:
             j = self.link_index[joint]
             if n == 4:
@@ -301,7 +346,9 @@ class Humanoid:
                 h = 0.5 * dims
                 pt = c - Rs @ (np.sign(Rs[1]) * h)
             else:
-                raise ValueError(f"humanoid collision shape type {kind} on link {link} is not handled; expected sphere, capsule or box")
+                raise ValueError(
+                    f"humanoid collision shape type {kind} on link {link} is not handled; expected sphere, capsule or box"
+                )
             if pt[1] < best_y:
                 best_y, best = pt[1], pt
         return best
@@ -346,6 +393,12 @@ def load_motion(name: str, fps: float = CLIP_FPS) -> MocapMotion:
             d = pose_points(h)
             pts[i] = [d[n] for n in names]
             low[i] = h.lowest_point()
-    return MocapMotion(name=name, fps=float(fps), point_names=names, points_world=_readonly(pts),
-                       lowest_point_world=_readonly(low), root_pos=_readonly(pose["root_pos"]),
-                       root_quat=_readonly(pose["root_quat"]))
+    return MocapMotion(
+        name=name,
+        fps=float(fps),
+        point_names=names,
+        points_world=_readonly(pts),
+        lowest_point_world=_readonly(low),
+        root_pos=_readonly(pose["root_pos"]),
+        root_quat=_readonly(pose["root_quat"]),
+    )

@@ -28,6 +28,7 @@ Camera: when the file carries no intrinsics, `estimate_camera` supplies the fiel
 (focal length = image diagonal in pixels, i.e. a 53 degree diagonal field of view, principal point
 at the image centre; see detections.camera_prior); `fx` overrides the focal length.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import SchemaError, check_finite, validate
 from .keypoints import camera_prior
+from .schema import SchemaError, check_finite, validate
 from .skeleton import load_skeleton
 
 MAX_GAP_S = 1.0
@@ -63,6 +64,7 @@ class Detections:
     pieces [(first, last)] the frames reconstructed, in pieces cut by long gaps (inclusive);
     gaps [(first, last, bridged)] every run of frames with no person; trim (first, last) or None.
     """
+
     fps: float
     image_size: tuple[int, int]
     layout: str
@@ -94,7 +96,7 @@ class Detections:
         """(T,) bool: the frame belongs to a piece (is reconstructed)."""
         m = np.zeros(self.n_frames, dtype=bool)
         for a, b in self.pieces:
-            m[a:b + 1] = True
+            m[a : b + 1] = True
         return m
 
     def subset(self, frames) -> "Detections":
@@ -103,9 +105,22 @@ class Detections:
         idx = np.arange(self.n_frames)[frames]
         w = None if self.world is None else self.world[idx]
         wv = None if self.world_valid is None else self.world_valid[idx]
-        return Detections(self.fps, self.image_size, self.layout, self.camera, self.keypoints[idx], self.scores[idx], w,
-                          self.kp_idx, self.pt_idx, self.frame_valid[idx], self.interpolated[idx], wv, dict(self.source),
-                          self.max_gap_frames)
+        return Detections(
+            self.fps,
+            self.image_size,
+            self.layout,
+            self.camera,
+            self.keypoints[idx],
+            self.scores[idx],
+            w,
+            self.kp_idx,
+            self.pt_idx,
+            self.frame_valid[idx],
+            self.interpolated[idx],
+            wv,
+            dict(self.source),
+            self.max_gap_frames,
+        )
 
 
 def estimate_camera(image_size, fx: float | None = None) -> dict:
@@ -117,8 +132,11 @@ def estimate_camera(image_size, fx: float | None = None) -> dict:
     """
     W, H = float(image_size[0]), float(image_size[1])
     if fx is not None and not (isinstance(fx, (int, float)) and math.isfinite(fx) and fx > 0):
-        raise SchemaError(f"camera.fx: focal length {fx!r} is not a positive number of pixels; pass e.g. "
-                          f"{math.hypot(W, H):.0f} (the default prior) or leave it out", field="camera.fx")
+        raise SchemaError(
+            f"camera.fx: focal length {fx!r} is not a positive number of pixels; pass e.g. "
+            f"{math.hypot(W, H):.0f} (the default prior) or leave it out",
+            field="camera.fx",
+        )
     if fx is None:
         return camera_prior(W, H)  # the detector's prior: one definition (keypoints.py)
     return {"fx": float(fx), "fy": float(fx), "cx": W / 2.0, "cy": H / 2.0, "estimated": False}
@@ -133,8 +151,10 @@ def load_detections(doc_or_path, max_gap_s: float = MAX_GAP_S, trim=None) -> Det
     """
     doc, where = _read(doc_or_path)
     if not (isinstance(max_gap_s, (int, float)) and math.isfinite(max_gap_s) and max_gap_s >= 0):
-        raise SchemaError(f"max_gap_s: {max_gap_s!r} is not a duration in seconds; give e.g. 1.0 (0: every gap cuts)",
-                          field="max_gap_s")
+        raise SchemaError(
+            f"max_gap_s: {max_gap_s!r} is not a duration in seconds; give e.g. 1.0 (0: every gap cuts)",
+            field="max_gap_s",
+        )
     try:
         _check_layout(doc)
         check_finite(doc)
@@ -143,9 +163,11 @@ def load_detections(doc_or_path, max_gap_s: float = MAX_GAP_S, trim=None) -> Det
         _fill_gaps(det)
         if not det.pieces:
             runs = [f"{a}" if a == b else f"{a}..{b}" for a, b in _runs_inclusive(det.frame_valid)]
-            raise SchemaError(f"frames: the person is found only in single frames ({', '.join(runs[:10])}) between long gaps; "
-                              "at least 2 frames in a row are needed to reconstruct motion. Check the video, or detect again",
-                              field="frames")
+            raise SchemaError(
+                f"frames: the person is found only in single frames ({', '.join(runs[:10])}) between long gaps; "
+                "at least 2 frames in a row are needed to reconstruct motion. Check the video, or detect again",
+                field="frames",
+            )
         if trim is not None:
             det.pieces = trim_pieces(det.pieces, det.frame_valid, trim)
             det.trim = (int(trim[0]), int(trim[1]))
@@ -196,17 +218,26 @@ def _runs_inclusive(mask: np.ndarray) -> list[tuple[int, int]]:
 def trim_pieces(pieces: list, valid: np.ndarray, trim) -> list:
     """The pieces restricted to the trim range (first, last) (SchemaError on `trim` for a bad range)."""
     T = len(valid)
-    ok = (isinstance(trim, (list, tuple)) and len(trim) == 2
-          and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in trim))
+    ok = (
+        isinstance(trim, (list, tuple))
+        and len(trim) == 2
+        and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in trim)
+    )
     if not ok or not 0 <= trim[0] <= trim[1] < T:
-        raise SchemaError(f"trim: {list(trim) if isinstance(trim, (list, tuple)) else trim!r} must be [first, last] frames "
-                          f"with 0 <= first <= last <= {T - 1} (the video has {T} frames)", field="trim")
+        raise SchemaError(
+            f"trim: {list(trim) if isinstance(trim, (list, tuple)) else trim!r} must be [first, last] frames "
+            f"with 0 <= first <= last <= {T - 1} (the video has {T} frames)",
+            field="trim",
+        )
     a, b = int(trim[0]), int(trim[1])
     pieces = [(max(p, a), min(q, b)) for p, q in pieces if q >= a and p <= b]
-    pieces = [(p, q) for p, q in pieces if valid[p:q + 1].sum() >= MIN_PIECE_FRAMES]
+    pieces = [(p, q) for p, q in pieces if valid[p : q + 1].sum() >= MIN_PIECE_FRAMES]
     if not pieces:
-        raise SchemaError(f"trim: no person in frames {a}..{b} to reconstruct (at least {MIN_PIECE_FRAMES} frames with the "
-                          "person are needed); widen the range", field="trim")
+        raise SchemaError(
+            f"trim: no person in frames {a}..{b} to reconstruct (at least {MIN_PIECE_FRAMES} frames with the "
+            "person are needed); widen the range",
+            field="trim",
+        )
     return pieces
 
 
@@ -218,13 +249,17 @@ def _read(doc_or_path) -> tuple[dict, str]:
     try:
         text = p.read_text()
     except FileNotFoundError:
-        raise SchemaError(f"{p}: no such file; expected a detections JSON file (make one with `physmotion detect VIDEO`)") from None
+        raise SchemaError(
+            f"{p}: no such file; expected a detections JSON file (make one with `physmotion detect VIDEO`)"
+        ) from None
     except (UnicodeDecodeError, IsADirectoryError):
         raise SchemaError(f"{p}: not a text file; expected a detections JSON file") from None
     try:
         return json.loads(text), f"{p}: "
     except json.JSONDecodeError as e:
-        raise SchemaError(f"{p}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno}); expected a detections file") from None
+        raise SchemaError(
+            f"{p}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno}); expected a detections file"
+        ) from None
 
 
 def _check_layout(doc) -> None:
@@ -233,8 +268,11 @@ def _check_layout(doc) -> None:
         return
     known = sorted(load_skeleton().layouts)
     if doc["layout"] not in known:
-        raise SchemaError(f"layout: unknown layout {doc['layout']!r}; expected one of {known}. Convert keypoints from "
-                          "other detectors with `physmotion import`", field="layout")
+        raise SchemaError(
+            f"layout: unknown layout {doc['layout']!r}; expected one of {known}. Convert keypoints from "
+            "other detectors with `physmotion import`",
+            field="layout",
+        )
 
 
 def _to_arrays(doc: dict, max_gap_s: float) -> Detections:
@@ -244,8 +282,10 @@ def _to_arrays(doc: dict, max_gap_s: float) -> Detections:
     frames = doc["frames"]
     T = len(frames)
     if T < 2:
-        raise SchemaError(f"frames: {T} frame; at least 2 frames are needed to reconstruct motion. Detect on a longer video",
-                          field="frames")
+        raise SchemaError(
+            f"frames: {T} frame; at least 2 frames are needed to reconstruct motion. Detect on a longer video",
+            field="frames",
+        )
     kps = np.zeros((T, K, 3))
     has_world = any(f.get("world_landmarks") is not None for f in frames)
     world = np.zeros((T, K, 3)) if has_world else None
@@ -255,32 +295,53 @@ def _to_arrays(doc: dict, max_gap_s: float) -> Detections:
         wl = fr.get("world_landmarks")
         if wl is not None:
             if len(wl) != K:
-                raise SchemaError(f"frames[{t}].world_landmarks: {len(wl)} landmarks, but layout {layout!r} has {K}; "
-                                  "give one [x, y, z] per keypoint, or null", field=f"frames[{t}].world_landmarks")
+                raise SchemaError(
+                    f"frames[{t}].world_landmarks: {len(wl)} landmarks, but layout {layout!r} has {K}; "
+                    "give one [x, y, z] per keypoint, or null",
+                    field=f"frames[{t}].world_landmarks",
+                )
             world[t] = np.asarray(wl, dtype=float)
             world_valid[t] = True
     scores = kps[..., 2]
     _check_scores(scores)
     valid = scores.max(axis=1) > 0
     if not valid.any():
-        raise SchemaError(f"frames: no person in any of the {T} frames (every score is 0); check that the video shows a person, "
-                          "or detect again", field="frames")
+        raise SchemaError(
+            f"frames: no person in any of the {T} frames (every score is 0); check that the video shows a person, "
+            "or detect again",
+            field="frames",
+        )
     kp_idx, pt_idx = skel.layout_map(layout)
     camera = dict(doc["camera"]) if doc.get("camera") else None
     if camera is not None:
         camera.setdefault("estimated", False)
     fps = float(doc["fps"])
-    return Detections(fps, (int(doc["image_size"][0]), int(doc["image_size"][1])), layout, camera,
-                      kps[..., :2].copy(), scores.copy(), world, kp_idx, pt_idx, valid, np.zeros(T, dtype=bool),
-                      world_valid, dict(doc.get("source") or {}), max_gap_frames(max_gap_s, fps))
+    return Detections(
+        fps,
+        (int(doc["image_size"][0]), int(doc["image_size"][1])),
+        layout,
+        camera,
+        kps[..., :2].copy(),
+        scores.copy(),
+        world,
+        kp_idx,
+        pt_idx,
+        valid,
+        np.zeros(T, dtype=bool),
+        world_valid,
+        dict(doc.get("source") or {}),
+        max_gap_frames(max_gap_s, fps),
+    )
 
 
 def _frame_keypoints(kp: list, t: int, K: int, layout: str) -> np.ndarray:
     """(K, 3) array of one frame's [x, y, score], or SchemaError naming the frame."""
     if len(kp) != K:
-        raise SchemaError(f"frames[{t}].keypoints: {len(kp)} keypoints, but layout {layout!r} has {K}; write one "
-                          f"[x, y, score] per keypoint in layout order (score 0 for a missing one), or fix `layout`",
-                          field=f"frames[{t}].keypoints")
+        raise SchemaError(
+            f"frames[{t}].keypoints: {len(kp)} keypoints, but layout {layout!r} has {K}; write one "
+            f"[x, y, score] per keypoint in layout order (score 0 for a missing one), or fix `layout`",
+            field=f"frames[{t}].keypoints",
+        )
     return np.asarray(kp, dtype=float)
 
 
@@ -289,9 +350,11 @@ def _check_scores(scores: np.ndarray) -> None:
     if bad.any():
         t, k = np.argwhere(bad)[0]
         n = int(bad.sum())
-        raise SchemaError(f"frames[{t}].keypoints[{k}]: score {scores[t, k]:g} is outside [0, 1] ({n} such scores in the file); "
-                          "scores must be probabilities: rescale them to [0, 1], with 0 for a missing keypoint",
-                          field=f"frames[{t}].keypoints[{k}]")
+        raise SchemaError(
+            f"frames[{t}].keypoints[{k}]: score {scores[t, k]:g} is outside [0, 1] ({n} such scores in the file); "
+            "scores must be probabilities: rescale them to [0, 1], with 0 for a missing keypoint",
+            field=f"frames[{t}].keypoints[{k}]",
+        )
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

@@ -7,6 +7,7 @@ kinematic joint rotations plus a cubic B-spline offset whose control points CMA-
 over the executor's warm workers, progress is reported every generation, cancellation is
 checked between generations, and each finished window is handed over at once.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,11 +22,18 @@ from scipy.signal import savgol_filter
 
 from . import losses
 from .body import Body
+from .dynamics import Dynamics
 from .metrics import planted_between
 from .rollout import WindowContext, WindowRecord
-from .rotation import (matrix_to_quat, matrix_to_rotvec, quat_angle, quat_nlerp, quat_to_matrix, rotvec_to_matrix,
-                       rotvec_to_quat)
-from .dynamics import Dynamics
+from .rotation import (
+    matrix_to_quat,
+    matrix_to_rotvec,
+    quat_angle,
+    quat_nlerp,
+    quat_to_matrix,
+    rotvec_to_matrix,
+    rotvec_to_quat,
+)
 from .sim import SimState, SimulationDiverged
 from .tracking import TrackingGains, frame_reference, step_reference
 
@@ -75,8 +83,18 @@ class OptimizeConfig:
     of the angle error per step and damps joint velocity towards zero, so kp = 1 lags about 0.3 rad
     at walking speeds and sags under gravity. Measured on the walk clip (joint error against the
     targets, 90 Hz): kp 2.5: 20 mm, 5: 9 mm, 7: 7 mm, 10: 7 mm, 15: unstable."""
-    opt_dofs: tuple = ("spine:xyz", "chest:xz", "l_hip:xyz", "r_hip:xyz", "l_knee:x", "r_knee:x",
-                       "l_ankle:xz", "r_ankle:xz", "l_shoulder:xz", "r_shoulder:xz")
+    opt_dofs: tuple = (
+        "spine:xyz",
+        "chest:xz",
+        "l_hip:xyz",
+        "r_hip:xyz",
+        "l_knee:x",
+        "r_knee:x",
+        "l_ankle:xz",
+        "r_ankle:xz",
+        "l_shoulder:xz",
+        "r_shoulder:xz",
+    )
     """Degrees of freedom whose targets CMA-ES offsets ("joint:axes", axes of the joint's rotation
     vector: x lateral, y vertical, z forward); the others follow the kinematic track. The trunk, hips,
     knees and ankles carry balance; fewer dimensions let a small budget converge."""
@@ -157,12 +175,20 @@ class OptimizeConfig:
         window - 2, knots at least a frame apart: what the cubic B-spline and the handover need)."""
         check_rate(fps)
         w = self.window_frames if self.window_frames is not None else max(4, int(round(self.window_s * fps)))
-        o = self.overlap_frames if self.overlap_frames is not None else min(w - 2, max(0, int(round(self.overlap_s * fps))))
+        o = (
+            self.overlap_frames
+            if self.overlap_frames is not None
+            else min(w - 2, max(0, int(round(self.overlap_s * fps))))
+        )
         k = self.knot_every_frames if self.knot_every_frames is not None else max(1.0, self.knot_every_s * fps)
-        b = self.reanchor_blend_frames if self.reanchor_blend_frames is not None else \
-            min(max(0, o - 1), int(round(self.reanchor_blend_s * fps)))
-        return replace(self, window_frames=int(w), overlap_frames=int(o), knot_every_frames=float(k),
-                       reanchor_blend_frames=int(b))
+        b = (
+            self.reanchor_blend_frames
+            if self.reanchor_blend_frames is not None
+            else min(max(0, o - 1), int(round(self.reanchor_blend_s * fps)))
+        )
+        return replace(
+            self, window_frames=int(w), overlap_frames=int(o), knot_every_frames=float(k), reanchor_blend_frames=int(b)
+        )
 
 
 # `default` was 20 x 80 until session 11. Mini bench (first 40 frames of the six training clips),
@@ -204,8 +230,10 @@ def check_rate(fps: float) -> None:
     """The physics handles 5-240 fps: below, a frame spans too long for the 2d term to steer the body; above, the
     simulation would run at the video's rate (a step per frame) and cost accordingly."""
     if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
-        raise ValueError(f"fps: the video's frame rate {fps} is outside {FPS_RANGE[0]:g}-{FPS_RANGE[1]:g}; convert it "
-                         f"(e.g. ffmpeg -r 30) or give the detections' true rate")
+        raise ValueError(
+            f"fps: the video's frame rate {fps} is outside {FPS_RANGE[0]:g}-{FPS_RANGE[1]:g}; convert it "
+            f"(e.g. ffmpeg -r 30) or give the detections' true rate"
+        )
 
 
 def check_config(cfg: OptimizeConfig) -> None:
@@ -288,7 +316,10 @@ class PhysicsProblem:
         if getattr(self, "_track_frames", None) is None:
             dyn = Dynamics(self.body, self.body_active)
             active = self.body_active
-            self._track_frames = (dyn, frame_reference(dyn, self.root_pos, self.root_quat, self.joint_quat[:, active], self.fps))
+            self._track_frames = (
+                dyn,
+                frame_reference(dyn, self.root_pos, self.root_quat, self.joint_quat[:, active], self.fps),
+            )
         return self._track_frames
 
     def lowest_point(self, f: int) -> float:
@@ -332,8 +363,10 @@ def plan_windows(T: int, cfg: OptimizeConfig) -> list[tuple[int, int, int]]:
     if cfg.window_frames is None or cfg.overlap_frames is None:
         raise ValueError("window in seconds not yet resolved to frames: use cfg.at_fps(fps)")
     if cfg.window_frames < 4 or not 0 <= cfg.overlap_frames < cfg.window_frames - 1:
-        raise ValueError(f"window of {cfg.window_frames} frames with overlap {cfg.overlap_frames}: "
-                         "need window >= 4 and 0 <= overlap < window - 1")
+        raise ValueError(
+            f"window of {cfg.window_frames} frames with overlap {cfg.overlap_frames}: "
+            "need window >= 4 and 0 <= overlap < window - 1"
+        )
     stride = cfg.window_frames - cfg.overlap_frames
     out, s = [], 0
     while s < T - 1:
@@ -377,8 +410,10 @@ def parse_dofs(specs, joint_names) -> tuple[np.ndarray, np.ndarray]:
     for spec in specs:
         name, _, ax = spec.partition(":")
         if name not in joint_names or not ax or set(ax) - set("xyz"):
-            raise ValueError(f"optimized degree of freedom {spec!r}: expected 'joint:axes' with a joint of "
-                             f"{joint_names} and axes from 'xyz'")
+            raise ValueError(
+                f"optimized degree of freedom {spec!r}: expected 'joint:axes' with a joint of "
+                f"{joint_names} and axes from 'xyz'"
+            )
         for a in ax:
             joints.append(joint_names.index(name))
             axes.append("xyz".index(a))
@@ -397,8 +432,16 @@ def control_base(prob: PhysicsProblem, cfg: OptimizeConfig) -> np.ndarray:
     return rv
 
 
-def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: int, end: int,
-                   state: SimState, joints_prev: np.ndarray, kinematic_start: bool = False) -> WindowContext:
+def window_context(
+    prob: PhysicsProblem,
+    cfg: OptimizeConfig,
+    wid: int,
+    start: int,
+    end: int,
+    state: SimState,
+    joints_prev: np.ndarray,
+    kinematic_start: bool = False,
+) -> WindowContext:
     """The window's rollout context; `kinematic_start`: `state` is a kinematic state (its root velocity is searched)."""
     cfg = cfg.at_fps(prob.fps)
     sk = prob.body.skeleton
@@ -421,30 +464,61 @@ def window_context(prob: PhysicsProblem, cfg: OptimizeConfig, wid: int, start: i
     on = prob.feet_planted[start] > 0
     pivot = feet_prev[on].mean(0) if cfg.start_velocity_pivot and on.any() else None
     return WindowContext(
-        window_id=wid, start=start, end=end, substeps=sub, fps=prob.fps, gain=cfg.motor_gain, state=state,
-        target_rotvec=target, basis=spline_basis(n, end - start, cfg.knot_every_frames),
-        dof_joint=dof_joint, dof_axis=dof_axis, balance=(cfg.balance_kp, cfg.balance_kd),
-        com_ref=prob.com[fr], com_vel_ref=prob.com_vel[fr], com_prev=sk_state_com,
-        root_quat_ref=prob.root_quat[fr], joint_quat_ref=prob.joint_quat[fr],
-        det_xy=prob.det_xy[fr], det_score=prob.det_score[fr], det_points=prob.det_points,
-        T_cam_world=prob.T_cam_world, camera=prob.camera, weights=cfg.weights,
-        prior_mean=prior.mean, prior_std=prior.std, joints_prev=joints_prev,
-        feet_ref=prob.feet[fr], feet_planted=prob.feet_planted[fr], feet_prev=feet_prev, start_pivot=pivot,
+        window_id=wid,
+        start=start,
+        end=end,
+        substeps=sub,
+        fps=prob.fps,
+        gain=cfg.motor_gain,
+        state=state,
+        target_rotvec=target,
+        basis=spline_basis(n, end - start, cfg.knot_every_frames),
+        dof_joint=dof_joint,
+        dof_axis=dof_axis,
+        balance=(cfg.balance_kp, cfg.balance_kd),
+        com_ref=prob.com[fr],
+        com_vel_ref=prob.com_vel[fr],
+        com_prev=sk_state_com,
+        root_quat_ref=prob.root_quat[fr],
+        joint_quat_ref=prob.joint_quat[fr],
+        det_xy=prob.det_xy[fr],
+        det_score=prob.det_score[fr],
+        det_points=prob.det_points,
+        T_cam_world=prob.T_cam_world,
+        camera=prob.camera,
+        weights=cfg.weights,
+        prior_mean=prior.mean,
+        prior_std=prior.std,
+        joints_prev=joints_prev,
+        feet_ref=prob.feet[fr],
+        feet_planted=prob.feet_planted[fr],
+        feet_prev=feet_prev,
+        start_pivot=pivot,
         start_base_com=state.base_pos + quat_to_matrix(state.base_quat) @ prob.body.link_com[0],
-        joints_ref=prob.joints[fr], joints_vel_ref=np.diff(prob.joints[start:end], axis=0) * prob.fps,
+        joints_ref=prob.joints[fr],
+        joints_vel_ref=np.diff(prob.joints[start:end], axis=0) * prob.fps,
         start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None,
-        controller=cfg.controller, track=_track_context(prob, cfg, start, n, sub, dof_joint, dof_axis) if cfg.controller == "track" else None)
+        controller=cfg.controller,
+        track=_track_context(prob, cfg, start, n, sub, dof_joint, dof_axis) if cfg.controller == "track" else None,
+    )
 
 
-def _track_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: int, sub: int, dof_joint, dof_axis) -> dict:
+def _track_context(
+    prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: int, sub: int, dof_joint, dof_axis
+) -> dict:
     """What the tracking controller needs of one window (see WindowContext.track)."""
     dyn, (Qf, Vf, Af) = prob.track_frames()
     Q, V, A = step_reference(dyn, Qf, Vf, Af, start + np.arange(n) / sub, prob.fps)
     k = {int(j): i for i, j in enumerate(prob.body_active)}  # skeleton joint -> position among the actuated ones
-    return {"q": Q, "v": V, "a": A, "gains": cfg.tracking,
-            "basis": spline_basis_rates(n, n // sub + 1, cfg.knot_every_frames, 1.0 / (prob.fps * sub)),
-            "dof_v": np.array([dyn.idx_v[k[int(j)]] + int(a) for j, a in zip(dof_joint, dof_axis)]),
-            "dof_q": np.array([dyn.idx_q[k[int(j)]] for j in dof_joint])}
+    return {
+        "q": Q,
+        "v": V,
+        "a": A,
+        "gains": cfg.tracking,
+        "basis": spline_basis_rates(n, n // sub + 1, cfg.knot_every_frames, 1.0 / (prob.fps * sub)),
+        "dof_v": np.array([dyn.idx_v[k[int(j)]] + int(a) for j, a in zip(dof_joint, dof_axis)]),
+        "dof_q": np.array([dyn.idx_q[k[int(j)]] for j in dof_joint]),
+    }
 
 
 def _start_velocity_scale(cfg: OptimizeConfig) -> tuple | None:
@@ -483,17 +557,26 @@ class Handover:
     tail: dict | None = None  # re-anchored: the lost window's poses after the jump (for the crossfade)
 
     def to_dict(self) -> dict:
-        return {"start": self.start, "state": self.state.to_dict(), "joints_prev": np.asarray(self.joints_prev).tolist(),
-                "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist(),
-                "reanchored": self.reanchored,
-                "tail": None if self.tail is None else {k: np.asarray(v).tolist() for k, v in self.tail.items()}}
+        return {
+            "start": self.start,
+            "state": self.state.to_dict(),
+            "joints_prev": np.asarray(self.joints_prev).tolist(),
+            "offsets": None if self.offsets is None else np.asarray(self.offsets).tolist(),
+            "reanchored": self.reanchored,
+            "tail": None if self.tail is None else {k: np.asarray(v).tolist() for k, v in self.tail.items()},
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> "Handover":
         tail = d.get("tail")
-        return cls(int(d["start"]), SimState.from_dict(d["state"]), np.asarray(d["joints_prev"], dtype=float),
-                   None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float), d.get("reanchored"),
-                   None if tail is None else {k: np.asarray(v, dtype=float) for k, v in tail.items()})
+        return cls(
+            int(d["start"]),
+            SimState.from_dict(d["state"]),
+            np.asarray(d["joints_prev"], dtype=float),
+            None if d.get("offsets") is None else np.asarray(d["offsets"], dtype=float),
+            d.get("reanchored"),
+            None if tail is None else {k: np.asarray(v, dtype=float) for k, v in tail.items()},
+        )
 
 
 def _seam_offset(ctx: WindowContext, prev: Handover | None) -> np.ndarray | None:
@@ -528,9 +611,17 @@ def _warm_spline(ctx: WindowContext, prev: Handover) -> np.ndarray:
 
 
 def cma_options(cfg: OptimizeConfig, wid: int) -> dict:
-    return {"popsize": cfg.popsize, "maxiter": cfg.iterations, "seed": cfg.seed * 1000 + wid + 1,
-            "verbose": -10, "verb_log": 0, "verb_disp": 0, "tolfun": 1e-9,
-            "tolx": 1e-9, "CMA_diagonal": cfg.popsize * cfg.iterations < 20000}
+    return {
+        "popsize": cfg.popsize,
+        "maxiter": cfg.iterations,
+        "seed": cfg.seed * 1000 + wid + 1,
+        "verbose": -10,
+        "verb_log": 0,
+        "verb_disp": 0,
+        "tolfun": 1e-9,
+        "tolx": 1e-9,
+        "CMA_diagonal": cfg.popsize * cfg.iterations < 20000,
+    }
 
 
 @dataclass
@@ -546,7 +637,9 @@ class WindowResult:
     x: np.ndarray
     handover: Handover | None = None
     start_velocity: tuple | None = None  # (linear, angular) added to the start state's root velocity, if searched
-    restart: Handover | None = None  # optimized again from the kinematic state (reanchor_retry): the window before's new handover
+    restart: Handover | None = (
+        None  # optimized again from the kinematic state (reanchor_retry): the window before's new handover
+    )
 
 
 def _kinematic_start(prev: Handover) -> bool:
@@ -561,14 +654,22 @@ def _start(prob: PhysicsProblem, windows, start_state: SimState | None, after: H
     return Handover(windows[0][0] if windows else 0, state, np.stack([_state_joints(prob, state)] * 2), None)
 
 
-def _handover(prob: PhysicsProblem, cfg: OptimizeConfig, ctx: WindowContext, x: np.ndarray, rec: WindowRecord,
-              keep: int, prev: Handover) -> Handover:
+def _handover(
+    prob: PhysicsProblem,
+    cfg: OptimizeConfig,
+    ctx: WindowContext,
+    x: np.ndarray,
+    rec: WindowRecord,
+    keep: int,
+    prev: Handover,
+) -> Handover:
     n = keep - ctx.start
     kept = _record_joints(prob, rec)[:n]
     # the poses after the kept part: what a re-anchoring at `keep` (now, or by a retry of the next window) fades from
     tail = {"base_pos": rec.base_pos[n:], "base_quat": rec.base_quat[n:], "joint_quat": rec.joint_quat[n:]}
-    h = Handover(ctx.start, rec.states[n - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:], ctx.offsets(x),
-                 tail=tail)
+    h = Handover(
+        ctx.start, rec.states[n - 1], np.concatenate([prev.joints_prev, kept], 0)[-2:], ctx.offsets(x), tail=tail
+    )
     if keep >= prob.T - 1 or not (cfg.reanchor_com_m > 0 or cfg.independent_windows):
         return h
     return _reanchor(prob, cfg, h, keep)
@@ -589,11 +690,15 @@ def crossfade(rec: WindowRecord, tail: dict | None, frames: int) -> None:
     n = min(frames, len(tail["base_pos"]), len(rec.base_pos))
     a = (np.arange(n) + 1.0) / (n + 1)
     # New arrays, not writes into the record's: a record that came back from Ray holds read-only ones.
-    rec.base_pos = np.concatenate([(1 - a[:, None]) * tail["base_pos"][:n] + a[:, None] * rec.base_pos[:n],
-                                   rec.base_pos[n:]])
-    rec.base_quat = np.concatenate([quat_nlerp(tail["base_quat"][:n], rec.base_quat[:n], a[:, None]), rec.base_quat[n:]])
-    rec.joint_quat = np.concatenate([quat_nlerp(tail["joint_quat"][:n], rec.joint_quat[:n], a[:, None, None]),
-                                     rec.joint_quat[n:]])
+    rec.base_pos = np.concatenate(
+        [(1 - a[:, None]) * tail["base_pos"][:n] + a[:, None] * rec.base_pos[:n], rec.base_pos[n:]]
+    )
+    rec.base_quat = np.concatenate(
+        [quat_nlerp(tail["base_quat"][:n], rec.base_quat[:n], a[:, None]), rec.base_quat[n:]]
+    )
+    rec.joint_quat = np.concatenate(
+        [quat_nlerp(tail["joint_quat"][:n], rec.joint_quat[:n], a[:, None, None]), rec.joint_quat[n:]]
+    )
 
 
 def tracking_error(prob: PhysicsProblem, s: SimState, f: int) -> tuple[float, float]:
@@ -623,14 +728,24 @@ def restart(prob: PhysicsProblem, h: Handover, f: int) -> Handover:
     com_m, root_deg = tracking_error(prob, h.state, f)
     state = initial_state(prob, f)
     jumps = {"frame": f, "com_m": round(com_m, 4), "root_deg": round(root_deg, 2)}
-    return Handover(h.start, state, np.stack([prob.joints[max(0, f - 1)], _state_joints(prob, state)]), h.offsets, jumps,
-                    h.tail)
+    return Handover(
+        h.start, state, np.stack([prob.joints[max(0, f - 1)], _state_joints(prob, state)]), h.offsets, jumps, h.tail
+    )
 
 
-def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_progress=None, on_window=None,
-                     cancel: threading.Event | None = None, frames: tuple[int, int] | None = None,
-                     start_state: SimState | None = None, warm: dict | None = None,
-                     after: Handover | None = None) -> list[WindowResult]:
+def optimize_windows(
+    prob: PhysicsProblem,
+    executor,
+    cfg: OptimizeConfig,
+    *,
+    on_progress=None,
+    on_window=None,
+    cancel: threading.Event | None = None,
+    frames: tuple[int, int] | None = None,
+    start_state: SimState | None = None,
+    warm: dict | None = None,
+    after: Handover | None = None,
+) -> list[WindowResult]:
     """Optimize all windows in order (or those covering `frames` = (first, last), or those after
     the window that handed over `after`: resuming a job); returns them as they are finished.
     `warm` maps a window start frame to stored parameters to warm-start from."""
@@ -654,18 +769,34 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
             if on_progress:
                 elapsed = time.time() - t_start
                 done = i + it / n_it  # windows of this run done so far
-                on_progress({"window": k, "n_windows": len(index), "iteration": it, "iterations": n_it,
-                             "best_loss": best_f, "evaluations": evals_total + evals, "elapsed_s": elapsed,
-                             "eta_s": elapsed / done * (len(windows) - done)})
+                on_progress(
+                    {
+                        "window": k,
+                        "n_windows": len(index),
+                        "iteration": it,
+                        "iterations": n_it,
+                        "best_loss": best_f,
+                        "evaluations": evals_total + evals,
+                        "elapsed_s": elapsed,
+                        "eta_s": elapsed / done * (len(windows) - done),
+                    }
+                )
 
         where, restarted = f"window {k + 1} of {len(index)}", None
-        ctx, best_x, rec, history, evals, h = _attempt(prob, executor, cfg, k, (s, e, keep), prev, warm, progress,
-                                                       cancel, where)
-        if h.reanchored is not None and cfg.reanchor_retry and not _kinematic_start(prev) and not cfg.independent_windows:
+        ctx, best_x, rec, history, evals, h = _attempt(
+            prob, executor, cfg, k, (s, e, keep), prev, warm, progress, cancel, where
+        )
+        if (
+            h.reanchored is not None
+            and cfg.reanchor_retry
+            and not _kinematic_start(prev)
+            and not cfg.independent_windows
+        ):
             # lost from a chained start: once more from the kinematic state at this window's first frame
             again = restart(prob, prev, s)
-            ctx2, x2, rec2, history2, evals2, h2 = _attempt(prob, executor, cfg, k, (s, e, keep), again, warm,
-                                                            progress, cancel, where)
+            ctx2, x2, rec2, history2, evals2, h2 = _attempt(
+                prob, executor, cfg, k, (s, e, keep), again, warm, progress, cancel, where
+            )
             evals += evals2
             if h2.reanchored is None:  # kept: the jump moves to this window's start, the window before hands over again
                 ctx, best_x, rec, history, h, prev, restarted = ctx2, x2, rec2, history2, h2, again, again
@@ -676,8 +807,9 @@ def optimize_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, *, on_
         crossfade_after(rec, prev, cfg.reanchor_blend_frames)
         evals_total += evals
         prev = h
-        res = WindowResult(k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x),
-                           restarted)
+        res = WindowResult(
+            k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x), restarted
+        )
         results.append(res)
         if on_window:
             on_window(res)
@@ -698,8 +830,10 @@ def _attempt(prob, executor, cfg, k, window, prev, warm, progress, cancel, where
 
 def _check_diverged(rec: WindowRecord, k: int, s: int, e: int) -> None:
     if rec.loss >= 1e6:
-        raise SimulationDiverged(f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
-                                 "check the ground plane and the body size, or raise the budget")
+        raise SimulationDiverged(
+            f"the simulation diverged in window {k + 1} (frames {s}-{e - 1}) for every sample; "
+            "check the ground plane and the body size, or raise the budget"
+        )
 
 
 def _start_params(ctx, prev, warm) -> np.ndarray:
@@ -784,8 +918,9 @@ def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
     return sk.points(b.shape, R, p)[:, sk.result_idx]
 
 
-def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: dict,
-                   start_state: SimState | None = None) -> list[WindowResult]:
+def replay_windows(
+    prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: dict, start_state: SimState | None = None
+) -> list[WindowResult]:
     """Simulate stored controls ({window start frame: parameters}; missing windows: the kinematic
     targets) window by window, no optimization: the instant feedback for a scene or body edit."""
     cfg = cfg.at_fps(prob.fps)
@@ -797,8 +932,13 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
         stored = params.get(s)
-        if (stored is not None and len(stored) == ctx.n_spline + 6 and not _kinematic_start(prev) and cfg.reanchor_retry
-                and results):
+        if (
+            stored is not None
+            and len(stored) == ctx.n_spline + 6
+            and not _kinematic_start(prev)
+            and cfg.reanchor_retry
+            and results
+        ):
             # controls optimized from the kinematic state here (a retry): replayed from it, as they ran
             prev = results[-1].handover = restart(prob, prev, s)
             ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, True)
@@ -808,5 +948,7 @@ def replay_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: 
         rec = executor.detail(x)
         crossfade_after(rec, prev, cfg.reanchor_blend_frames)
         prev = _handover(prob, cfg, ctx, x, rec, keep, prev)
-        results.append(WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev, ctx.start_velocity(x)))
+        results.append(
+            WindowResult(k, s, e, keep, rec, [rec.loss], 0, time.time() - t0, x, prev, ctx.start_velocity(x))
+        )
     return results

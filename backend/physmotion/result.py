@@ -3,8 +3,8 @@ per-window loss history, metrics. Also the metrics a result can give about itsel
 ground truth (2d error against the detections, foot skate, float, penetration, jitter).
 Quaternions: x, y, z, w.
 """
-from __future__ import annotations
 
+from __future__ import annotations
 
 import numpy as np
 
@@ -35,8 +35,18 @@ def lowest_points(body: Body, R: np.ndarray, p: np.ndarray) -> np.ndarray:
     return low
 
 
-def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: float, det_xy=None, det_score=None,
-                 det_points=None, T_cam_world=None, camera=None, frames=None) -> dict:
+def self_metrics(
+    body: Body,
+    points_world: np.ndarray,
+    lowest: np.ndarray,
+    fps: float,
+    det_xy=None,
+    det_score=None,
+    det_points=None,
+    T_cam_world=None,
+    camera=None,
+    frames=None,
+) -> dict:
     """Plausibility of one track on its own, without ground truth (world frame: ground y = 0).
     frames: (T,) the video frame of each row when the track has holes (pieces): motion is measured
     only between rows of consecutive frames.
@@ -74,8 +84,16 @@ def self_metrics(body: Body, points_world: np.ndarray, lowest: np.ndarray, fps: 
     return {k: round(v, 4) for k, v in out.items()}
 
 
-def track_dict(body: Body, root_pos_w, root_R_w, joint_rotvec, T_cam_world, frames=None, contacts=None,
-               world_extra: dict | None = None) -> tuple[dict, np.ndarray, np.ndarray]:
+def track_dict(
+    body: Body,
+    root_pos_w,
+    root_R_w,
+    joint_rotvec,
+    T_cam_world,
+    frames=None,
+    contacts=None,
+    world_extra: dict | None = None,
+) -> tuple[dict, np.ndarray, np.ndarray]:
     """Arrays of one track for the result file; returns (dict, points_world (T,P,3), lowest (T,))."""
     sk = body.skeleton
     R, p = link_frames(body, root_pos_w, root_R_w, rotvec_to_matrix(joint_rotvec))
@@ -83,9 +101,14 @@ def track_dict(body: Body, root_pos_w, root_R_w, joint_rotvec, T_cam_world, fram
     joints_w = pts[:, sk.result_idx]
     joints_c = joints_w @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
     com = body.com(R, p)
-    d = {"joints_cam": _r(joints_c), "joints_world": _r(joints_w),
-         "root_pos_world": _r(root_pos_w), "root_quat_world": _r(matrix_to_quat(root_R_w)),
-         "joint_rotvecs": _r(joint_rotvec), "com_world": _r(com)}
+    d = {
+        "joints_cam": _r(joints_c),
+        "joints_world": _r(joints_w),
+        "root_pos_world": _r(root_pos_w),
+        "root_quat_world": _r(matrix_to_quat(root_R_w)),
+        "joint_rotvecs": _r(joint_rotvec),
+        "com_world": _r(com),
+    }
     if frames is not None:
         d["frames"] = [int(f) for f in frames]
     if contacts is not None:
@@ -100,7 +123,13 @@ def track_dict(body: Body, root_pos_w, root_R_w, joint_rotvec, T_cam_world, fram
 def physics_arrays(prob, initial_state, windows) -> dict:
     """Stitch the kept frames of each window into one physics track (frame 0 = the start state)."""
     s0 = initial_state
-    base_pos, base_quat, joint_quat, contacts, frames = [s0.base_pos], [s0.base_quat], [s0.joint_quat], [[]], [windows[0].start]
+    base_pos, base_quat, joint_quat, contacts, frames = (
+        [s0.base_pos],
+        [s0.base_quat],
+        [s0.joint_quat],
+        [[]],
+        [windows[0].start],
+    )
     for w in windows:
         n = w.keep_end - w.start
         base_pos += list(w.record.base_pos[:n])
@@ -108,17 +137,29 @@ def physics_arrays(prob, initial_state, windows) -> dict:
         joint_quat += list(w.record.joint_quat[:n])
         contacts += w.record.contacts[:n]
         frames += list(range(w.start + 1, w.keep_end + 1))
-    return {"root_pos": np.array(base_pos), "root_R": quat_to_matrix(np.array(base_quat)),
-            "joint_rotvec": quat_to_rotvec(np.array(joint_quat)), "contacts": contacts, "frames": frames}
+    return {
+        "root_pos": np.array(base_pos),
+        "root_R": quat_to_matrix(np.array(base_quat)),
+        "joint_rotvec": quat_to_rotvec(np.array(joint_quat)),
+        "contacts": contacts,
+        "frames": frames,
+    }
 
 
 def window_summary(w) -> dict:
-    return {"start": w.start, "end": w.end, "keep_end": w.keep_end,
-            "loss": {k: round(float(v), 6) for k, v in w.record.terms.items()} | {"total": round(float(w.record.loss), 6)},
-            "loss_history": [round(float(x), 6) for x in w.loss_history], "evaluations": int(w.evaluations),
-            "wall_s": round(float(w.wall_s), 3), "params": [round(float(v), 7) for v in w.x],
-            "end_state": w.record.states[w.keep_end - w.start - 1].to_dict(),
-            "reanchored": getattr(w.handover, "reanchored", None), "start_velocity": _start_velocity(w)}
+    return {
+        "start": w.start,
+        "end": w.end,
+        "keep_end": w.keep_end,
+        "loss": {k: round(float(v), 6) for k, v in w.record.terms.items()} | {"total": round(float(w.record.loss), 6)},
+        "loss_history": [round(float(x), 6) for x in w.loss_history],
+        "evaluations": int(w.evaluations),
+        "wall_s": round(float(w.wall_s), 3),
+        "params": [round(float(v), 7) for v in w.x],
+        "end_state": w.record.states[w.keep_end - w.start - 1].to_dict(),
+        "reanchored": getattr(w.handover, "reanchored", None),
+        "start_velocity": _start_velocity(w),
+    }
 
 
 def _start_velocity(w) -> dict | None:
@@ -132,8 +173,11 @@ def coverage(det) -> dict:
     """What of the video the result covers (the result's `coverage`): per frame whether the person was
     observed, every gap (bridged: reconstructed through with no image weight; else it cuts), the
     pieces reconstructed (inclusive frame ranges: the tracks' frames) and the trim, if any."""
-    return {"n_frames": int(det.n_frames), "max_gap_frames": int(det.max_gap_frames),
-            "observed": [bool(v) for v in det.frame_valid],
-            "gaps": [{"first": int(a), "last": int(b), "bridged": bool(br)} for a, b, br in det.gaps],
-            "pieces": [{"first": int(a), "last": int(b)} for a, b in det.pieces],
-            "trim": None if det.trim is None else [int(det.trim[0]), int(det.trim[1])]}
+    return {
+        "n_frames": int(det.n_frames),
+        "max_gap_frames": int(det.max_gap_frames),
+        "observed": [bool(v) for v in det.frame_valid],
+        "gaps": [{"first": int(a), "last": int(b), "bridged": bool(br)} for a, b, br in det.gaps],
+        "pieces": [{"first": int(a), "last": int(b)} for a, b in det.pieces],
+        "trim": None if det.trim is None else [int(det.trim[0]), int(det.trim[1])],
+    }

@@ -7,6 +7,7 @@ warm `Sim`; per window it sets the start state once and saves it, per rollout it
 (microseconds), runs the window and returns the loss.
 Quaternions: x, y, z, w.
 """
+
 from __future__ import annotations
 
 import time
@@ -98,9 +99,11 @@ class WindowContext:
         when the window now starts from another kind of state (a replay after an edit re-anchors elsewhere)."""
         x = np.asarray(params, dtype=float)
         if len(x) not in (self.n_spline, self.n_spline + 6):
-            raise ValueError(f"stored controls of the window at frame {self.start} have {len(x)} values, the settings "
-                             f"need {self.n_params}; re-optimize after changing window or control settings")
-        spline, vel = x[:self.n_spline], x[self.n_spline:]
+            raise ValueError(
+                f"stored controls of the window at frame {self.start} have {len(x)} values, the settings "
+                f"need {self.n_params}; re-optimize after changing window or control settings"
+            )
+        spline, vel = x[: self.n_spline], x[self.n_spline :]
         if not self.start_velocity_scale:
             return spline
         return np.concatenate([spline, vel if len(vel) else np.zeros(6)])
@@ -109,7 +112,7 @@ class WindowContext:
         """(linear m/s, angular rad/s) added to the start state's root velocity, world frame; None: nothing."""
         if not self.start_velocity_scale:
             return None
-        v = np.asarray(params)[self.n_spline:self.n_spline + 6]
+        v = np.asarray(params)[self.n_spline : self.n_spline + 6]
         dv, dw = v[:3] * self.start_velocity_scale[0], v[3:] * self.start_velocity_scale[1]
         if self.start_pivot is None:
             return dv, dw
@@ -122,7 +125,7 @@ class WindowContext:
     def control_points(self, params: np.ndarray) -> np.ndarray:
         """(C, D) all control points: the fixed first one, then the parameters."""
         c0 = np.zeros(len(self.dof_joint)) if self.c0 is None else self.c0
-        return np.concatenate([c0[None], np.asarray(params)[:self.n_spline].reshape(self.basis.shape[1] - 1, -1)], 0)
+        return np.concatenate([c0[None], np.asarray(params)[: self.n_spline].reshape(self.basis.shape[1] - 1, -1)], 0)
 
     def offsets(self, params: np.ndarray) -> np.ndarray:
         """(N, D) target offsets at every step."""
@@ -237,7 +240,7 @@ class Evaluator:
             rv = np.zeros((len(Q), 3))
             sel = tk["dof_q"] == qi
             rv[:, self.ctx.dof_axis[sel]] = off[0][:, sel]
-            Q[:, qi:qi + 4] = quat_mul(Q[:, qi:qi + 4], rotvec_to_quat(rv))
+            Q[:, qi : qi + 4] = quat_mul(Q[:, qi : qi + 4], rotvec_to_quat(rv))
         return Q, V, A
 
     def _simulate_aia(self, params: np.ndarray, on_frame=None):
@@ -260,7 +263,7 @@ class Evaluator:
         lean = np.zeros(2)  # (forward, lateral) radians
         com_prev = ctx.com_prev
         for f in range(F):
-            seg = rv[f * sub:(f + 1) * sub]
+            seg = rv[f * sub : (f + 1) * sub]
             if lean.any():
                 seg = seg.copy()
                 seg[:, self.ankles, 0] -= lean[0]
@@ -298,14 +301,17 @@ class Evaluator:
         t["limit"] = losses.limit_term(joint_quat, sk.joint_limits)
         w = ctx.weights
         if w.feet or w.skate:
-            t["feet"], t["skate"] = losses.feet_terms(pts[:, sk.sole_points], ctx.feet_ref, ctx.feet_prev, ctx.feet_planted)
+            t["feet"], t["skate"] = losses.feet_terms(
+                pts[:, sk.sole_points], ctx.feet_ref, ctx.feet_prev, ctx.feet_planted
+            )
         if w.joints:
             t["joints"] = losses.joints_term(joints[2:], ctx.joints_ref)
         if w.joint_vel:
             t["joint_vel"] = losses.joint_vel_term(joints[2:], joints[1], ctx.joints_vel_ref, ctx.fps)
         if w.terminal:
-            t["terminal"] = losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
-                                                 ctx.root_quat_ref, ctx.fps)
+            t["terminal"] = losses.terminal_term(
+                com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat, ctx.root_quat_ref, ctx.fps
+            )
         return t
 
     def _residuals(self, params, base_pos, base_quat, joint_quat) -> np.ndarray | None:
@@ -321,14 +327,17 @@ class Evaluator:
         F = len(base_pos)
         vel = np.diff(np.concatenate([ctx.com_prev[None], com], 0), axis=0) * ctx.fps
         joints = np.concatenate([ctx.joints_prev, pts[:, sk.result_idx]], 0)
-        out = [losses.squared_residual((com - ctx.com_ref) / np.sqrt(F), w.com),
-               losses.squared_residual((vel - ctx.com_vel_ref) / np.sqrt(F), w.com_vel),
-               losses.pose_residual(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref, w.pose, w.root),
-               losses.reproj_residual(pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera,
-                                      w.reproj),
-               losses.norm_residual(self.prior.z(quat_to_rotvec(joint_quat)).reshape(F, -1), w.prior / F),
-               losses.tv_residual(joints, ctx.fps, w.tv),
-               losses.limit_residual(joint_quat, sk.joint_limits, w.limit)]
+        out = [
+            losses.squared_residual((com - ctx.com_ref) / np.sqrt(F), w.com),
+            losses.squared_residual((vel - ctx.com_vel_ref) / np.sqrt(F), w.com_vel),
+            losses.pose_residual(base_quat, ctx.root_quat_ref, joint_quat, ctx.joint_quat_ref, w.pose, w.root),
+            losses.reproj_residual(
+                pts[:, ctx.det_points], ctx.det_xy, ctx.det_score, ctx.T_cam_world, ctx.camera, w.reproj
+            ),
+            losses.norm_residual(self.prior.z(quat_to_rotvec(joint_quat)).reshape(F, -1), w.prior / F),
+            losses.tv_residual(joints, ctx.fps, w.tv),
+            losses.limit_residual(joint_quat, sk.joint_limits, w.limit),
+        ]
         feet = pts[:, sk.sole_points]
         if w.feet:
             out.append(losses.squared_residual((feet - ctx.feet_ref) / np.sqrt(F * feet.shape[1]), w.feet))
@@ -341,11 +350,20 @@ class Evaluator:
             jv = np.diff(joints[1:], axis=0) * ctx.fps
             out.append(losses.squared_residual((jv - ctx.joints_vel_ref) / np.sqrt(F * jv.shape[1]), w.joint_vel))
         if w.terminal:
-            out.append(np.sqrt(w.terminal * losses.terminal_term(com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat,
-                                                                 ctx.root_quat_ref, ctx.fps))[None])
+            out.append(
+                np.sqrt(
+                    w.terminal
+                    * losses.terminal_term(
+                        com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat, ctx.root_quat_ref, ctx.fps
+                    )
+                )[None]
+            )
         if w.offset:
-            out.append(losses.squared_residual(ctx.control_points(params)[1:] / np.sqrt(ctx.control_points(params)[1:].size),
-                                               w.offset))
+            out.append(
+                losses.squared_residual(
+                    ctx.control_points(params)[1:] / np.sqrt(ctx.control_points(params)[1:].size), w.offset
+                )
+            )
         return np.concatenate(out)
 
     def residuals(self, params_batch: np.ndarray) -> list:
@@ -385,8 +403,9 @@ class Evaluator:
         self.sim.close()
 
 
-def measure_rollout_overhead(body: Body, scene: dict | None, dt_s: float, ctx: WindowContext, solver_iterations: int = 10,
-                             n: int = 8) -> dict:
+def measure_rollout_overhead(
+    body: Body, scene: dict | None, dt_s: float, ctx: WindowContext, solver_iterations: int = 10, n: int = 8
+) -> dict:
     """Time of a scored rollout ÷ time of its bare stepSimulation calls, side by side in one run."""
     ev = Evaluator(body, scene, dt_s, solver_iterations)
     try:
@@ -405,7 +424,10 @@ def measure_rollout_overhead(body: Body, scene: dict | None, dt_s: float, ctx: W
             for _ in range(n_steps):
                 ev.sim.step()
             t_bare += time.perf_counter() - a
-        return {"rollout_overhead": round(t_roll / t_bare, 3), "step_us": round(t_bare / (n * n_steps) * 1e6, 1),
-                "rollout_ms": round(t_roll / n * 1e3, 3)}
+        return {
+            "rollout_overhead": round(t_roll / t_bare, 3),
+            "step_us": round(t_bare / (n * n_steps) * 1e6, 1),
+            "rollout_ms": round(t_roll / n * 1e3, 3),
+        }
     finally:
         ev.close()

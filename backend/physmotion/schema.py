@@ -2,6 +2,7 @@
 
 One source of truth: the back end loads these files, it never restates them.
 """
+
 from __future__ import annotations
 
 import functools
@@ -84,7 +85,10 @@ def validate(kind: str, doc: Any) -> None:
 def check_finite(doc: Any, path: str = "") -> None:
     """JSON from Python may carry NaN/Infinity, which the schema cannot catch."""
     if isinstance(doc, float) and not math.isfinite(doc):
-        raise SchemaError(f"{path or '(value)'}: {doc} is not a finite number; replace it by a number (or score 0 for a missing keypoint)", field=path)
+        raise SchemaError(
+            f"{path or '(value)'}: {doc} is not a finite number; replace it by a number (or score 0 for a missing keypoint)",
+            field=path,
+        )
     if isinstance(doc, dict):
         for k, v in doc.items():
             check_finite(v, f"{path}.{k}" if path else k)
@@ -105,7 +109,9 @@ def read_json(path: str | os.PathLike, kind: str) -> dict:
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
-        raise SchemaError(f"{p}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno}); expected a {kind} file") from None
+        raise SchemaError(
+            f"{p}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno}); expected a {kind} file"
+        ) from None
     check_finite(doc)
     try:
         validate(kind, doc)
@@ -137,7 +143,7 @@ def write_atomic(path: str | os.PathLike, chunks) -> int:
     size = 0
     try:
         with os.fdopen(fd, "wb") as f:
-            for chunk in ([chunks] if isinstance(chunks, (bytes, bytearray)) else chunks):
+            for chunk in [chunks] if isinstance(chunks, (bytes, bytearray)) else chunks:
                 f.write(chunk)
                 size += len(chunk)
             f.flush()

@@ -35,6 +35,7 @@ over the frame before), the same between the two segments' own states (what a st
 would jump by), and at the later segment's first frame between its kinematic start state and the
 replay; and the losses and self-metrics of the replay against the stitched segments' own.
 """
+
 from __future__ import annotations
 
 import threading
@@ -43,8 +44,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .optimize import (Cancelled, OptimizeConfig, PhysicsProblem, WindowResult, initial_state, optimize_windows, parse_dofs,
-                       plan_windows, replay_windows, spline_basis, substeps_for)
+from .optimize import (
+    Cancelled,
+    OptimizeConfig,
+    PhysicsProblem,
+    WindowResult,
+    initial_state,
+    optimize_windows,
+    parse_dofs,
+    plan_windows,
+    replay_windows,
+    spline_basis,
+    substeps_for,
+)
 from .result import physics_arrays, self_metrics, track_dict
 from .rotation import quat_angle, rotvec_to_matrix
 
@@ -81,8 +93,10 @@ def plan_segments(T: int, cfg: OptimizeConfig, n_segments: int, overlap_windows:
         raise ValueError(f"segments overlap by at least one window, got overlap_windows={ov}")
     if not _fits(n, S, ov):
         least = next(m for m in range(1, 10 * S * (ov + 1)) if _fits(m, S, ov))
-        raise ValueError(f"{T} frames make {n} windows of {cfg.window_frames} frames; {S} segments sharing {ov} "
-                         f"window(s) need at least {least} windows: use fewer segments or a longer clip")
+        raise ValueError(
+            f"{T} frames make {n} windows of {cfg.window_frames} frames; {S} segments sharing {ov} "
+            f"window(s) need at least {least} windows: use fewer segments or a longer clip"
+        )
     lengths = _lengths(n, S, ov)
     segs, first = [], 0
     for k, L in enumerate(lengths):
@@ -229,8 +243,17 @@ class _SegmentExecutor:
         pass
 
 
-def optimize_segment_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig, windows: list, segs: list, *,
-                             on_progress=None, on_window=None, cancel: threading.Event | None = None):
+def optimize_segment_windows(
+    prob: PhysicsProblem,
+    executor,
+    cfg: OptimizeConfig,
+    windows: list,
+    segs: list,
+    *,
+    on_progress=None,
+    on_window=None,
+    cancel: threading.Event | None = None,
+):
     """Optimize every segment's windows side by side, one executor batch per generation for all
     of them. Returns ([WindowResult] per segment, batch statistics)."""
     batcher = _Batcher(executor, [s.index for s in segs])
@@ -244,9 +267,16 @@ def optimize_segment_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig
             with lock:
                 last[k] = p
                 if on_progress:
-                    on_progress({**p, "segment": k, "segments": len(segs),
-                                 "evaluations": sum(q["evaluations"] for q in last.values()),
-                                 "eta_s": max(q["eta_s"] for q in last.values())})
+                    on_progress(
+                        {
+                            **p,
+                            "segment": k,
+                            "segments": len(segs),
+                            "evaluations": sum(q["evaluations"] for q in last.values()),
+                            "eta_s": max(q["eta_s"] for q in last.values()),
+                        }
+                    )
+
         return cb
 
     def window_done(res):
@@ -260,9 +290,15 @@ def optimize_segment_windows(prob: PhysicsProblem, executor, cfg: OptimizeConfig
             batcher.begin(seg.index)
             first, last_w = windows[seg.windows[0]], windows[seg.windows[-1]]
             results[seg.index] = optimize_windows(
-                prob, _SegmentExecutor(batcher, seg.index, executor.n_workers), cfg, frames=(first[0], last_w[2]),
-                start_state=initial_state(prob, first[0]), on_progress=progress(seg.index), on_window=window_done,
-                cancel=cancel)
+                prob,
+                _SegmentExecutor(batcher, seg.index, executor.n_workers),
+                cfg,
+                frames=(first[0], last_w[2]),
+                start_state=initial_state(prob, first[0]),
+                on_progress=progress(seg.index),
+                on_window=window_done,
+                cancel=cancel,
+            )
         except BaseException as e:  # noqa: BLE001 (re-raised by the caller)
             errors[seg.index] = err = e
         finally:
@@ -326,7 +362,7 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
         C = len(w)
         # the spline parts; a later segment's first window also searched its start velocity, which the
         # continuous replay (starting there from the simulated state) does not use
-        xa, xb = a.x[:C * D].reshape(C, D), b.x[:C * D].reshape(C, D)
+        xa, xb = a.x[: C * D].reshape(C, D), b.x[: C * D].reshape(C, D)
         params[win[0]] = ((1 - w)[:, None] * xa + w[:, None] * xb).ravel()
     return params
 
@@ -346,10 +382,12 @@ def state_jump(prob: PhysicsProblem, a, b, com_vel_a: np.ndarray, com_vel_b: np.
     actuated joints of the joint rotation angle (deg), COM velocity (m/s)."""
     act = ~prob.body.skeleton.joint_fixed
     j = _quat_angle_deg(a.joint_quat[act], b.joint_quat[act])
-    return {"root_pos_m": round(float(np.linalg.norm(np.asarray(a.base_pos) - b.base_pos)), 5),
-            "root_orient_deg": round(float(_quat_angle_deg(a.base_quat, b.base_quat)), 4),
-            "joint_rms_deg": round(float(np.sqrt(np.mean(j ** 2))), 4),
-            "com_vel_mps": round(float(np.linalg.norm(np.asarray(com_vel_a) - com_vel_b)), 5)}
+    return {
+        "root_pos_m": round(float(np.linalg.norm(np.asarray(a.base_pos) - b.base_pos)), 5),
+        "root_orient_deg": round(float(_quat_angle_deg(a.base_quat, b.base_quat)), 4),
+        "joint_rms_deg": round(float(np.sqrt(np.mean(j**2))), 4),
+        "com_vel_mps": round(float(np.linalg.norm(np.asarray(com_vel_a) - com_vel_b)), 5),
+    }
 
 
 class _Track:
@@ -369,11 +407,21 @@ class _Track:
 
     def metrics(self) -> dict:
         prob = self.prob
-        _, pts, low = track_dict(prob.body, self.arr["root_pos"], self.arr["root_R"], self.arr["joint_rotvec"],
-                                 prob.T_cam_world)
+        _, pts, low = track_dict(
+            prob.body, self.arr["root_pos"], self.arr["root_R"], self.arr["joint_rotvec"], prob.T_cam_world
+        )
         fr = self.arr["frames"]
-        return self_metrics(prob.body, pts, low, prob.fps, det_xy=prob.det_xy[fr], det_score=prob.det_score[fr],
-                            det_points=prob.det_points, T_cam_world=prob.T_cam_world, camera=prob.camera)
+        return self_metrics(
+            prob.body,
+            pts,
+            low,
+            prob.fps,
+            det_xy=prob.det_xy[fr],
+            det_score=prob.det_score[fr],
+            det_points=prob.det_points,
+            T_cam_world=prob.T_cam_world,
+            camera=prob.camera,
+        )
 
 
 def _reanchors(wins: list) -> list:
@@ -389,18 +437,29 @@ class SegmentRun:
     stats: dict
 
 
-def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_segments: int, *,
-                      overlap_windows: int = 1, on_progress=None, on_window=None,
-                      cancel: threading.Event | None = None) -> SegmentRun:
+def optimize_segments(
+    prob: PhysicsProblem,
+    executor,
+    cfg: OptimizeConfig,
+    n_segments: int,
+    *,
+    overlap_windows: int = 1,
+    on_progress=None,
+    on_window=None,
+    cancel: threading.Event | None = None,
+) -> SegmentRun:
     """Optimize in n_segments parallel segments, join, replay continuously, report the seams."""
     t0 = time.time()
     if cfg.optimizer != "cma":
-        raise ValueError(f"optimizer {cfg.optimizer!r}: parallel segments batch CMA-ES generations together; "
-                         "use optimizer cma with segments, or one segment")
+        raise ValueError(
+            f"optimizer {cfg.optimizer!r}: parallel segments batch CMA-ES generations together; "
+            "use optimizer cma with segments, or one segment"
+        )
     cfg = cfg.at_fps(prob.fps)
     windows, segs = plan_segments(prob.T, cfg, n_segments, overlap_windows)
-    runs, stats = optimize_segment_windows(prob, executor, cfg, windows, segs, on_progress=on_progress,
-                                           on_window=on_window, cancel=cancel)
+    runs, stats = optimize_segment_windows(
+        prob, executor, cfg, windows, segs, on_progress=on_progress, on_window=on_window, cancel=cancel
+    )
     t_opt = time.time() - t0
     if cancel is not None and cancel.is_set():
         raise Cancelled("cancelled before the replay of the joined segments")
@@ -417,12 +476,27 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
         for w in run:
             own.setdefault(w.index, w)
             evals[w.index] = evals.get(w.index, 0) + w.evaluations
-    joined = [WindowResult(r.index, r.start, r.end, r.keep_end, r.record, own[r.index].loss_history, evals[r.index],
-                           own[r.index].wall_s + r.wall_s, r.x, r.handover, r.start_velocity) for r in replay]
+    joined = [
+        WindowResult(
+            r.index,
+            r.start,
+            r.end,
+            r.keep_end,
+            r.record,
+            own[r.index].loss_history,
+            evals[r.index],
+            own[r.index].wall_s + r.wall_s,
+            r.x,
+            r.handover,
+            r.start_velocity,
+        )
+        for r in replay
+    ]
 
     replay_track = _Track(prob, initial_state(prob, windows[0][0]), replay)
-    stitched = [w for seg, run in zip(segs, runs) for w in run
-                if seg.index == 0 or w.index > segs[seg.index - 1].shared[-1]]
+    stitched = [
+        w for seg, run in zip(segs, runs) for w in run if seg.index == 0 or w.index > segs[seg.index - 1].shared[-1]
+    ]
     stitched_track = _Track(prob, initial_state(prob, windows[0][0]), stitched)
     seams = []
     for a, b in zip(segs, segs[1:]):
@@ -434,36 +508,68 @@ def optimize_segments(prob: PhysicsProblem, executor, cfg: OptimizeConfig, n_seg
         tb = _Track(prob, initial_state(prob, b.start), runs[b.index])
         ta = _Track(prob, initial_state(prob, a.start), runs[a.index])
         s_b = initial_state(prob, b.start)
-        seams.append({
-            "frame": int(f), "shared_frames": [int(b.start), int(f)], "shared_windows": [int(i) for i in a.shared],
-            "jump": state_jump(prob, simulated_state(own_b, f), simulated_state(rep, f), tb.com_vel(f),
-                               replay_track.com_vel(f)),
-            "stitched_jump": state_jump(prob, simulated_state(own_a, f), simulated_state(own_b, f), ta.com_vel(f),
-                                        tb.com_vel(f)),
-            "start_jump": state_jump(prob, s_b, simulated_state(replay[i_first - 1], b.start), prob.com_vel[b.start],
-                                     replay_track.com_vel(b.start)),
-            # the replay's body was off its track at the seam and its next window started again from the
-            # kinematic state (re-anchoring, as for one segment): the jump above is measured before that
-            "replay_reanchored": bool(getattr(rep.handover, "reanchored", None)),
-        })
+        seams.append(
+            {
+                "frame": int(f),
+                "shared_frames": [int(b.start), int(f)],
+                "shared_windows": [int(i) for i in a.shared],
+                "jump": state_jump(
+                    prob, simulated_state(own_b, f), simulated_state(rep, f), tb.com_vel(f), replay_track.com_vel(f)
+                ),
+                "stitched_jump": state_jump(
+                    prob, simulated_state(own_a, f), simulated_state(own_b, f), ta.com_vel(f), tb.com_vel(f)
+                ),
+                "start_jump": state_jump(
+                    prob,
+                    s_b,
+                    simulated_state(replay[i_first - 1], b.start),
+                    prob.com_vel[b.start],
+                    replay_track.com_vel(b.start),
+                ),
+                # the replay's body was off its track at the seam and its next window started again from the
+                # kinematic state (re-anchoring, as for one segment): the jump above is measured before that
+                "replay_reanchored": bool(getattr(rep.handover, "reanchored", None)),
+            }
+        )
     own_loss = sum(float(w.record.loss) for w in stitched)
     replay_loss = sum(float(w.record.loss) for w in replay)
     report = {
-        "count": len(segs), "overlap_windows": int(overlap_windows),
-        "ranges": [{"index": s.index, "start": int(s.start), "end": int(s.end),
-                    "windows": [int(windows[i][0]) for i in s.windows],
-                    "evaluations": int(sum(w.evaluations for w in run))} for s, run in zip(segs, runs)],
+        "count": len(segs),
+        "overlap_windows": int(overlap_windows),
+        "ranges": [
+            {
+                "index": s.index,
+                "start": int(s.start),
+                "end": int(s.end),
+                "windows": [int(windows[i][0]) for i in s.windows],
+                "evaluations": int(sum(w.evaluations for w in run)),
+            }
+            for s, run in zip(segs, runs)
+        ],
         "seams": seams,
-        "loss": {"segments": round(own_loss, 6), "replay": round(replay_loss, 6),
-                 "ratio": round(replay_loss / max(own_loss, 1e-12), 4),
-                 "per_window": [{"start": int(w.start), "segments": round(float(o.record.loss), 6),
-                                 "replay": round(float(w.record.loss), 6)} for w, o in zip(replay, stitched)]},
+        "loss": {
+            "segments": round(own_loss, 6),
+            "replay": round(replay_loss, 6),
+            "ratio": round(replay_loss / max(own_loss, 1e-12), 4),
+            "per_window": [
+                {
+                    "start": int(w.start),
+                    "segments": round(float(o.record.loss), 6),
+                    "replay": round(float(w.record.loss), 6),
+                }
+                for w, o in zip(replay, stitched)
+            ],
+        },
         "metrics": {"segments": stitched_track.metrics(), "replay": replay_track.metrics()},
         # windows after which the body had lost its track and the next window started again from the
         # kinematic state (optimize.OptimizeConfig.reanchor_com_m; the same policy as one segment)
         "reanchored": {"replay": _reanchors(replay), "segments": [_reanchors(run) for run in runs]},
-        "timing": {"optimize_s": round(t_opt, 3), "replay_s": round(t_replay, 3), "batches": stats["batches"],
-                   "rollouts_per_batch": round(stats["rows"] / max(stats["batches"], 1), 2),
-                   "rollouts_per_s_in_batches": round(stats["rows"] / max(stats["eval_s"], 1e-9), 2)},
+        "timing": {
+            "optimize_s": round(t_opt, 3),
+            "replay_s": round(t_replay, 3),
+            "batches": stats["batches"],
+            "rollouts_per_batch": round(stats["rows"] / max(stats["batches"], 1), 2),
+            "rollouts_per_s_in_batches": round(stats["rows"] / max(stats["eval_s"], 1e-9), 2),
+        },
     }
     return SegmentRun(joined, report, runs, replay, stats)

@@ -6,6 +6,7 @@ rebuilding (~70 ms). Motors: POSITION_CONTROL on every spherical joint (Bullet's
 islands motor constraints, stable at ~100 Hz), with per-joint force limits.
 Quaternions here: x, y, z, w (pybullet's order).
 """
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,16 @@ from .body import Body
 from .rotation import quat_mul, quat_to_matrix, rotvec_to_quat
 
 SCENE_DEFAULTS = {
-    "ground": {"height_m": 0.0, "tilt_deg": [0.0, 0.0], "lateral_friction": 0.9, "rolling_friction": 0.0,
-               "spinning_friction": 0.0, "restitution": 0.0, "contact_stiffness": None, "contact_damping": None},
+    "ground": {
+        "height_m": 0.0,
+        "tilt_deg": [0.0, 0.0],
+        "lateral_friction": 0.9,
+        "rolling_friction": 0.0,
+        "spinning_friction": 0.0,
+        "restitution": 0.0,
+        "contact_stiffness": None,
+        "contact_damping": None,
+    },
     "obstacles": [],
     "gravity_mps2": 9.81,
 }
@@ -39,9 +48,16 @@ def resolve_scene(scene: dict | None) -> dict:
     """Scene with every default filled in (a hard floor)."""
     scene = dict(scene or {})
     ground = {**SCENE_DEFAULTS["ground"], **scene.get("ground", {})}
-    obstacles = [{"rotation_deg": [0, 0, 0], "lateral_friction": 0.9, "restitution": 0.0, **o} for o in scene.get("obstacles", [])]
-    return {"schema": "physmotion.scene/1", "ground": ground, "obstacles": obstacles,
-            "gravity_mps2": scene.get("gravity_mps2", SCENE_DEFAULTS["gravity_mps2"])}
+    obstacles = [
+        {"rotation_deg": [0, 0, 0], "lateral_friction": 0.9, "restitution": 0.0, **o}
+        for o in scene.get("obstacles", [])
+    ]
+    return {
+        "schema": "physmotion.scene/1",
+        "ground": ground,
+        "obstacles": obstacles,
+        "gravity_mps2": scene.get("gravity_mps2", SCENE_DEFAULTS["gravity_mps2"]),
+    }
 
 
 @dataclass
@@ -76,8 +92,12 @@ class Sim:
         self.dt_s = dt_s
         self.cid = pb.connect(pb.DIRECT)
         c = self.cid
-        pb.setPhysicsEngineParameter(fixedTimeStep=dt_s, numSolverIterations=solver_iterations,
-                                     deterministicOverlappingPairs=1, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=dt_s,
+            numSolverIterations=solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
         pb.setGravity(0, -self.scene["gravity_mps2"], 0, physicsClientId=c)
         self._build_ground()
         self._build_obstacles()
@@ -91,12 +111,18 @@ class Sim:
         q_up = pb.getQuaternionFromEuler([-np.pi / 2, 0, 0])
         q_tilt = _euler_xyz_quat([g["tilt_deg"][0], 0, g["tilt_deg"][1]])
         _, q = pb.multiplyTransforms([0, 0, 0], q_tilt, [0, 0, 0], q_up)
-        self.ground_id = pb.createMultiBody(0, shape, basePosition=[0, g["height_m"], 0], baseOrientation=q, physicsClientId=c)
+        self.ground_id = pb.createMultiBody(
+            0, shape, basePosition=[0, g["height_m"], 0], baseOrientation=q, physicsClientId=c
+        )
         self._surface(self.ground_id, -1, g)
 
     def _surface(self, uid, link, g):
-        kw = dict(lateralFriction=g["lateral_friction"], restitution=g.get("restitution", 0.0),
-                  rollingFriction=g.get("rolling_friction", 0.0), spinningFriction=g.get("spinning_friction", 0.0))
+        kw = dict(
+            lateralFriction=g["lateral_friction"],
+            restitution=g.get("restitution", 0.0),
+            rollingFriction=g.get("rolling_friction", 0.0),
+            spinningFriction=g.get("spinning_friction", 0.0),
+        )
         if g.get("contact_stiffness"):
             kw.update(contactStiffness=g["contact_stiffness"], contactDamping=g.get("contact_damping") or 0.0)
         pb.changeDynamics(uid, link, physicsClientId=self.cid, **kw)
@@ -105,8 +131,13 @@ class Sim:
         self.obstacle_ids = []
         for o in self.scene["obstacles"]:
             shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=o["half_extents_m"], physicsClientId=self.cid)
-            uid = pb.createMultiBody(0, shape, basePosition=o["center_m"], baseOrientation=_euler_xyz_quat(o["rotation_deg"]),
-                                     physicsClientId=self.cid)
+            uid = pb.createMultiBody(
+                0,
+                shape,
+                basePosition=o["center_m"],
+                baseOrientation=_euler_xyz_quat(o["rotation_deg"]),
+                physicsClientId=self.cid,
+            )
             self._surface(uid, -1, o)
             self.obstacle_ids.append(uid)
 
@@ -116,13 +147,17 @@ class Sim:
         with os.fdopen(fd, "w") as f:
             f.write(self.body.urdf())
         try:
-            flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT | pb.URDF_USE_INERTIA_FROM_FILE
+            flags = (
+                pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT | pb.URDF_USE_INERTIA_FROM_FILE
+            )
             self.uid = pb.loadURDF(path, useFixedBase=False, flags=flags, physicsClientId=c)
         finally:
             os.unlink(path)
         # pybullet numbers links depth-first; map them to the skeleton's order by name.
-        by_name = {pb.getJointInfo(self.uid, j, physicsClientId=c)[12].decode(): j
-                   for j in range(pb.getNumJoints(self.uid, physicsClientId=c))}
+        by_name = {
+            pb.getJointInfo(self.uid, j, physicsClientId=c)[12].decode(): j
+            for j in range(pb.getNumJoints(self.uid, physicsClientId=c))
+        }
         self.link_of_pb = {-1: sk.link_names[0], **{by_name[n]: n for n in sk.link_names[1:]}}
         # Actuated joints: skeleton joint indices and their pybullet indices. Locked joints stay
         # at identity (their URDF joint is fixed).
@@ -132,9 +167,19 @@ class Sim:
         # Body surfaces: friction 1 so the scene's value governs (Bullet multiplies the two). Sleeping
         # off: saveState/restoreState does not restore it, which makes rollouts history-dependent.
         for j in range(-1, pb.getNumJoints(self.uid, physicsClientId=c)):
-            pb.changeDynamics(self.uid, j, lateralFriction=1.0, restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
-                              linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
-                              activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+            pb.changeDynamics(
+                self.uid,
+                j,
+                lateralFriction=1.0,
+                restitution=1.0,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=0.0,
+                activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
+                physicsClientId=c,
+            )
         self._disable_rest_overlaps()
         self.forces = [[float(f)] * 3 for f in self.body.max_torque_nm[self.active]]
         self.n_joints = len(self.joints)
@@ -159,8 +204,14 @@ class Sim:
         """Standing rest pose with the soles on the floor (or the pelvis at `height`)."""
         J = self.body.skeleton.n_joints
         y = height if height is not None else -self.lowest_point_rest()
-        return SimState(np.array([0, y, 0.0]), np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3),
-                        np.tile([0, 0, 0, 1.0], (J, 1)), np.zeros((J, 3)))
+        return SimState(
+            np.array([0, y, 0.0]),
+            np.array([0, 0, 0, 1.0]),
+            np.zeros(3),
+            np.zeros(3),
+            np.tile([0, 0, 0, 1.0], (J, 1)),
+            np.zeros((J, 3)),
+        )
 
     def lowest_point_rest(self) -> float:
         """Lowest capsule point below the pelvis in the rest pose (negative)."""
@@ -177,8 +228,13 @@ class Sim:
         w = np.asarray(s.base_ang_vel, dtype=float)
         v_com = np.asarray(s.base_lin_vel) + np.cross(w, com - np.asarray(s.base_pos))
         pb.resetBaseVelocity(uid, v_com.tolist(), w.tolist(), physicsClientId=c)
-        pb.resetJointStatesMultiDof(uid, self.joints, targetValues=np.asarray(s.joint_quat)[self.active].tolist(),
-                                    targetVelocities=np.asarray(s.joint_vel)[self.active].tolist(), physicsClientId=c)
+        pb.resetJointStatesMultiDof(
+            uid,
+            self.joints,
+            targetValues=np.asarray(s.joint_quat)[self.active].tolist(),
+            targetVelocities=np.asarray(s.joint_vel)[self.active].tolist(),
+            physicsClientId=c,
+        )
 
     def get_state(self) -> SimState:
         c, uid = self.cid, self.uid
@@ -208,8 +264,12 @@ class Sim:
         """Add to the root's linear (m/s) and angular (rad/s) velocity, world frame: the whole body moves
         with it (the links' velocities are the root's plus the joints')."""
         lin, ang = pb.getBaseVelocity(self.uid, physicsClientId=self.cid)
-        pb.resetBaseVelocity(self.uid, (np.asarray(lin) + linear).tolist(), (np.asarray(ang) + angular).tolist(),
-                             physicsClientId=self.cid)
+        pb.resetBaseVelocity(
+            self.uid,
+            (np.asarray(lin) + linear).tolist(),
+            (np.asarray(ang) + angular).tolist(),
+            physicsClientId=self.cid,
+        )
 
     def drop_contacts(self) -> None:
         c = self.cid
@@ -222,9 +282,15 @@ class Sim:
     # --- stepping ----------------------------------------------------------------------
     def set_targets(self, joint_quat: np.ndarray, gain: float) -> None:
         """POSITION_CONTROL targets (J, 4) for every actuated joint, force-limited per joint."""
-        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL,
-                                             targetPositions=joint_quat[self.active].tolist(), positionGains=[gain] * self.n_joints,
-                                             forces=self.forces, physicsClientId=self.cid)
+        pb.setJointMotorControlMultiDofArray(
+            self.uid,
+            self.joints,
+            pb.POSITION_CONTROL,
+            targetPositions=joint_quat[self.active].tolist(),
+            positionGains=[gain] * self.n_joints,
+            forces=self.forces,
+            physicsClientId=self.cid,
+        )
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.cid)
@@ -277,19 +343,30 @@ class Sim:
     def contact_points(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """(link name, point on the body (world), normal from the other surface towards the body) of every
         current contact with the ground or an obstacle (not with itself)."""
-        return [(self.link_of_pb[cp[3]], np.array(cp[5]), np.array(cp[7]))
-                for cp in pb.getContactPoints(bodyA=self.uid, physicsClientId=self.cid) if cp[2] != self.uid]
+        return [
+            (self.link_of_pb[cp[3]], np.array(cp[5]), np.array(cp[7]))
+            for cp in pb.getContactPoints(bodyA=self.uid, physicsClientId=self.cid)
+            if cp[2] != self.uid
+        ]
 
     def motors_off(self) -> None:
         """Switch the joint motors' position servo off (force 0) before driving the joints by torque."""
         n = self.n_joints
-        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL, targetPositions=[[0, 0, 0, 1]] * n,
-                                             positionGains=[0.0] * n, forces=[[0.0] * 3] * n, physicsClientId=self.cid)
+        pb.setJointMotorControlMultiDofArray(
+            self.uid,
+            self.joints,
+            pb.POSITION_CONTROL,
+            targetPositions=[[0, 0, 0, 1]] * n,
+            positionGains=[0.0] * n,
+            forces=[[0.0] * 3] * n,
+            physicsClientId=self.cid,
+        )
 
     def apply_torques(self, tau: np.ndarray) -> None:
         """Joint torques (n, 3), child-link frame, for the next step only (pybullet clears them after a step)."""
-        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.TORQUE_CONTROL, forces=np.asarray(tau).tolist(),
-                                             physicsClientId=self.cid)
+        pb.setJointMotorControlMultiDofArray(
+            self.uid, self.joints, pb.TORQUE_CONTROL, forces=np.asarray(tau).tolist(), physicsClientId=self.cid
+        )
 
     def hold_velocities(self, joint_quat: np.ndarray, joint_vel: np.ndarray, forces: list) -> None:
         """Drive each actuated joint towards angular velocity `joint_vel` (n, 3, child frame) over the next step
@@ -298,19 +375,35 @@ class Sim:
         for exactly that velocity. It is solved with the contacts (implicit), which damps what explicit torques
         alone would leave to oscillate."""
         targets = quat_mul(np.asarray(joint_quat), rotvec_to_quat(np.asarray(joint_vel) * self.dt_s))
-        pb.setJointMotorControlMultiDofArray(self.uid, self.joints, pb.POSITION_CONTROL, targetPositions=targets.tolist(),
-                                             positionGains=[1.0 / BULLET_ERP] * self.n_joints, forces=forces,
-                                             physicsClientId=self.cid)
+        pb.setJointMotorControlMultiDofArray(
+            self.uid,
+            self.joints,
+            pb.POSITION_CONTROL,
+            targetPositions=targets.tolist(),
+            positionGains=[1.0 / BULLET_ERP] * self.n_joints,
+            forces=forces,
+            physicsClientId=self.cid,
+        )
 
     def contacts(self) -> list[dict]:
         """Contacts of the body with the ground, obstacles and itself now: link, point (world), normal force (N)."""
         out = []
-        others = {self.ground_id: "ground", **{u: f"obstacle{i}" for i, u in enumerate(self.obstacle_ids)}, self.uid: "self"}
+        others = {
+            self.ground_id: "ground",
+            **{u: f"obstacle{i}" for i, u in enumerate(self.obstacle_ids)},
+            self.uid: "self",
+        }
         for cp in pb.getContactPoints(bodyA=self.uid, physicsClientId=self.cid):
             if cp[9] <= 0:
                 continue
-            out.append({"body": self.link_of_pb[cp[3]], "other": others.get(cp[2], "?"),
-                        "point": [round(x, 4) for x in cp[6]], "normal_force": round(cp[9], 2)})
+            out.append(
+                {
+                    "body": self.link_of_pb[cp[3]],
+                    "other": others.get(cp[2], "?"),
+                    "point": [round(x, 4) for x in cp[6]],
+                    "normal_force": round(cp[9], 2),
+                }
+            )
         return out
 
     def close(self) -> None:

@@ -6,6 +6,7 @@ rotation in its parent's frame, exactly what pybullet reports for a spherical jo
 origin has no rotation. Offsets are linear in the shape vector, so FK is cheap and exact.
 Quaternions (where they appear): x, y, z, w.
 """
+
 from __future__ import annotations
 
 import functools
@@ -42,15 +43,26 @@ class Skeleton:
         self.shape_ratios = np.array([doc["shape_params"][n]["ratio"] for n in self.shape_names])
         self.link_names: list[str] = [l["name"] for l in doc["links"]]
         L = len(self.link_names)
-        self.parents = np.array([-1 if l["parent"] is None else self.link_names.index(l["parent"]) for l in doc["links"]])
-        assert self.parents[0] == -1 and all(self.parents[i] < i for i in range(1, L)), "links must be in topological order"
+        self.parents = np.array(
+            [-1 if l["parent"] is None else self.link_names.index(l["parent"]) for l in doc["links"]]
+        )
+        assert self.parents[0] == -1 and all(self.parents[i] < i for i in range(1, L)), (
+            "links must be in topological order"
+        )
         self.A_offset = np.stack([_terms_matrix(l["offset"], self.shape_names) for l in doc["links"]])  # (L,3,S)
         self.mass_fraction = np.array([l["mass_fraction"] for l in doc["links"]])
         self.capsules: list[Capsule] = []
         for i, l in enumerate(doc["links"]):
             for c in l["capsules"]:
-                self.capsules.append(Capsule(i, _terms_matrix(c["from"], self.shape_names), _terms_matrix(c["to"], self.shape_names),
-                                             self.shape_names.index(c["radius"][0]), float(c["radius"][1])))
+                self.capsules.append(
+                    Capsule(
+                        i,
+                        _terms_matrix(c["from"], self.shape_names),
+                        _terms_matrix(c["to"], self.shape_names),
+                        self.shape_names.index(c["radius"][0]),
+                        float(c["radius"][1]),
+                    )
+                )
         joints = doc["joints"]
         # Joint i (0-based) drives link i + 1.
         self.joint_names: list[str] = [joints[n]["joint"] for n in self.link_names[1:]]
@@ -65,8 +77,11 @@ class Skeleton:
         self.result_joints: list[str] = list(doc["result_joints"])
         self.result_idx = np.array([self.point_names.index(n) for n in self.result_joints])
         self.layouts: dict[str, list[tuple[str, str | None]]] = {
-            k: [tuple(e) for e in v] for k, v in doc["layouts"].items() if k != "doc"}
-        self.foot_points = {side: [self.point_names.index(n) for n in names] for side, names in doc["foot_points"].items()}
+            k: [tuple(e) for e in v] for k, v in doc["layouts"].items() if k != "doc"
+        }
+        self.foot_points = {
+            side: [self.point_names.index(n) for n in names] for side, names in doc["foot_points"].items()
+        }
         # heel and toe of each foot (the first two foot points): what the skate metric watches
         self.sole_points = np.array([i for idx in self.foot_points.values() for i in idx[:2]])
 
@@ -135,7 +150,9 @@ class Skeleton:
     def capsule_geometry(self, shape: np.ndarray):
         """List of (link, p_from (3,), p_to (3,), radius) in link frames for this shape."""
         shape = np.asarray(shape, dtype=float)
-        return [(c.link, c.A_from @ shape, c.A_to @ shape, c.radius_ratio * shape[c.radius_param]) for c in self.capsules]
+        return [
+            (c.link, c.A_from @ shape, c.A_to @ shape, c.radius_ratio * shape[c.radius_param]) for c in self.capsules
+        ]
 
 
 @functools.lru_cache(maxsize=1)

@@ -32,6 +32,7 @@ frame t with frame t + k by rho^k. The ``detector`` preset uses them (see ``NOIS
 Coordinates: world +y up, ground plane y = 0; camera OpenCV (x right, y down, z forward).
 No quaternions in this module.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -81,19 +82,28 @@ class NoiseModel:
     def __post_init__(self):
         for name in ("pixel_corr", "landmark_corr"):
             if not 0.0 <= getattr(self, name) < 1.0:
-                raise ValueError(f"noise {name} must be in [0, 1) (frame-to-frame correlation); got {getattr(self, name)}")
+                raise ValueError(
+                    f"noise {name} must be in [0, 1) (frame-to-frame correlation); got {getattr(self, name)}"
+                )
 
 
 NOISE_PRESETS = {
     "default": NoiseModel(),
-    "none": NoiseModel(pixel_sigma_px=0.0, score_range=(1.0, 1.0), outlier_fraction=0.0,
-                       occluded_frame_fraction=0.0, landmark_sigma_m=0.0, landmark_scale_sigma=0.0),
+    "none": NoiseModel(
+        pixel_sigma_px=0.0,
+        score_range=(1.0, 1.0),
+        outlier_fraction=0.0,
+        occluded_frame_fraction=0.0,
+        landmark_sigma_m=0.0,
+        landmark_scale_sigma=0.0,
+    ),
     # Errors that persist over frames, as a detector's do (2d: correlation time ~5 frames; 3d
     # landmarks: ~10 frames): the kinematic stage can no longer smooth them away. Its MPJPE-PA here
     # is 34 mm on the first 40 frames of the training clips (seed 0; 17 mm at `default`), closer
     # to what monocular pipelines reach on Human3.6M (the paper's HUND+SO+GT: 56 mm).
-    "detector": NoiseModel(pixel_sigma_px=4.0, pixel_corr=0.8, landmark_sigma_m=0.06, landmark_corr=0.9,
-                           landmark_scale_sigma=0.03),
+    "detector": NoiseModel(
+        pixel_sigma_px=4.0, pixel_corr=0.8, landmark_sigma_m=0.06, landmark_corr=0.9, landmark_scale_sigma=0.03
+    ),
 }
 
 
@@ -139,6 +149,7 @@ def _resolve_noise(noise) -> NoiseModel:
 
 
 # --- camera -----------------------------------------------------------------------------------
+
 
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     """(3, 3) R_cam_world of an OpenCV camera at `eye` looking at `target`, world +y up, no roll."""
@@ -191,8 +202,13 @@ def place_camera(motion: MocapMotion, setup: CameraSetup = CameraSetup()) -> np.
         T[:3, :3], T[:3, 3] = R, -R @ eye
         pc = to_camera(motion.points_world, T)
         uv = project(pc, cam)
-        inside = (pc[..., 2] > 0.3).all() and (uv[..., 0] >= setup.margin * W).all() and (uv[..., 0] <= (1 - setup.margin) * W).all() \
-            and (uv[..., 1] >= setup.margin * H).all() and (uv[..., 1] <= (1 - setup.margin) * H).all()
+        inside = (
+            (pc[..., 2] > 0.3).all()
+            and (uv[..., 0] >= setup.margin * W).all()
+            and (uv[..., 0] <= (1 - setup.margin) * W).all()
+            and (uv[..., 1] >= setup.margin * H).all()
+            and (uv[..., 1] <= (1 - setup.margin) * H).all()
+        )
         if inside:
             return T
         dist *= 1.1
@@ -200,6 +216,7 @@ def place_camera(motion: MocapMotion, setup: CameraSetup = CameraSetup()) -> np.
 
 
 # --- detections -------------------------------------------------------------------------------
+
 
 def _ar1(rng: np.random.Generator, sigma: float, rho: float, shape) -> np.ndarray:
     """Gaussian noise of std sigma, correlated over axis 0 (frames) by rho per frame. rho = 0 is one
@@ -254,8 +271,15 @@ def _rng(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), zlib.crc32(name.encode())])
 
 
-def make_clip(name: str, seed: int = 0, layout: str = "halpe26", noise=None, camera: CameraSetup | None = None,
-              max_frames: int | None = None, fps: float = CLIP_FPS) -> tuple[dict, dict]:
+def make_clip(
+    name: str,
+    seed: int = 0,
+    layout: str = "halpe26",
+    noise=None,
+    camera: CameraSetup | None = None,
+    max_frames: int | None = None,
+    fps: float = CLIP_FPS,
+) -> tuple[dict, dict]:
     """Synthetic detections of mocap clip `name` and its ground truth.
 
     noise: None (the default model), a preset name ("default", "none"), a dict of NoiseModel
@@ -304,9 +328,18 @@ def make_clip(name: str, seed: int = 0, layout: str = "halpe26", noise=None, cam
         fr["world_landmarks"] = np.round(lms[t], 5).tolist() if lms is not None else None
         frames.append(fr)
     detections = {
-        "schema": "physmotion.detections/1", "fps": float(fps), "image_size": list(setup.image_size),
-        "layout": layout, "camera": cam, "frames": frames,
-        "source": {"synthetic": name, "seed": int(seed), "noise": dataclasses.asdict(nm), "camera_setup": dataclasses.asdict(setup)},
+        "schema": "physmotion.detections/1",
+        "fps": float(fps),
+        "image_size": list(setup.image_size),
+        "layout": layout,
+        "camera": cam,
+        "frames": frames,
+        "source": {
+            "synthetic": name,
+            "seed": int(seed),
+            "noise": dataclasses.asdict(nm),
+            "camera_setup": dataclasses.asdict(setup),
+        },
     }
 
     jn = [n for n in sk.result_joints if n in names]
@@ -316,15 +349,25 @@ def make_clip(name: str, seed: int = 0, layout: str = "halpe26", noise=None, cam
     g_point_w = np.array([pelvis_w[:, 0].mean(), 0.0, pelvis_w[:, 2].mean()])
     low_w = np.asarray(motion.lowest_point_world[:T])
     gt = {
-        "name": name, "fps": float(fps), "image_size": list(setup.image_size), "camera": cam, "T_cam_world": T_cw,
-        "joint_names": jn, "joints_cam": pts_c[:, jidx], "joints_world": pts_w[:, jidx],
-        "point_names": list(names), "points_world": pts_w, "points_cam": pts_c,
+        "name": name,
+        "fps": float(fps),
+        "image_size": list(setup.image_size),
+        "camera": cam,
+        "T_cam_world": T_cw,
+        "joint_names": jn,
+        "joints_cam": pts_c[:, jidx],
+        "joints_world": pts_w[:, jidx],
+        "point_names": list(names),
+        "points_world": pts_w,
+        "points_cam": pts_c,
         "ground": {"normal": (R @ [0.0, 1.0, 0.0]).tolist(), "point": (R @ g_point_w + tvec).tolist()},
         "ground_world": {"normal": [0.0, 1.0, 0.0], "point": [0.0, 0.0, 0.0]},
-        "lowest_point_world": low_w, "lowest_point_cam": to_camera(low_w, T_cw),
+        "lowest_point_world": low_w,
+        "lowest_point_cam": to_camera(low_w, T_cw),
         "feet": {n: pts_w[:, names.index(n)] for side in sk.doc["foot_points"].values() for n in side if n in names},
         "foot_points": {k: list(v) for k, v in sk.doc["foot_points"].items()},
-        "noise": dataclasses.asdict(nm), "seed": int(seed),
+        "noise": dataclasses.asdict(nm),
+        "seed": int(seed),
     }
     return detections, gt
 

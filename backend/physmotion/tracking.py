@@ -15,6 +15,7 @@ Every physics step it plans, from the body's state, accelerations close to a PD 
 The pelvis is never pushed: it moves only by the contact forces Bullet computes. Dynamics from pinocchio
 (physmotion.dynamics), simulation from pybullet (physmotion.sim).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -97,8 +98,13 @@ class Tracker:
         self.gravity = self.dyn.model.gravity.linear.copy()
         self.soles, self.foot_of = _soles(sim.body)
         names = [sim.body.skeleton.joint_names[i] for i in sim.active]
-        self.leg_of = [next((f"{side}_foot" for side in "lr" if n.startswith(side + "_") and n[2:] in ("hip", "knee", "ankle")),
-                            None) for n in names]
+        self.leg_of = [
+            next(
+                (f"{side}_foot" for side in "lr" if n.startswith(side + "_") and n[2:] in ("hip", "knee", "ankle")),
+                None,
+            )
+            for n in names
+        ]
         self.flat_feet: set = set()
 
     def start(self) -> None:
@@ -136,7 +142,9 @@ class Tracker:
         self.sim.apply_torques(tau)
         if g.motor_force > 0:
             forces = self.motor_forces
-            if self.flat_feet and g.free_stance_legs:  # a leg standing on a flat foot is left to the torques: its motors would fight the balance
+            if (
+                self.flat_feet and g.free_stance_legs
+            ):  # a leg standing on a flat foot is left to the torques: its motors would fight the balance
                 forces = [[0.0] * 3 if self.leg_of[k] in self.flat_feet else f for k, f in enumerate(forces)]
             self.sim.hold_velocities(q[d.q_of_joint].reshape(-1, 4), d.joint_part(v + a * self.sim.dt_s), forces)
         return tau
@@ -160,8 +168,9 @@ class Tracker:
             sole = self.soles[foot]
             corners = (M.rotation @ sole.T).T + M.translation
             ground = min(p[1] for _, p, _ in pts)
-            if ((M_ref.rotation @ sole.T + M_ref.translation[:, None])[1].max() > self.g.flat_foot_m
-                    or corners[:, 1].max() - ground > self.g.flat_now_m):
+            if (M_ref.rotation @ sole.T + M_ref.translation[:, None])[1].max() > self.g.flat_foot_m or corners[
+                :, 1
+            ].max() - ground > self.g.flat_now_m:
                 out.extend(pts)  # heel or toes off (in the reference or now): the foot rolls on what touches
                 continue
             normal = np.mean([n for _, _, n in pts], 0)
@@ -208,9 +217,16 @@ class Tracker:
         r = np.repeat(np.array([p for _, p, _ in contacts]) - com, 4, axis=0)
         moments = _cross(r, edges)
         fade = np.repeat(support, 4)
-        A = np.vstack([np.sqrt(g.w_force) * edges.T, np.sqrt(g.w_moment) * moments.T, np.diag(np.sqrt(g.force_reg) / fade)])
-        b = np.concatenate([np.sqrt(g.w_force) * self.dyn.mass_kg * (acom_des - self.gravity),
-                            np.sqrt(g.w_moment) * moment_des, np.zeros(4 * n)])
+        A = np.vstack(
+            [np.sqrt(g.w_force) * edges.T, np.sqrt(g.w_moment) * moments.T, np.diag(np.sqrt(g.force_reg) / fade)]
+        )
+        b = np.concatenate(
+            [
+                np.sqrt(g.w_force) * self.dyn.mass_kg * (acom_des - self.gravity),
+                np.sqrt(g.w_moment) * moment_des,
+                np.zeros(4 * n),
+            ]
+        )
         beta, _ = nnls(A, b, maxiter=20 * A.shape[1])
         return (edges * beta[:, None]).reshape(n, 4, 3).sum(1)
 
@@ -248,8 +264,9 @@ def _pyramids(normals: np.ndarray, mu: float) -> np.ndarray:
     return edges.reshape(-1, 3) / np.sqrt(1 + mu * mu)
 
 
-def frame_reference(dyn: Dynamics, root_pos: np.ndarray, root_quat: np.ndarray, joint_quat: np.ndarray, fps: float,
-                    half: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frame_reference(
+    dyn: Dynamics, root_pos: np.ndarray, root_quat: np.ndarray, joint_quat: np.ndarray, fps: float, half: int = 2
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame reference (q (T, nq), v (T, nv), a (T, nv)) of a kinematic track: pelvis position (T, 3) and
     quaternion (T, 4), the actuated joints' quaternions (T, n, 4). v and a come from a least-squares quadratic
     in the tangent space over +-half frames (it smooths the track's frame-to-frame noise a little)."""
@@ -273,8 +290,9 @@ def frame_reference(dyn: Dynamics, root_pos: np.ndarray, root_quat: np.ndarray, 
     return Q, V, A
 
 
-def step_reference(dyn: Dynamics, Q: np.ndarray, V: np.ndarray, A: np.ndarray, t_frames: np.ndarray,
-                   fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def step_reference(
+    dyn: Dynamics, Q: np.ndarray, V: np.ndarray, A: np.ndarray, t_frames: np.ndarray, fps: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The reference at fractional frame times t_frames (N,): a second-order expansion from the frame before."""
     m = dyn.model
     f = np.clip(np.floor(t_frames).astype(int), 0, len(Q) - 1)
@@ -286,8 +304,14 @@ def step_reference(dyn: Dynamics, Q: np.ndarray, V: np.ndarray, A: np.ndarray, t
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (n, 3) arrays (np.cross's generality costs more than the product here)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        1,
+    )
 
 
 def _clamp_to_polygon(p: np.ndarray, pts: np.ndarray, margin: float) -> np.ndarray:
@@ -319,6 +343,7 @@ def _hull(pts: np.ndarray) -> np.ndarray:
     P = sorted(set(map(tuple, np.round(pts, 6))))
     if len(P) <= 2:
         return np.array(P)
+
     def half(points):
         out = []
         for q in points:
@@ -326,6 +351,7 @@ def _hull(pts: np.ndarray) -> np.ndarray:
                 out.pop()
             out.append(q)
         return out
+
     lower, upper = half(P), half(P[::-1])
     return np.array(lower[:-1] + upper[:-1])
 
@@ -341,8 +367,13 @@ def _soles(body) -> tuple[dict, dict]:
         for c in range(sk.n_links):
             if sk.parents[c] == i and sk.joint_fixed[c - 1]:
                 links[c] = body.offsets[c]
-        pts = [off + e - np.array([0, r, 0]) for (l, a, b, r) in body.capsules if l in links for off in [links[l]]
-               for e in (a, b)]
+        pts = [
+            off + e - np.array([0, r, 0])
+            for (l, a, b, r) in body.capsules
+            if l in links
+            for off in [links[l]]
+            for e in (a, b)
+        ]
         soles[foot] = np.array(pts)
         foot_of.update({sk.link_names[l]: foot for l in links})
     return soles, foot_of

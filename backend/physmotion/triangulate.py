@@ -18,6 +18,7 @@ outlier-view rejection (`triangulate_robust`), per-view left/right swap repair (
 refinement of each camera's rotation against the others (`refine_rotations`; the file's rotations
 are about 1 degree inconsistent, 10-25 px in some view). Shapes: V views, N points, (..., V, 2) pixels.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -57,8 +58,13 @@ class Camera:
 
     def intrinsics(self) -> dict:
         """The detections file's `camera` field: pinhole intrinsics in pixels, given (not estimated)."""
-        return {"fx": float(self.K[0, 0]), "fy": float(self.K[1, 1]), "cx": float(self.K[0, 2]),
-                "cy": float(self.K[1, 2]), "estimated": False}
+        return {
+            "fx": float(self.K[0, 0]),
+            "fy": float(self.K[1, 1]),
+            "cx": float(self.K[0, 2]),
+            "cy": float(self.K[1, 2]),
+            "estimated": False,
+        }
 
     def with_rotation(self, R: np.ndarray) -> "Camera":
         """The same camera centre, a new rotation (t follows: t = -R C)."""
@@ -90,6 +96,7 @@ class Camera:
 
 # --- reading the Qualisys file ----------------------------------------------------------------
 
+
 def read_qualisys(path: str | Path) -> dict[str, Camera]:
     """Calib.qca.txt -> {camera name (its `serial`): Camera}, in file order. CalibrationError if unusable."""
     path = Path(path)
@@ -98,15 +105,18 @@ def read_qualisys(path: str | Path) -> dict[str, Camera]:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as e:
-        raise CalibrationError(f"{path}: not a Qualisys calibration (not XML: {e}); expected the Calib.qca.txt "
-                               "that Qualisys exports (Pose2Sim's calibration/ folder holds one)") from None
+        raise CalibrationError(
+            f"{path}: not a Qualisys calibration (not XML: {e}); expected the Calib.qca.txt "
+            "that Qualisys exports (Pose2Sim's calibration/ folder holds one)"
+        ) from None
     cams = {}
     for node in root.iter("camera"):
         cam = _camera(node, path)
         cams[cam.name] = cam
     if not cams:
-        raise CalibrationError(f"{path}: no <camera> elements; expected a Qualisys calibration with one "
-                               "<camera serial=...> per view")
+        raise CalibrationError(
+            f"{path}: no <camera> elements; expected a Qualisys calibration with one <camera serial=...> per view"
+        )
     return cams
 
 
@@ -117,7 +127,9 @@ def _attrs(node, tag: str, names: tuple, where: str) -> dict:
         raise CalibrationError(f"{where}: no <{tag}> element; the file is not a complete Qualisys calibration")
     missing = [n for n in names if n not in child.attrib]
     if missing:
-        raise CalibrationError(f"{where}: <{tag}> lacks {', '.join(missing)}; the file is not a complete Qualisys calibration")
+        raise CalibrationError(
+            f"{where}: <{tag}> lacks {', '.join(missing)}; the file is not a complete Qualisys calibration"
+        )
     try:
         return {n: float(child.attrib[n]) for n in names}
     except ValueError as e:
@@ -129,18 +141,48 @@ def _camera(node, path: Path) -> Camera:
     where = f"{path}, camera {name!r}"
     fov = _attrs(node, "fov_video", ("left", "top", "right", "bottom"), where)
     tr = _attrs(node, "transform", ("x", "y", "z") + tuple(f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)), where)
-    intr = _attrs(node, "intrinsic", ("focalLengthU", "focalLengthV", "centerPointU", "centerPointV",
-                                      "radialDistortion1", "radialDistortion2", "radialDistortion3",
-                                      "tangentalDistortion1", "tangentalDistortion2"), where)
+    intr = _attrs(
+        node,
+        "intrinsic",
+        (
+            "focalLengthU",
+            "focalLengthV",
+            "centerPointU",
+            "centerPointV",
+            "radialDistortion1",
+            "radialDistortion2",
+            "radialDistortion3",
+            "tangentalDistortion1",
+            "tangentalDistortion2",
+        ),
+        where,
+    )
     M = np.array([[tr[f"r{i}{j}"] for j in (1, 2, 3)] for i in (1, 2, 3)])
     if abs(np.linalg.det(M) - 1.0) > 1e-3 or np.abs(M @ M.T - np.eye(3)).max() > 1e-3:
-        raise CalibrationError(f"{where}: the transform's r11..r33 are not a rotation (det {np.linalg.det(M):.4f}); "
-                               "is this a Qualisys calibration?")
+        raise CalibrationError(
+            f"{where}: the transform's r11..r33 are not a rotation (det {np.linalg.det(M):.4f}); "
+            "is this a Qualisys calibration?"
+        )
     u = QUALISYS_UNIT
-    K = np.array([[intr["focalLengthU"] / u, 0.0, intr["centerPointU"] / u - fov["left"]],
-                  [0.0, intr["focalLengthV"] / u, intr["centerPointV"] / u - fov["top"]], [0.0, 0.0, 1.0]])
-    dist = np.array([intr["radialDistortion1"], intr["radialDistortion2"], intr["tangentalDistortion1"],
-                     intr["tangentalDistortion2"], intr["radialDistortion3"]]) / u
+    K = np.array(
+        [
+            [intr["focalLengthU"] / u, 0.0, intr["centerPointU"] / u - fov["left"]],
+            [0.0, intr["focalLengthV"] / u, intr["centerPointV"] / u - fov["top"]],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    dist = (
+        np.array(
+            [
+                intr["radialDistortion1"],
+                intr["radialDistortion2"],
+                intr["tangentalDistortion1"],
+                intr["tangentalDistortion2"],
+                intr["radialDistortion3"],
+            ]
+        )
+        / u
+    )
     R = FLIP_YZ @ M
     C = np.array([tr["x"], tr["y"], tr["z"]]) / 1000.0
     size = (int(fov["right"] - fov["left"] + 1), int(fov["bottom"] - fov["top"] + 1))
@@ -154,14 +196,16 @@ def floor_normal_cam(camera: Camera) -> np.ndarray:
 
 # --- lens distortion --------------------------------------------------------------------------
 
+
 def distort(xn: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """(..., 2) undistorted normalised points -> distorted ones (OpenCV's k1, k2, p1, p2, k3)."""
     k1, k2, p1, p2, k3 = dist
     x, y = xn[..., 0], xn[..., 1]
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    return np.stack([x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                     y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], -1)
+    return np.stack(
+        [x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], -1
+    )
 
 
 def undistort(xd: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndarray:
@@ -174,6 +218,7 @@ def undistort(xd: np.ndarray, dist: np.ndarray, iterations: int = 20) -> np.ndar
 
 
 # --- triangulation ----------------------------------------------------------------------------
+
 
 def _projections(cams: list[Camera]) -> np.ndarray:
     """(V, 3, 4) normalised projection matrices [R | t]."""
@@ -215,8 +260,9 @@ class Triangulated:
     err_px: np.ndarray
 
 
-def triangulate_robust(cams: list[Camera], uv: np.ndarray, score: np.ndarray, min_score: float = 0.3,
-                       max_err_px: float = 15.0) -> Triangulated:
+def triangulate_robust(
+    cams: list[Camera], uv: np.ndarray, score: np.ndarray, min_score: float = 0.3, max_err_px: float = 15.0
+) -> Triangulated:
     """uv (N, V, 2) pixels, score (N, V) -> Triangulated. Views below min_score are not used. While a
     point's mean reprojection error over its used views is above max_err_px and three or more views
     are used, the view whose removal leaves the smallest mean error is rejected (outlier-view
@@ -234,8 +280,9 @@ def triangulate_robust(cams: list[Camera], uv: np.ndarray, score: np.ndarray, mi
     bad = (_mean_err(cams, X, uv, used) > max_err_px) | (used.sum(-1) < 2)
     X[bad] = np.nan
     valid = (score >= min_score) & np.isfinite(uv).all(-1)
-    return Triangulated(X=X, used=used & ~bad[:, None], rejected=valid & ~used & ~bad[:, None],
-                        err_px=np.where(valid, err, np.nan))
+    return Triangulated(
+        X=X, used=used & ~bad[:, None], rejected=valid & ~used & ~bad[:, None], err_px=np.where(valid, err, np.nan)
+    )
 
 
 def _mean_err(cams, X, uv, used) -> np.ndarray:
@@ -271,8 +318,15 @@ def _drop_worst_view(cams, xn, uv, w, used, X, bad):
 
 # --- whose detection ------------------------------------------------------------------------
 
-def stranger_views(cams: list[Camera], uv: np.ndarray, score: np.ndarray, torso: list[int], min_score: float = 0.3,
-                   max_err_px: float = 40.0) -> np.ndarray:
+
+def stranger_views(
+    cams: list[Camera],
+    uv: np.ndarray,
+    score: np.ndarray,
+    torso: list[int],
+    min_score: float = 0.3,
+    max_err_px: float = 40.0,
+) -> np.ndarray:
     """(T, V) bool: views whose detection in that frame is not the person the other views see.
 
     uv (T, V, K, 2) pixels, score (T, V, K); torso: keypoint indices (shoulders and hips). A
@@ -292,6 +346,7 @@ def stranger_views(cams: list[Camera], uv: np.ndarray, score: np.ndarray, torso:
 
 # --- left / right swaps -----------------------------------------------------------------------
 
+
 def swap_hypotheses(V: int) -> np.ndarray:
     """(H, V) bool: which views a hypothesis swaps. None, each single view, and (four or more views)
     each pair of views that does not hold view 0: swapping a set of views or its complement gives
@@ -310,8 +365,15 @@ def swap_hypotheses(V: int) -> np.ndarray:
     return np.array(hyp)
 
 
-def fix_swaps(cams: list[Camera], uv: np.ndarray, score: np.ndarray, pairs: list[tuple[int, int]],
-              min_score: float = 0.3, cap_px: float = 40.0, min_gain_px: float = 10.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fix_swaps(
+    cams: list[Camera],
+    uv: np.ndarray,
+    score: np.ndarray,
+    pairs: list[tuple[int, int]],
+    min_score: float = 0.3,
+    cap_px: float = 40.0,
+    min_gain_px: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Undo a detector's left/right confusions, frame by frame and pair by pair.
 
     uv (T, V, K, 2) pixels, score (T, V, K); pairs: (left, right) keypoint indices. For each frame
@@ -328,7 +390,7 @@ def fix_swaps(cams: list[Camera], uv: np.ndarray, score: np.ndarray, pairs: list
     costs = np.stack([_swap_cost(cams, uv, score, li, ri, h, min_score, cap_px) for h in hyp])  # (H, T, P)
     best = np.argmin(costs, 0)
     gain = costs[0] - np.take_along_axis(costs, best[None], 0)[0]
-    best[~(gain > 2 * V * min_gain_px ** 2)] = 0
+    best[~(gain > 2 * V * min_gain_px**2)] = 0
     swapped = hyp[best].transpose(0, 2, 1)  # (T, V, P)
     return (*swap_pairs(uv, score, li, ri, swapped), swapped)
 
@@ -355,8 +417,8 @@ def _swap_cost(cams, uv, score, li, ri, h, min_score, cap_px) -> np.ndarray:
     xn = np.stack([c.normalize(pu[:, :, v]) for v, c in enumerate(cams)], 2)
     X = triangulate(cams, xn, np.where(ok, ps, 0.0))
     err = np.minimum(np.nan_to_num(reprojection_px(cams, X, pu), nan=cap_px), cap_px)
-    cost = np.where(ok, err ** 2, 0.0).sum(-1)  # (T, 2P)
-    return cost[:, :len(li)] + cost[:, len(li):]
+    cost = np.where(ok, err**2, 0.0).sum(-1)  # (T, 2P)
+    return cost[:, : len(li)] + cost[:, len(li) :]
 
 
 def fix_mirrors(X: np.ndarray, pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
@@ -386,6 +448,7 @@ def fix_mirrors(X: np.ndarray, pairs: list[tuple[int, int]]) -> tuple[np.ndarray
 
 # --- rotation refinement ----------------------------------------------------------------------
 
+
 def _rotvec_matrix(r: np.ndarray) -> np.ndarray:
     """(3,) rotation vector -> (3, 3) matrix (Rodrigues)."""
     th = float(np.linalg.norm(r))
@@ -396,8 +459,14 @@ def _rotvec_matrix(r: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
 
 
-def refine_rotations(cams: list[Camera], uv: np.ndarray, score: np.ndarray, min_score: float = 0.6,
-                     scale_px: float = 5.0, prior_deg: float = 2.0) -> tuple[list[Camera], dict]:
+def refine_rotations(
+    cams: list[Camera],
+    uv: np.ndarray,
+    score: np.ndarray,
+    min_score: float = 0.6,
+    scale_px: float = 5.0,
+    prior_deg: float = 2.0,
+) -> tuple[list[Camera], dict]:
     """Each camera's rotation refined against the others (centres and intrinsics kept).
 
     uv (N, V, 2) pixels of points seen by all V views, score (N, V); points with every score at
@@ -413,11 +482,13 @@ def refine_rotations(cams: list[Camera], uv: np.ndarray, score: np.ndarray, min_
     ok = (score >= min_score).all(-1) & np.isfinite(uv).all((-1, -2))
     uv, score = uv[ok], score[ok]
     if len(uv) < 20:
-        raise ValueError(f"{len(uv)} points seen well by all {len(cams)} views; need at least 20 to refine the rotations")
+        raise ValueError(
+            f"{len(uv)} points seen well by all {len(cams)} views; need at least 20 to refine the rotations"
+        )
     V = len(cams)
 
     def corrected(r):
-        return [c.with_rotation(_rotvec_matrix(r[3 * v:3 * v + 3]) @ c.R) for v, c in enumerate(cams)]
+        return [c.with_rotation(_rotvec_matrix(r[3 * v : 3 * v + 3]) @ c.R) for v, c in enumerate(cams)]
 
     def residuals(r):
         cs = corrected(r)
@@ -430,11 +501,14 @@ def refine_rotations(cams: list[Camera], uv: np.ndarray, score: np.ndarray, min_
     before = _median_err(cams, uv, score)
     sol = least_squares(residuals, np.zeros(3 * V), loss="soft_l1", f_scale=scale_px, x_scale=1e-3, max_nfev=200)
     refined = corrected(sol.x)
-    return refined, {"correction_deg": {c.name: float(np.degrees(np.linalg.norm(sol.x[3 * v:3 * v + 3])))
-                                        for v, c in enumerate(cams)},
-                     "median_px_before": dict(zip([c.name for c in cams], before)),
-                     "median_px_after": dict(zip([c.name for c in cams], _median_err(refined, uv, score))),
-                     "points": int(len(uv))}
+    return refined, {
+        "correction_deg": {
+            c.name: float(np.degrees(np.linalg.norm(sol.x[3 * v : 3 * v + 3]))) for v, c in enumerate(cams)
+        },
+        "median_px_before": dict(zip([c.name for c in cams], before)),
+        "median_px_after": dict(zip([c.name for c in cams], _median_err(refined, uv, score))),
+        "points": int(len(uv)),
+    }
 
 
 def _median_err(cams, uv, score) -> list[float]:
@@ -445,7 +519,10 @@ def _median_err(cams, uv, score) -> list[float]:
 
 # --- temporal smoothing -----------------------------------------------------------------------
 
-def reject_spikes(X: np.ndarray, half_window: int = 5, k: float = 3.0, floor_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+
+def reject_spikes(
+    X: np.ndarray, half_window: int = 5, k: float = 3.0, floor_m: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     """Hampel filter: X (T, K, 3) -> (X with spikes set to NaN, spikes (T, K) bool). A point is a spike
     when a coordinate is more than k robust standard deviations (1.4826 MAD, at least floor_m) from
     the median of the frames within half_window of it."""
@@ -454,7 +531,7 @@ def reject_spikes(X: np.ndarray, half_window: int = 5, k: float = 3.0, floor_m: 
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)  # windows where a point is never seen
         for t in range(T):
-            w = X[max(0, t - half_window):t + half_window + 1]
+            w = X[max(0, t - half_window) : t + half_window + 1]
             med = np.nanmedian(w, 0)
             sd = np.maximum(1.4826 * np.nanmedian(np.abs(w - med), 0), floor_m)
             spikes[t] = (np.abs(X[t] - med) > k * sd).any(-1)

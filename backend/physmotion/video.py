@@ -7,6 +7,7 @@ counter-clockwise rotation (PyAV's `VideoFrame.rotation`) that every decoded ima
 it is returned, so `width`, `height` and all images are as a player shows them.
 Images are (H, W, 3) uint8 RGB.
 """
+
 from __future__ import annotations
 
 import os
@@ -18,7 +19,9 @@ import numpy as np
 try:
     import av
 except ImportError as e:  # `av` lives in the optional `video`/`detect` install groups
-    raise ImportError(f"video decoding needs PyAV ({e}); install with `pip install 'physmotion[video]'` or run scripts/setup") from None
+    raise ImportError(
+        f"video decoding needs PyAV ({e}); install with `pip install 'physmotion[video]'` or run scripts/setup"
+    ) from None
 
 
 class VideoError(ValueError):
@@ -73,11 +76,15 @@ def _open(path: str):
     try:
         return av.open(path, metadata_errors="ignore")
     except av.error.EOFError:
-        raise VideoError(f"{path}: the file ends before any video frame (a zero-frame or truncated video); "
-                         "expected a video with at least one frame: re-export or re-download it") from None
+        raise VideoError(
+            f"{path}: the file ends before any video frame (a zero-frame or truncated video); "
+            "expected a video with at least one frame: re-export or re-download it"
+        ) from None
     except (av.error.FFmpegError, UnicodeDecodeError) as e:
-        raise VideoError(f"{path}: not a readable video ({e}); it is not a video, or it is truncated "
-                         "(an mp4/mov cut short loses its index); expected mp4, mov, webm or mkv") from None
+        raise VideoError(
+            f"{path}: not a readable video ({e}); it is not a video, or it is truncated "
+            "(an mp4/mov cut short loses its index); expected mp4, mov, webm or mkv"
+        ) from None
 
 
 def _video_stream(container, path: str):
@@ -85,14 +92,20 @@ def _video_stream(container, path: str):
     if not container.streams.video:
         kinds = [s.type for s in container.streams]
         if not kinds:
-            raise VideoError(f"{path}: the container holds no streams (a zero-frame video); expected a video with at least one frame")
+            raise VideoError(
+                f"{path}: the container holds no streams (a zero-frame video); expected a video with at least one frame"
+            )
         if all(k == "audio" for k in kinds):
-            raise VideoError(f"{path}: audio only ({len(kinds)} audio stream(s), no video stream); expected a file with a video track")
+            raise VideoError(
+                f"{path}: audio only ({len(kinds)} audio stream(s), no video stream); expected a file with a video track"
+            )
         raise VideoError(f"{path}: no video stream (streams: {', '.join(kinds)}); expected a file with a video track")
     stream = container.streams.video[0]
     if stream.codec_context is None:
-        raise VideoError(f"{path}: unsupported video codec (FFmpeg does not know this stream's codec); this PyAV build cannot decode it. "
-                         "Re-encode to H.264 or VP9, e.g. `ffmpeg -i IN -c:v libx264 OUT.mp4`")
+        raise VideoError(
+            f"{path}: unsupported video codec (FFmpeg does not know this stream's codec); this PyAV build cannot decode it. "
+            "Re-encode to H.264 or VP9, e.g. `ffmpeg -i IN -c:v libx264 OUT.mp4`"
+        )
     return stream
 
 
@@ -105,8 +118,9 @@ def _packet_pts(container, stream, path: str) -> list[int]:
                 continue  # flush packet
             pts.append(packet.pts if packet.pts is not None else (pts[-1] + 1 if pts else 0))
     except av.error.FFmpegError as e:
-        raise VideoError(f"{path}: the file is truncated or corrupt after {len(pts)} frames ({e}); "
-                         "re-export or re-download it") from None
+        raise VideoError(
+            f"{path}: the file is truncated or corrupt after {len(pts)} frames ({e}); re-export or re-download it"
+        ) from None
     return sorted(pts)
 
 
@@ -115,8 +129,10 @@ def _first_frame(container, stream, path: str):
         for frame in container.decode(stream):
             return frame
     except av.error.DecoderNotFoundError:
-        raise VideoError(f"{path}: unsupported video codec {stream.codec_context.name!r}; this PyAV build has no decoder for it. "
-                         "Re-encode to H.264 or VP9, e.g. `ffmpeg -i IN -c:v libx264 OUT.mp4`") from None
+        raise VideoError(
+            f"{path}: unsupported video codec {stream.codec_context.name!r}; this PyAV build has no decoder for it. "
+            "Re-encode to H.264 or VP9, e.g. `ffmpeg -i IN -c:v libx264 OUT.mp4`"
+        ) from None
     except av.error.FFmpegError as e:
         raise VideoError(f"{path}: the first frame cannot be decoded ({e}); the file is truncated or corrupt") from None
     return None
@@ -138,7 +154,9 @@ def probe(path: str | os.PathLike) -> VideoInfo:
             raise VideoError(f"{path}: the video stream has zero frames; expected a video with at least one frame")
         indexed = int(stream.frames or 0)
         if indexed > len(pts):
-            raise VideoError(f"{path}: truncated: the index lists {indexed} frames but only {len(pts)} are in the file; re-export or re-download it")
+            raise VideoError(
+                f"{path}: truncated: the index lists {indexed} frames but only {len(pts)} are in the file; re-export or re-download it"
+            )
         container.seek(0)
         first = _first_frame(container, stream, path)
         if first is None:
@@ -150,9 +168,19 @@ def probe(path: str | os.PathLike) -> VideoInfo:
         rot = _rotation(first)
         w, h = first.width, first.height
         disp = (h, w) if rot in (90, -90) else (w, h)
-        return VideoInfo(path=path, width=disp[0], height=disp[1], coded_size=(w, h), rotation_deg=rot, fps=fps,
-                         frame_count=len(pts), timestamps_s=t, pts=np.asarray(pts, dtype=np.int64), codec=stream.codec_context.name,
-                         container_format=container.format.name)
+        return VideoInfo(
+            path=path,
+            width=disp[0],
+            height=disp[1],
+            coded_size=(w, h),
+            rotation_deg=rot,
+            fps=fps,
+            frame_count=len(pts),
+            timestamps_s=t,
+            pts=np.asarray(pts, dtype=np.int64),
+            codec=stream.codec_context.name,
+            container_format=container.format.name,
+        )
 
 
 def _average_fps(t: np.ndarray, stream) -> float:
@@ -175,8 +203,10 @@ def _check_not_cut_short(container, stream, t: np.ndarray, fps: float, path: str
         return
     have_s = float(t[-1]) + 1.0 / fps
     if declared_s - have_s > max(1.0, 0.1 * declared_s):
-        raise VideoError(f"{path}: truncated: the header says {declared_s:.2f} s but the video frames end at {have_s:.2f} s; "
-                         "re-export or re-download it")
+        raise VideoError(
+            f"{path}: truncated: the header says {declared_s:.2f} s but the video frames end at {have_s:.2f} s; "
+            "re-export or re-download it"
+        )
 
 
 def _to_image(frame, out_size: tuple[int, int] | None, rotation: int) -> np.ndarray:
@@ -219,7 +249,9 @@ class Video:
     def __len__(self) -> int:
         return self.info.frame_count
 
-    def frames(self, start: int = 0, stop: int | None = None, *, size: tuple[int, int] | None = None) -> Iterator[Frame]:
+    def frames(
+        self, start: int = 0, stop: int | None = None, *, size: tuple[int, int] | None = None
+    ) -> Iterator[Frame]:
         """Stream frames start..stop-1, upright, optionally resized to size (W, H).
 
         Raises VideoError when the frame size changes mid-stream or the data ends early.
@@ -246,9 +278,11 @@ class Video:
         try:
             for frame in container.decode(stream):
                 if (frame.width, frame.height) != coded:
-                    raise VideoError(f"{self.path}: the frame size changes mid-stream at frame {max(seq, emitted)}: "
-                                     f"{coded[0]}x{coded[1]} -> {frame.width}x{frame.height}; expected one size throughout. "
-                                     f"Re-encode at one size, e.g. `ffmpeg -i IN -vf scale={coded[0]}:{coded[1]} OUT.mp4`")
+                    raise VideoError(
+                        f"{self.path}: the frame size changes mid-stream at frame {max(seq, emitted)}: "
+                        f"{coded[0]}x{coded[1]} -> {frame.width}x{frame.height}; expected one size throughout. "
+                        f"Re-encode at one size, e.g. `ffmpeg -i IN -vf scale={coded[0]}:{coded[1]} OUT.mp4`"
+                    )
                 if start == 0 or frame.pts is None:
                     index = seq
                     seq += 1
@@ -262,14 +296,20 @@ class Video:
                 yield Frame(index=index, time_s=time_s, image=_to_image(frame, size, self.info.rotation_deg))
                 emitted = index + 1
         except av.error.FFmpegError as e:
-            raise VideoError(f"{self.path}: the file is truncated or corrupt at frame {emitted} ({e}); re-export or re-download it") from None
+            raise VideoError(
+                f"{self.path}: the file is truncated or corrupt at frame {emitted} ({e}); re-export or re-download it"
+            ) from None
         if emitted < stop:
-            raise VideoError(f"{self.path}: truncated: only {emitted} of {stop} frames could be decoded; re-export or re-download it")
+            raise VideoError(
+                f"{self.path}: truncated: only {emitted} of {stop} frames could be decoded; re-export or re-download it"
+            )
 
     def frame(self, index: int, *, size: tuple[int, int] | None = None) -> np.ndarray:
         """One frame (H, W, 3) uint8 by index (seeks to the keyframe before it)."""
         if not 0 <= index < self.info.frame_count:
-            raise VideoError(f"{self.path}: frame {index} is outside the video's {self.info.frame_count} frames (0..{self.info.frame_count - 1})")
+            raise VideoError(
+                f"{self.path}: frame {index} is outside the video's {self.info.frame_count} frames (0..{self.info.frame_count - 1})"
+            )
         for f in self.frames(index, index + 1, size=size):
             return f.image
         raise VideoError(f"{self.path}: frame {index} could not be decoded")

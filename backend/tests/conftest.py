@@ -6,6 +6,7 @@ root_pos_cam (T, 3), root_R_cam (T, 3, 3), joint_rotvec (T, J, 3), points_cam (T
 The person walks across the view 4 m in front of a camera 1.5 m high pitched 12 degrees down and
 rolled 3 degrees, on a level floor; every frame has its lowest body point on the floor.
 """
+
 from __future__ import annotations
 
 import copy
@@ -55,8 +56,9 @@ def _walk_pose(skel, T, fps, speed=0.9):
     return root_xz, root_R, rv
 
 
-def make_synthetic_clip(T=40, fps=30.0, layout="halpe26", noise_px=1.0, world_noise_m=0.02, with_world=True,
-                        height_m=1.78, seed=0):
+def make_synthetic_clip(
+    T=40, fps=30.0, layout="halpe26", noise_px=1.0, world_noise_m=0.02, with_world=True, height_m=1.78, seed=0
+):
     """A detections dict (physmotion.detections/1) and its truth (see the module docstring)."""
     skel = load_skeleton()
     rng = np.random.default_rng(seed)
@@ -93,14 +95,31 @@ def make_synthetic_clip(T=40, fps=30.0, layout="halpe26", noise_px=1.0, world_no
         kp[kp_idx, :2], kp[kp_idx, 2] = uv[t], score[t]
         wl = np.zeros((K, 3))
         wl[kp_idx] = rel[t]
-        frames.append({"keypoints": kp.round(3).tolist(), "world_landmarks": wl.round(4).tolist() if with_world else None})
-    doc = {"schema": "physmotion.detections/1", "fps": fps, "image_size": [1280, 720], "layout": layout,
-           "camera": cam, "frames": frames, "source": {"generator": "tests/conftest.py make_synthetic_clip"}}
+        frames.append(
+            {"keypoints": kp.round(3).tolist(), "world_landmarks": wl.round(4).tolist() if with_world else None}
+        )
+    doc = {
+        "schema": "physmotion.detections/1",
+        "fps": fps,
+        "image_size": [1280, 720],
+        "layout": layout,
+        "camera": cam,
+        "frames": frames,
+        "source": {"generator": "tests/conftest.py make_synthetic_clip"},
+    }
     T_cw = np.eye(4)
     T_cw[:3, :3], T_cw[:3, 3] = R_cw, t_cw
-    truth = {"shape": shape, "height_m": skel.height(shape), "camera": cam, "T_cam_world": T_cw,
-             "ground": {"normal": (R_cw @ [0.0, 1.0, 0.0]).tolist(), "point": t_cw.tolist()},
-             "root_pos_cam": root_c, "root_R_cam": R_c, "joint_rotvec": rv, "points_cam": pts}
+    truth = {
+        "shape": shape,
+        "height_m": skel.height(shape),
+        "camera": cam,
+        "T_cam_world": T_cw,
+        "ground": {"normal": (R_cw @ [0.0, 1.0, 0.0]).tolist(), "point": t_cw.tolist()},
+        "root_pos_cam": root_c,
+        "root_R_cam": R_c,
+        "joint_rotvec": rv,
+        "points_cam": pts,
+    }
     return doc, truth
 
 

@@ -1,4 +1,5 @@
 """Small videos written with PyAV for the video and detection tests (imported, not a pytest conftest)."""
+
 from __future__ import annotations
 
 import re
@@ -20,9 +21,19 @@ def pattern(i: int, w: int, h: int) -> np.ndarray:
     return img
 
 
-def write_video(path: Path, *, codec: str = "libx264", n: int = 10, size=(64, 48), fps: int = 10,
-                rotation: int | None = None, pts_ms: list[int] | None = None, options=None, stream_options=None,
-                noise=False) -> Path:
+def write_video(
+    path: Path,
+    *,
+    codec: str = "libx264",
+    n: int = 10,
+    size=(64, 48),
+    fps: int = 10,
+    rotation: int | None = None,
+    pts_ms: list[int] | None = None,
+    options=None,
+    stream_options=None,
+    noise=False,
+) -> Path:
     """Encode n frames of `pattern` (or noise) at size (W, H); pts_ms gives variable timing in milliseconds.
 
     options go to the container (e.g. movflags), stream_options to the encoder (e.g. g: GOP size).
@@ -57,7 +68,7 @@ def write_audio_only(path: Path) -> Path:
         t = np.arange(1024 * 8) / 16000
         samples = (0.2 * np.sin(2 * np.pi * 440 * t)).astype(np.float32)[None]
         for k in range(8):
-            f = av.AudioFrame.from_ndarray(samples[:, k * 1024:(k + 1) * 1024], format="fltp", layout="mono")
+            f = av.AudioFrame.from_ndarray(samples[:, k * 1024 : (k + 1) * 1024], format="fltp", layout="mono")
             f.sample_rate = 16000
             for p in s.encode(f):
                 c.mux(p)

@@ -1,5 +1,6 @@
 """Helpers of the server tests: a fresh app on a temporary data directory, tiny settings, a
 project made from a short synthetic clip, a real server process on a free loopback port."""
+
 from __future__ import annotations
 
 import json
@@ -21,8 +22,16 @@ SAMPLE_VIDEO = Path(__file__).resolve().parents[1] / "data" / "samples" / "pose2
 
 
 def app_config(data_dir, **over) -> dict:
-    return {"DATA_DIR": str(data_dir), "EXECUTOR": "inline", "DEFAULT_SETTINGS": dict(TINY), "PROGRESS_INTERVAL_S": 0.0,
-            "STREAM_KEEPALIVE_S": 0.5, "STREAM_MAX_S": 60.0, "DETECT_MAX_FRAMES": 4, **over}
+    return {
+        "DATA_DIR": str(data_dir),
+        "EXECUTOR": "inline",
+        "DEFAULT_SETTINGS": dict(TINY),
+        "PROGRESS_INTERVAL_S": 0.0,
+        "STREAM_KEEPALIVE_S": 0.5,
+        "STREAM_MAX_S": 60.0,
+        "DETECT_MAX_FRAMES": 4,
+        **over,
+    }
 
 
 class ApiClient(FlaskClient):
@@ -102,16 +111,39 @@ class ServerProcess:
 
     def command(self) -> list[str]:
         if self.gunicorn:
-            return [str(Path(sys.executable).with_name("gunicorn")), "-c", str(ROOT / "deploy" / "gunicorn.conf.py"), GUNICORN_APP]
-        return [sys.executable, "-m", "physmotion.server", "--host", self.host, "--port", str(self.port), "--data",
-                str(self.data_dir), "--executor", "inline"]
+            return [
+                str(Path(sys.executable).with_name("gunicorn")),
+                "-c",
+                str(ROOT / "deploy" / "gunicorn.conf.py"),
+                GUNICORN_APP,
+            ]
+        return [
+            sys.executable,
+            "-m",
+            "physmotion.server",
+            "--host",
+            self.host,
+            "--port",
+            str(self.port),
+            "--data",
+            str(self.data_dir),
+            "--executor",
+            "inline",
+        ]
 
     def start(self, timeout: float = 60.0) -> "ServerProcess":
         import requests
+
         self.log_path = self.data_dir / f"server-{self.port}.log"
         log = open(self.log_path, "ab")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PHYSMOTION_DATA": str(self.data_dir),
-               "PHYSMOTION_BIND": f"{self.host}:{self.port}", "PHYSMOTION_ACCESS_LOG": "", **self.env}
+        env = {
+            **os.environ,
+            "PYTHONUNBUFFERED": "1",
+            "PHYSMOTION_DATA": str(self.data_dir),
+            "PHYSMOTION_BIND": f"{self.host}:{self.port}",
+            "PHYSMOTION_ACCESS_LOG": "",
+            **self.env,
+        }
         for k in ("PHYSMOTION_TOKEN", "PHYSMOTION_HOSTS"):
             if k not in self.env:
                 env.pop(k, None)
@@ -147,7 +179,9 @@ class ServerProcess:
 API_HEADERS = {"X-Requested-With": "physmotion-tests"}
 
 
-def open_streams(url: str, pid: str, n: int, headers: dict | None = None, timeout: float = 10.0) -> list[tuple[socket.socket, bytes]]:
+def open_streams(
+    url: str, pid: str, n: int, headers: dict | None = None, timeout: float = 10.0
+) -> list[tuple[socket.socket, bytes]]:
     """n event streams of project `pid` held open and not read past their first bytes: [(socket, first bytes)]."""
     host, port = url.split("//")[1].split(":")
     extra = "".join(f"{k}: {v}\r\n" for k, v in (headers or {}).items())

@@ -1,4 +1,5 @@
 """The benchmark runner, with a stand-in reconstruction (the real one is tested with its stage)."""
+
 import json
 import sys
 import types
@@ -21,12 +22,29 @@ def fake_reconstruct(detections, budget="fast", workers=None, ground=None, scene
     _, gt = make_clip(name, noise="none", max_frames=T)
     rng = np.random.default_rng(seed)
     jitter = rng.normal(0.0, 0.02, gt["joints_cam"].shape)
-    tracks = {"kinematic": {"joints_cam": (gt["joints_cam"] + jitter).tolist(), "joints_world": (gt["joints_world"] + jitter).tolist()},
-              "physics": {"joints_cam": (gt["joints_cam"] + 0.01).tolist(), "joints_world": gt["joints_world"].tolist()}}
-    return {"schema": "physmotion.result/1", "fps": detections["fps"], "image_size": detections["image_size"],
-            "camera": detections["camera"], "ground": gt["ground"], "joint_names": gt["joint_names"], "tracks": tracks,
-            "body": {}, "scene": {}, "windows": [],
-            "metrics": {"kinematic": {}, "timing": {"wall_s": 0.1, "rollouts": 1200, "rollout_overhead": 1.12, "sim_steps": 40000}}}
+    tracks = {
+        "kinematic": {
+            "joints_cam": (gt["joints_cam"] + jitter).tolist(),
+            "joints_world": (gt["joints_world"] + jitter).tolist(),
+        },
+        "physics": {"joints_cam": (gt["joints_cam"] + 0.01).tolist(), "joints_world": gt["joints_world"].tolist()},
+    }
+    return {
+        "schema": "physmotion.result/1",
+        "fps": detections["fps"],
+        "image_size": detections["image_size"],
+        "camera": detections["camera"],
+        "ground": gt["ground"],
+        "joint_names": gt["joint_names"],
+        "tracks": tracks,
+        "body": {},
+        "scene": {},
+        "windows": [],
+        "metrics": {
+            "kinematic": {},
+            "timing": {"wall_s": 0.1, "rollouts": 1200, "rollout_overhead": 1.12, "sim_steps": 40000},
+        },
+    }
 
 
 def test_stand_in_matches_the_result_schema():
@@ -35,8 +53,14 @@ def test_stand_in_matches_the_result_schema():
 
 
 def test_bench_writes_json_and_markdown_and_survives_a_failing_clip(tmp_path):
-    report = bench.run_bench(["walk", "run", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct,
-                             save_results=True)
+    report = bench.run_bench(
+        ["walk", "run", "jump"],
+        budget="fast",
+        out_dir=tmp_path,
+        max_frames=6,
+        reconstruct=fake_reconstruct,
+        save_results=True,
+    )
     assert (tmp_path / "walk.result.json").exists() and (tmp_path / "run.detections.json").exists()
     data = json.loads((tmp_path / "bench.json").read_text())
     md = (tmp_path / "bench.md").read_text()
@@ -48,7 +72,9 @@ def test_bench_writes_json_and_markdown_and_survives_a_failing_clip(tmp_path):
     assert walk["error"] is None and walk["frames"] == 6 and walk["rollouts"] == 1200
     assert walk["rollouts_per_video_s"] == pytest.approx(1200 / 0.2)
     phys, kin = walk["tracks"]["physics"], walk["tracks"]["kinematic"]
-    assert phys["mpjpe_pa_mm"] == pytest.approx(0.0, abs=1e-6) and phys["mpjpe_g_mm"] == pytest.approx(1000 * np.sqrt(3) * 0.01)
+    assert phys["mpjpe_pa_mm"] == pytest.approx(0.0, abs=1e-6) and phys["mpjpe_g_mm"] == pytest.approx(
+        1000 * np.sqrt(3) * 0.01
+    )
     assert kin["jitter_ratio"] > phys["jitter_ratio"]
     s = data["summary"]
     assert s["clips_ok"] == 2 and s["clips_failed"] == 1
@@ -78,21 +104,37 @@ def test_ablation_calls_the_kinematic_stage_per_variant(monkeypatch, tmp_path):
     assert seen == list(bench.ABLATION_VARIANTS)
     assert ab["variants"]["SO+GT"]["mean"]["mpjpe_g_mm"] == pytest.approx(0.0, abs=1e-9)
     assert "stand-in failure" in ab["variants"]["SO+T"]["failed"]["walk"]
-    md = bench.render_markdown({"config": {"clips": ["walk"], "budget": "fast", "layout": "halpe26", "noise": "default",
-                                           "seed": 0, "workers": None, "known_ground": False, "machine": "test"},
-                                "clips": [], "ablation": ab})
+    md = bench.render_markdown(
+        {
+            "config": {
+                "clips": ["walk"],
+                "budget": "fast",
+                "layout": "halpe26",
+                "noise": "default",
+                "seed": 0,
+                "workers": None,
+                "known_ground": False,
+                "machine": "test",
+            },
+            "clips": [],
+            "ablation": ab,
+        }
+    )
     assert "| +SO+GT |" in md and "| +S |" in md
 
 
 def test_cli_options():
-    args = build_parser("bench").parse_args(["bench", "--clips", "walk,run", "--budget", "default", "--out", "x", "--workers", "2", "--ablation"])
+    args = build_parser("bench").parse_args(
+        ["bench", "--clips", "walk,run", "--budget", "default", "--out", "x", "--workers", "2", "--ablation"]
+    )
     assert args.clips == "walk,run" and args.budget == "default" and args.workers == 2 and args.ablation
     assert bench.main(build_parser("bench").parse_args(["bench", "--clips", "moonwalk"])) == 2
 
 
 def test_several_seeds_give_means_over_seeds_and_their_spread(tmp_path):
-    report = bench.run_bench(["walk", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct,
-                             seed=3, seeds=2)
+    report = bench.run_bench(
+        ["walk", "jump"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=fake_reconstruct, seed=3, seeds=2
+    )
     assert [(c["clip"], c["seed"]) for c in report["clips"]] == [("walk", 3), ("jump", 3), ("walk", 4), ("jump", 4)]
     s = report["summary"]
     assert set(s["seeds"]) == {3, 4}
@@ -115,22 +157,43 @@ def test_optimize_settings_reach_the_reconstruction_and_the_report(tmp_path):
         seen.append(optimize)
         return fake_reconstruct(det, **kw)
 
-    bench.run_bench(["walk"], budget="default", out_dir=tmp_path, max_frames=6, reconstruct=recording,
-                    optimize={"iterations": 7, "weights": {"joint_vel": 2}}, seed=5)
+    bench.run_bench(
+        ["walk"],
+        budget="default",
+        out_dir=tmp_path,
+        max_frames=6,
+        reconstruct=recording,
+        optimize={"iterations": 7, "weights": {"joint_vel": 2}},
+        seed=5,
+    )
     cfg = seen[0]
     assert cfg.iterations == 7 and cfg.popsize == BUDGETS["default"]["popsize"] and cfg.seed == 5
     assert cfg.weights.joint_vel == 2 and cfg.weights.com == LossWeights().com  # the rest of the weights stay
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["config"]["optimize"] == {"iterations": 7, "weights": {"joint_vel": 2}}
     assert '# physmotion bench — budget `default` with `{"iterations": 7' in (tmp_path / "bench.md").read_text()
-    bench.run_bench(["walk"], budget="fast", out_dir=tmp_path, max_frames=6, reconstruct=recording,
-                    optimize={"iterations": 7}, independent_windows=True)
+    bench.run_bench(
+        ["walk"],
+        budget="fast",
+        out_dir=tmp_path,
+        max_frames=6,
+        reconstruct=recording,
+        optimize={"iterations": 7},
+        independent_windows=True,
+    )
     assert seen[1].independent_windows and seen[1].iterations == 7 and not seen[0].independent_windows
 
 
-@pytest.mark.parametrize("text, says", [('{"iterations": ', "not JSON"), ("[1]", "JSON object"),
-                                        ('{"itterations": 5}', "itterations"), ('{"seed": 3}', "--seed"),
-                                        ('{"weights": {"happiness": 1}}', "happiness")])
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ('{"iterations": ', "not JSON"),
+        ("[1]", "JSON object"),
+        ('{"itterations": 5}', "itterations"),
+        ('{"seed": 3}', "--seed"),
+        ('{"weights": {"happiness": 1}}', "happiness"),
+    ],
+)
 def test_bad_optimize_settings_fail_before_the_first_clip(text, says):
     with pytest.raises(ValueError, match=says):
         bench.parse_overrides(text, "fast")

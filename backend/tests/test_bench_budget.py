@@ -1,5 +1,6 @@
 """The physics stage's error budget (physmotion.bench_budget) on a tiny input: the three tables' structure,
 and properties that must hold whatever the engine's settings."""
+
 import json
 
 import numpy as np
@@ -21,7 +22,10 @@ def test_budgets_are_parsed_and_cut_to_the_rollout_cap():
 
 
 def test_optimize_overrides_are_checked_before_any_clip_runs():
-    assert bb.parse_optimize('{"weights": {"reproj": 0.09}, "motor_gain": 8}') == {"weights": {"reproj": 0.09}, "motor_gain": 8}
+    assert bb.parse_optimize('{"weights": {"reproj": 0.09}, "motor_gain": 8}') == {
+        "weights": {"reproj": 0.09},
+        "motor_gain": 8,
+    }
     for bad in ('{"popsize": 48}', '{"seed": 1}', '{"no_such_field": 1}', "[1]", "{oops"):
         with pytest.raises(ValueError):
             bb.parse_optimize(bad)
@@ -32,8 +36,15 @@ def test_optimize_overrides_are_checked_before_any_clip_runs():
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("budget")
-    report = bb.run_budget(["walk", "jump"], frames=16, budgets="8x2,8x5", workers=0, max_rollouts=None,
-                           big_clips=("jump",), on_log=lambda m: None)
+    report = bb.run_budget(
+        ["walk", "jump"],
+        frames=16,
+        budgets="8x2,8x5",
+        workers=0,
+        max_rollouts=None,
+        big_clips=("jump",),
+        on_log=lambda m: None,
+    )
     bb.write_report(report, out)
     return report, out
 
@@ -74,7 +85,9 @@ def test_more_generations_never_end_with_a_higher_loss(run):
     report, _ = run
     for clip, runs in report["optimizer"]["rows"].items():
         short, long = runs["8×2"]["history"], runs["8×5"]["history"]
-        assert long[:len(short)] == pytest.approx(short, rel=1e-12)  # the same samples (to rounding: numpy sums differ in the last bit with memory alignment)
+        assert long[: len(short)] == pytest.approx(
+            short, rel=1e-12
+        )  # the same samples (to rounding: numpy sums differ in the last bit with memory alignment)
         assert long[-1] <= short[-1]
         assert all(b <= a for a, b in zip(long, long[1:]))
         assert runs["8×5"]["loss"] == pytest.approx(long[-1], rel=1e-12)  # the replayed best: the same to rounding
@@ -89,6 +102,7 @@ def test_the_truth_pays_less_2d_error_than_a_perturbed_truth():
     rng = np.random.default_rng(0)
     bp, bq, jq = truth["poses"]
     from physmotion.rotation import quat_to_rotvec, rotvec_to_quat
+
     jq_off = rotvec_to_quat(quat_to_rotvec(jq) + rng.normal(0, 0.05, jq.shape[:-1] + (3,)))
     perturbed = (bp + np.array([0.02, 0.0, 0.0]), bq, jq_off)
     scorer = bb.Scorer(case.rec, cfg)
@@ -97,4 +111,7 @@ def test_the_truth_pays_less_2d_error_than_a_perturbed_truth():
     finally:
         scorer.close()
     assert t["terms"]["reproj"] < p["terms"]["reproj"]
-    assert bb.score_poses(case, range(8), truth["poses"])["mpjpe_g_mm"] < bb.score_poses(case, range(8), perturbed)["mpjpe_g_mm"]
+    assert (
+        bb.score_poses(case, range(8), truth["poses"])["mpjpe_g_mm"]
+        < bb.score_poses(case, range(8), perturbed)["mpjpe_g_mm"]
+    )

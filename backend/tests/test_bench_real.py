@@ -1,4 +1,5 @@
 """The real-video suite: the lab calibration, robust triangulation, the joint mapping, one real case."""
+
 import copy
 import json
 import shutil
@@ -6,12 +7,24 @@ import shutil
 import numpy as np
 import pytest
 
-from physmotion import bench, bench_real as br
+from physmotion import bench
+from physmotion import bench_real as br
 from physmotion.cli import build_parser
 from physmotion.skeleton import load_skeleton
-from physmotion.triangulate import (CalibrationError, distort, fill_and_smooth, fix_mirrors, fix_swaps, read_qualisys,
-                                    refine_rotations, reject_spikes, stranger_views, triangulate_robust, undistort,
-                                    _rotvec_matrix)
+from physmotion.triangulate import (
+    CalibrationError,
+    _rotvec_matrix,
+    distort,
+    fill_and_smooth,
+    fix_mirrors,
+    fix_swaps,
+    read_qualisys,
+    refine_rotations,
+    reject_spikes,
+    stranger_views,
+    triangulate_robust,
+    undistort,
+)
 
 CALIB = br.SAMPLE_DIR / br.CALIBRATION
 
@@ -27,6 +40,7 @@ def footage():
 
 
 # --- calibration -----------------------------------------------------------------------------
+
 
 def test_the_lab_calibration_reads_as_documented(cams):
     assert list(cams) == list(br.VIEWS)
@@ -94,6 +108,7 @@ def test_a_missing_view_or_a_wrong_calibration_is_a_clear_error(tmp_path):
 
 
 # --- triangulation on synthetic points -------------------------------------------------------
+
 
 def _synthetic(cams, T=20, seed=0):
     """Two arms' points (a left/right pair each) moving in front of the lab's cameras, projected."""
@@ -173,6 +188,7 @@ def test_smoothing_fills_short_gaps_and_drops_spikes():
 
 # --- the joint mapping ----------------------------------------------------------------------
 
+
 def test_joints_are_mapped_by_name():
     sk = load_skeleton()
     assert set(br.SCORED_JOINTS) <= set(sk.result_joints)
@@ -198,7 +214,9 @@ def test_the_truth_is_in_the_held_out_camera_and_above_its_floor(cams):
     assert gt["lowest_point_world"][:, 1] == pytest.approx(feet_z.min(1) - 0.05)
     assert gt["feet"]["l_toe"][:, 1] == pytest.approx(X[:, br.LANDMARKS.index("l_big_toe"), 2] - 0.05)
     n, p = np.array(gt["ground"]["normal"]), np.array(gt["ground"]["point"])
-    assert n @ (cam.to_camera(np.array([0.3, -0.2, 0.05])) - p) == pytest.approx(0.0, abs=1e-9)  # the surface in the camera
+    assert n @ (cam.to_camera(np.array([0.3, -0.2, 0.05])) - p) == pytest.approx(
+        0.0, abs=1e-9
+    )  # the surface in the camera
 
 
 def test_a_result_equal_to_the_truth_scores_zero(footage):
@@ -211,9 +229,15 @@ def test_a_result_equal_to_the_truth_scores_zero(footage):
     cam = np.stack([full[n] for n in names], 1)
     world = np.stack([full[n] for n in names], 1)
     world[:, [names.index(n) for n in br.SCORED_JOINTS]] = case.truth["joints_world"]
-    result = {"camera": case.detections["camera"], "fps": 60.0, "joint_names": names,
-              "tracks": {"kinematic": {"joints_cam": cam, "joints_world": world},
-                         "physics": {"joints_cam": cam + [0.01, 0, 0], "joints_world": world, "frames": list(range(T))}}}
+    result = {
+        "camera": case.detections["camera"],
+        "fps": 60.0,
+        "joint_names": names,
+        "tracks": {
+            "kinematic": {"joints_cam": cam, "joints_world": world},
+            "physics": {"joints_cam": cam + [0.01, 0, 0], "joints_world": world, "frames": list(range(T))},
+        },
+    }
     scores = br.score_case(case, result)
     k, p = scores["kinematic"], scores["physics"]
     assert k["joints"] == len(br.SCORED_JOINTS) and k["frames"] == int(case.scored.sum())
@@ -254,10 +278,16 @@ def test_shared_detections_are_set_aside(footage):
 
 # --- cases and the command line -------------------------------------------------------------
 
+
 def test_cases_and_suites_from_the_command_line():
     assert br.parse_cases("cam01:man") == [("cam01", "man")]
-    assert br.parse_cases("cam02,woman") == [("cam02", "man"), ("cam02", "woman"), ("cam01", "woman"),
-                                             ("cam03", "woman"), ("cam04", "woman")]
+    assert br.parse_cases("cam02,woman") == [
+        ("cam02", "man"),
+        ("cam02", "woman"),
+        ("cam01", "woman"),
+        ("cam03", "woman"),
+        ("cam04", "woman"),
+    ]
     assert len(br.parse_cases(None)) == 8
     with pytest.raises(ValueError, match="cam09"):
         br.parse_cases("cam09:man")
@@ -278,8 +308,15 @@ def test_cases_and_suites_from_the_command_line():
 def test_one_real_case_end_to_end(tmp_path, footage):
     """cam02's view of the woman, the first 10 frames, a tiny budget: the real detector's cached
     landmarks, real pybullet; both tracks scored, in the report and its markdown."""
-    report = br.run_real([("cam02", "woman")], out_dir=tmp_path, max_frames=10, workers=1,
-                         optimize={"iterations": 2, "popsize": 4}, save_results=True, footage=footage)
+    report = br.run_real(
+        [("cam02", "woman")],
+        out_dir=tmp_path,
+        max_frames=10,
+        workers=1,
+        optimize={"iterations": 2, "popsize": 4},
+        save_results=True,
+        footage=footage,
+    )
     rec = report["clips"][0]
     assert rec["error"] is None, rec.get("traceback")
     assert rec["case"]["frames"] == [0, 10] and rec["frames"] == 10

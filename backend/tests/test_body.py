@@ -1,9 +1,10 @@
 """Body: sizes, masses and inertias from the shape; the URDF pybullet loads matches our FK."""
+
 import numpy as np
 import pybullet as pb
 import pytest
 
-from physmotion.body import build_body, capsule_inertia, capsule_volume, default_mass_kg
+from physmotion.body import build_body, capsule_inertia, capsule_volume
 from physmotion.rotation import quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
 from physmotion.sim import Sim
 
@@ -72,7 +73,9 @@ def test_pybullet_link_frames_match_numpy_fk():
     sim.set_state(st)
     R, p = sk.fk(b.shape, st.base_pos, quat_to_matrix(st.base_quat), rotvec_to_matrix(rv))
     pb_index = {n: j for j, n in sim.link_of_pb.items() if j >= 0}
-    ls = pb.getLinkStates(sim.uid, [pb_index[n] for n in sk.link_names[1:]], computeForwardKinematics=1, physicsClientId=sim.cid)
+    ls = pb.getLinkStates(
+        sim.uid, [pb_index[n] for n in sk.link_names[1:]], computeForwardKinematics=1, physicsClientId=sim.cid
+    )
     assert np.abs(np.array([l[4] for l in ls]) - p[1:]).max() < 1e-6
     assert np.abs(np.array([quat_to_matrix(np.array(l[5])) for l in ls]) - R[1:]).max() < 1e-6
     # the state we read back is the state we set

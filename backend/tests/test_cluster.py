@@ -1,5 +1,6 @@
 """Ray executor: same result as the local pool; a real head + worker (the compose file's commands);
 a worker killed mid-batch is replaced and its chunk retried, so the run finishes unchanged."""
+
 import os
 import signal
 import socket
@@ -10,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import ray  # noqa: E402  (cluster extra; a missing install must fail, not skip)
 
 from physmotion.cluster import RayExecutor  # noqa: E402
@@ -21,8 +21,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_optimize import TINY, _run, standing_problem  # noqa: E402
 
 # The commands docker-compose.yml runs (test_compose.py checks they are the same strings).
-HEAD_CMD = ("ray start --head --node-ip-address={ip} --port={port} --num-cpus={cpus} "
-            "--include-dashboard=false --disable-usage-stats --block")
+HEAD_CMD = (
+    "ray start --head --node-ip-address={ip} --port={port} --num-cpus={cpus} "
+    "--include-dashboard=false --disable-usage-stats --block"
+)
 WORKER_CMD = "ray start --address={head}:{port} --node-ip-address={ip} --num-cpus={cpus} --disable-usage-stats --block"
 
 
@@ -92,14 +94,24 @@ def test_local_ray_equals_the_local_pool(problem, monkeypatch):
 def cluster(tmp_path_factory):
     """A Ray head and one worker node as separate processes, on 127.0.0.1, one CPU each."""
     port = _free_port()
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0",
-               PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    env = dict(
+        os.environ,
+        RAY_USAGE_STATS_ENABLED="0",
+        PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+    )
     logs = tmp_path_factory.mktemp("ray")
     procs = []
     try:
         head = HEAD_CMD.format(ip="127.0.0.1", port=port, cpus=1)
-        procs.append(subprocess.Popen(head.split(), env=env, start_new_session=True,
-                                      stdout=open(logs / "head.log", "w"), stderr=subprocess.STDOUT))
+        procs.append(
+            subprocess.Popen(
+                head.split(),
+                env=env,
+                start_new_session=True,
+                stdout=open(logs / "head.log", "w"),
+                stderr=subprocess.STDOUT,
+            )
+        )
         deadline = time.time() + 40
         while True:
             try:
@@ -109,8 +121,15 @@ def cluster(tmp_path_factory):
                 assert time.time() < deadline and procs[0].poll() is None, (logs / "head.log").read_text()
                 time.sleep(0.2)
         worker = WORKER_CMD.format(head="127.0.0.1", port=port, ip="127.0.0.1", cpus=1)
-        procs.append(subprocess.Popen(worker.split(), env=env, start_new_session=True,
-                                      stdout=open(logs / "worker.log", "w"), stderr=subprocess.STDOUT))
+        procs.append(
+            subprocess.Popen(
+                worker.split(),
+                env=env,
+                start_new_session=True,
+                stdout=open(logs / "worker.log", "w"),
+                stderr=subprocess.STDOUT,
+            )
+        )
         address = f"127.0.0.1:{port}"
         ray.init(address=address, logging_level="warning", log_to_driver=False)
         while ray.cluster_resources().get("CPU", 0) < 2:
@@ -187,6 +206,7 @@ def test_a_reconstruction_through_the_cluster_with_a_killed_worker(cluster, monk
             calls.append(1)
             if len(calls) == 2:
                 os.kill(ex.pids[0], signal.SIGKILL)
+
         ex._after_submit = chaos
         return ex
 

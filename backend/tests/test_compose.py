@@ -1,12 +1,12 @@
 """docker-compose.yml and deploy/Dockerfile, checked without Docker: services, profiles, commands,
 volumes, and that the Ray commands it runs are the ones test_cluster.py starts for real."""
+
 import re
 import shlex
 import sys
 from pathlib import Path
 
 import pytest
-
 import yaml  # noqa: E402  (test extra; a missing install must fail, not skip)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -69,12 +69,16 @@ def test_the_studio_is_published_on_loopback_with_a_token(compose):
     assert [_interpolate(p, {}) for p in st["ports"]] == ["127.0.0.1:8000:8000"]
     assert [_interpolate(p, {"PHYSMOTION_PUBLISH": "0.0.0.0"}) for p in st["ports"]] == ["0.0.0.0:8000:8000"]
     env = st["environment"]
-    assert _interpolate(env["PHYSMOTION_TOKEN"], {}) == "" and _interpolate(env["PHYSMOTION_TOKEN"], {"PHYSMOTION_TOKEN": "T"}) == "T"
+    assert (
+        _interpolate(env["PHYSMOTION_TOKEN"], {}) == ""
+        and _interpolate(env["PHYSMOTION_TOKEN"], {"PHYSMOTION_TOKEN": "T"}) == "T"
+    )
     assert _interpolate(env["PHYSMOTION_HOSTS"], {"PHYSMOTION_HOSTS": "lab.example"}) == "lab.example"
 
 
 def test_the_factory_call_gunicorn_gets_builds_a_ray_studio(compose, tmp_path):
     from gunicorn.util import import_app
+
     call = _interpolate(compose["services"]["studio"]["command"][3], {"PHYSMOTION_EXECUTOR": "ray"})
     call = call.replace("})", f", 'DATA_DIR': {str(tmp_path)!r}, 'START_JOBS': False}})")
     app = import_app(call)
@@ -83,6 +87,7 @@ def test_the_factory_call_gunicorn_gets_builds_a_ray_studio(compose, tmp_path):
 
 def test_ray_commands_are_the_ones_test_cluster_starts(compose):
     from test_cluster import HEAD_CMD, WORKER_CMD
+
     s = compose["services"]
     ip = "$(hostname -i)"
     assert _cmd(s["ray-head"]) == HEAD_CMD.format(ip=ip, port=6379, cpus="${RAY_HEAD_CPUS:-1}")

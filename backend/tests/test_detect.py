@@ -1,5 +1,6 @@
 """Detection with the real MediaPipe Pose on the first frames of the in-repo sample, and the
 identity / mask / camera helpers it relies on. Nothing here mocks the detector."""
+
 from __future__ import annotations
 
 import json
@@ -7,8 +8,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest_video import SAMPLE_VIDEO, write_video
+
 from physmotion import cli
 from physmotion.detect import DetectError, _rle, choose_subject, detect_video, rle_decode
 from physmotion.keypoints import IdentityRule, camera_prior, identity_switches, write_detections
@@ -107,6 +108,7 @@ def test_frames_without_any_person_are_an_error(tmp_path):
 def test_rotated_phone_video_gives_upright_keypoints(tmp_path, sample_doc):
     """The sample stored sideways with a rotation flag detects as the upright original."""
     import av
+
     frames = [f.image for f in Video(SAMPLE_VIDEO).frames(0, 3, size=(270, 480))]
     path = tmp_path / "sideways.mp4"
     with av.open(str(path), "w") as c:
@@ -124,6 +126,7 @@ def test_rotated_phone_video_gives_upright_keypoints(tmp_path, sample_doc):
 
 
 # --- identity switches, on keypoint tracks ----------------------------------------------------
+
 
 def _track(hips, torso=100.0, T=None):
     """(T, 33, 3) mediapipe33 keypoints: only shoulders and hips placed, around the hip centres (T, 2)."""
@@ -158,6 +161,7 @@ def test_fast_motion_and_short_gaps_are_not_switches():
 
 # --- the command --------------------------------------------------------------------------------
 
+
 def test_cli_detect_writes_a_valid_file(tmp_path, capsys):
     out = tmp_path / "det.json"
     assert cli.main(["detect", str(SAMPLE_VIDEO), "-o", str(out), "--max-frames", "3", "--quiet", "--fx", "1400"]) == 0
@@ -183,6 +187,14 @@ def test_write_detections_is_all_or_nothing(tmp_path):
         write_detections(out, {"schema": "physmotion.detections/1", "fps": 30.0, "frames": []})
     assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["det.json"]
     with pytest.raises(SchemaError, match="not a finite number"):
-        write_detections(out, {"schema": "physmotion.detections/1", "fps": float("nan"), "image_size": [2, 2],
-                               "layout": "coco17", "frames": [{"keypoints": [[0, 0, 0]] * 17}]})
+        write_detections(
+            out,
+            {
+                "schema": "physmotion.detections/1",
+                "fps": float("nan"),
+                "image_size": [2, 2],
+                "layout": "coco17",
+                "frames": [{"keypoints": [[0, 0, 0]] * 17}],
+            },
+        )
     assert json.loads(json.dumps(out.read_text())) == "old"

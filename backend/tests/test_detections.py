@@ -1,4 +1,5 @@
 """Reading detections: arrays, every bad input's error, gaps (bridged or cutting pieces), the trim, the camera prior."""
+
 import json
 import math
 
@@ -148,12 +149,16 @@ def test_gaps_of_3_20_and_200_frames(synthetic_detections, n, bridged):
     det = load_detections(doc)
     assert det.max_gap_frames == max_gap_frames(MAX_GAP_S, 30.0) == 30
     assert det.gaps == [(a, a + n - 1, bridged)]
-    assert not det.frame_valid[a:a + n].any() and det.interpolated[a:a + n].all() and (det.scores[a:a + n] == 0).all()
+    assert (
+        not det.frame_valid[a : a + n].any()
+        and det.interpolated[a : a + n].all()
+        and (det.scores[a : a + n] == 0).all()
+    )
     if bridged:
         assert det.pieces == [(0, 299)] and det.in_piece.all()
     else:
         assert det.pieces == [(0, a - 1), (a + n, 299)]
-        assert not det.in_piece[a:a + n].any() and det.in_piece.sum() == 300 - n
+        assert not det.in_piece[a : a + n].any() and det.in_piece.sum() == 300 - n
 
 
 def test_max_gap_is_a_setting(synthetic_detections):
@@ -191,8 +196,14 @@ def test_trim(synthetic_detections):
     _blank(synthetic_detections, range(10, 30))
     det = load_detections(synthetic_detections, max_gap_s=0.5, trim=[5, 35])
     assert det.pieces == [(5, 9), (30, 35)]
-    for bad, match in [((20, 10), "first <= last"), ((0, 40), "<= 39"), ((-1, 3), "<= 39"), ((1.5, 3), "first <= last"),
-                       ("0-3", "first <= last"), ((12, 25), "no person in frames 12..25")]:
+    for bad, match in [
+        ((20, 10), "first <= last"),
+        ((0, 40), "<= 39"),
+        ((-1, 3), "<= 39"),
+        ((1.5, 3), "first <= last"),
+        ("0-3", "first <= last"),
+        ((12, 25), "no person in frames 12..25"),
+    ]:
         with pytest.raises(SchemaError, match=match) as e:
             load_detections(synthetic_detections, max_gap_s=0.5, trim=bad)
         assert e.value.field == "trim"

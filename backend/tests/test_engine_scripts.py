@@ -1,4 +1,5 @@
 """The engine scripts' own arithmetic (scripts/ is not a package: loaded by path)."""
+
 import importlib.util
 import sys
 from pathlib import Path

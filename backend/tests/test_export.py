@@ -1,5 +1,6 @@
 """Export: BVH read back with the `bvh` parser (FK of its channels = the track's joints), GLB read
 back with pygltflib, CSV and JSON of joints, and the `physmotion export` command."""
+
 from __future__ import annotations
 
 import json
@@ -17,10 +18,26 @@ from physmotion.synth import make_clip
 
 TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=3)
 # result joints that sit at a link origin -> that link
-AT_LINK = {"pelvis": "pelvis", "l_hip": "l_thigh", "r_hip": "r_thigh", "l_knee": "l_shin", "r_knee": "r_shin",
-           "l_ankle": "l_foot", "r_ankle": "r_foot", "l_shoulder": "l_upper_arm", "r_shoulder": "r_upper_arm",
-           "l_elbow": "l_forearm", "r_elbow": "r_forearm", "l_wrist": "l_hand", "r_wrist": "r_hand", "neck": "neck",
-           "spine": "abdomen", "chest": "chest", "l_toe": "l_toes", "r_toe": "r_toes"}
+AT_LINK = {
+    "pelvis": "pelvis",
+    "l_hip": "l_thigh",
+    "r_hip": "r_thigh",
+    "l_knee": "l_shin",
+    "r_knee": "r_shin",
+    "l_ankle": "l_foot",
+    "r_ankle": "r_foot",
+    "l_shoulder": "l_upper_arm",
+    "r_shoulder": "r_upper_arm",
+    "l_elbow": "l_forearm",
+    "r_elbow": "r_forearm",
+    "l_wrist": "l_hand",
+    "r_wrist": "r_hand",
+    "neck": "neck",
+    "spine": "abdomen",
+    "chest": "chest",
+    "l_toe": "l_toes",
+    "r_toe": "r_toes",
+}
 
 
 @pytest.fixture(scope="module")
@@ -32,6 +49,7 @@ def result():
 def bvh_positions(text: str, scale: float = 100.0) -> dict:
     """World positions (metres) per joint per frame, by FK over the parsed BVH channels."""
     from bvh import Bvh
+
     m = Bvh(text)
     names = m.get_joints_names()
     pos = {}
@@ -72,6 +90,7 @@ def test_bvh_read_back_gives_the_tracks_joint_positions(result, track):
 
 def test_bvh_frame_time_and_count(result):
     from bvh import Bvh
+
     m = Bvh(export.bvh_text(result))
     assert m.nframes == len(result["tracks"]["physics"]["joints_world"])
     assert m.frame_time == pytest.approx(1.0 / result["fps"], rel=1e-6)
@@ -80,6 +99,7 @@ def test_bvh_frame_time_and_count(result):
 
 def test_glb_parses_and_animates_every_link(result):
     import pygltflib
+
     data = export.glb_bytes(result)
     assert data[:4] == b"glTF" and struct.unpack("<I", data[8:12])[0] == len(data)
     g = pygltflib.GLTF2.load_from_bytes(data)
@@ -90,7 +110,7 @@ def test_glb_parses_and_animates_every_link(result):
     blob = g.binary_blob()
     acc = g.accessors[anim.samplers[0].output]  # root translation
     view = g.bufferViews[acc.bufferView]
-    arr = np.frombuffer(blob[view.byteOffset:view.byteOffset + view.byteLength], dtype="<f4").reshape(-1, 3)
+    arr = np.frombuffer(blob[view.byteOffset : view.byteOffset + view.byteLength], dtype="<f4").reshape(-1, 3)
     assert np.allclose(arr, result["tracks"]["physics"]["root_pos_world"], atol=1e-5)
     times = g.accessors[anim.samplers[0].input]
     assert times.count == len(arr) and times.min[0] == 0.0

@@ -1,6 +1,7 @@
 """Gaps with no person end to end: a bridged gap is reconstructed through (no image weight, the
 kinematic track interpolates, the physics simulates it, the result marks it), a long gap cuts the
 video into pieces reconstructed separately, the trim, the result schema of the coverage, export."""
+
 import copy
 import json
 
@@ -36,8 +37,9 @@ def bridged(walk):
     """A reconstruct() run at a tiny budget of the walk with 15 frames blanked in the middle."""
     doc = _blank(copy.deepcopy(walk[0]), GAP)
     windows = []
-    res = reconstruct(doc, optimize=config_for_budget("fast", **TINY), workers=0, executor="inline",
-                      on_window=windows.append)
+    res = reconstruct(
+        doc, optimize=config_for_budget("fast", **TINY), workers=0, executor="inline", on_window=windows.append
+    )
     return doc, res, windows
 
 
@@ -48,7 +50,9 @@ def test_a_15_frame_gap_is_reconstructed_through_and_marked(bridged):
     cov = res["coverage"]
     assert cov["n_frames"] == T and cov["max_gap_frames"] == 30
     assert [i for i, o in enumerate(cov["observed"]) if not o] == GAP
-    assert cov["gaps"] == [{"first": 12, "last": 26, "bridged": True}] and cov["pieces"] == [{"first": 0, "last": T - 1}]
+    assert cov["gaps"] == [{"first": 12, "last": 26, "bridged": True}] and cov["pieces"] == [
+        {"first": 0, "last": T - 1}
+    ]
     assert res["kinematic_info"]["interpolated_frames"] == GAP
     # the physics simulated every frame, the gap included, in windows that run through it
     phys = res["tracks"]["physics"]
@@ -69,7 +73,9 @@ def test_the_gap_has_no_image_weight_and_interpolated_references(walk):
     base = losses.reproj_term(pts[10:30], prob.det_xy[10:30], prob.det_score[10:30], prob.T_cam_world, prob.camera)
     moved = prob.det_xy[10:30].copy()
     moved[2:17] += 300.0
-    assert losses.reproj_term(pts[10:30], moved, prob.det_score[10:30], prob.T_cam_world, prob.camera) == pytest.approx(base)
+    assert losses.reproj_term(pts[10:30], moved, prob.det_score[10:30], prob.T_cam_world, prob.camera) == pytest.approx(
+        base
+    )
     # the kinematic references there run smoothly between the observed frames (the temporal term's path)
     truth = walk[1]["joints_cam"]
     err = np.linalg.norm(rec.kin.joints_cam - truth, axis=-1).mean(axis=1)
@@ -153,7 +159,7 @@ def test_export_of_a_result_in_pieces(pieces):
         bvh_text(res, piece=2)
     glb = glb_bytes(res)
     n = int.from_bytes(glb[12:16], "little")
-    doc = json.loads(glb[20:20 + n])
+    doc = json.loads(glb[20 : 20 + n])
     assert [a["name"] for a in doc["animations"]] == ["piece 1", "piece 2"]
     assert doc["accessors"][doc["animations"][1]["samplers"][0]["input"]]["min"] == [pytest.approx(24 / 30)]
     rows = joints_csv(res).splitlines()[1:]
@@ -193,8 +199,13 @@ def test_result_schema_of_the_coverage(bridged):
     schema.validate("result", res)
     old = {k: v for k, v in res.items() if k != "coverage"}
     schema.validate("result", old)  # results made before it still validate
-    for bad in ({"observed": ["yes"]}, {"pieces": [{"first": 0}]}, {"gaps": [{"first": 1, "last": 2}]},
-                {"trim": [3]}, {"n_frames": 1}):
+    for bad in (
+        {"observed": ["yes"]},
+        {"pieces": [{"first": 0}]},
+        {"gaps": [{"first": 1, "last": 2}]},
+        {"trim": [3]},
+        {"n_frames": 1},
+    ):
         doc = copy.deepcopy(res)
         doc["coverage"].update(bad)
         with pytest.raises(schema.SchemaError, match="coverage"):

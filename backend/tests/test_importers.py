@@ -1,12 +1,13 @@
 """`physmotion import`: each detector's format, written here as that detector writes it."""
+
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
-
 from conftest_video import write_video
+
 from physmotion import cli
 from physmotion.importers import KeypointImportError, Parsed, parse_input, to_document
 from physmotion.schema import read_json
@@ -42,13 +43,19 @@ def _hip_x(doc) -> np.ndarray:
 
 def _import(tmp_path, src, *extra) -> dict:
     out = tmp_path / "det.json"
-    assert cli.main(["import", str(src), "-o", str(out), "--width", str(W), "--height", str(H), "--fps", "25", *extra]) == 0
+    assert (
+        cli.main(["import", str(src), "-o", str(out), "--width", str(W), "--height", str(H), "--fps", "25", *extra])
+        == 0
+    )
     return read_json(out, "detections")
 
 
 def test_coco_results_vitpose_mmpose0(tmp_path):
-    doc = [{"image_id": t, "category_id": 1, "keypoints": p.ravel().tolist(), "score": 0.9}
-           for t in range(T) for p in two_people("coco17", t)]
+    doc = [
+        {"image_id": t, "category_id": 1, "keypoints": p.ravel().tolist(), "score": 0.9}
+        for t in range(T)
+        for p in two_people("coco17", t)
+    ]
     src = tmp_path / "results.json"
     src.write_text(json.dumps(doc))
     det = _import(tmp_path, src)
@@ -58,8 +65,18 @@ def test_coco_results_vitpose_mmpose0(tmp_path):
 
 
 def test_alphapose_halpe26_with_file_names_as_ids(tmp_path):
-    doc = [{"image_id": f"{t}.jpg", "category_id": 1, "keypoints": person("halpe26", t).ravel().tolist(), "score": 2.7,
-            "box": [0, 0, 10, 10], "idx": [0]} for t in range(T) if t != 3]
+    doc = [
+        {
+            "image_id": f"{t}.jpg",
+            "category_id": 1,
+            "keypoints": person("halpe26", t).ravel().tolist(),
+            "score": 2.7,
+            "box": [0, 0, 10, 10],
+            "idx": [0],
+        }
+        for t in range(T)
+        if t != 3
+    ]
     src = tmp_path / "alphapose-results.json"
     src.write_text(json.dumps(doc))
     det = _import(tmp_path, src)
@@ -68,10 +85,24 @@ def test_alphapose_halpe26_with_file_names_as_ids(tmp_path):
 
 
 def test_mmpose1_rtmpose_predictions(tmp_path):
-    doc = {"meta_info": {"dataset_name": "coco"}, "instance_info": [
-        {"frame_id": t + 1, "instances": [{"keypoints": p[:, :2].tolist(), "keypoint_scores": p[:, 2].tolist(),
-                                           "bbox": [[0, 0, 1, 1]], "bbox_score": 0.9} for p in two_people("halpe26", t)]}
-        for t in range(T)]}
+    doc = {
+        "meta_info": {"dataset_name": "coco"},
+        "instance_info": [
+            {
+                "frame_id": t + 1,
+                "instances": [
+                    {
+                        "keypoints": p[:, :2].tolist(),
+                        "keypoint_scores": p[:, 2].tolist(),
+                        "bbox": [[0, 0, 1, 1]],
+                        "bbox_score": 0.9,
+                    }
+                    for p in two_people("halpe26", t)
+                ],
+            }
+            for t in range(T)
+        ],
+    }
     src = tmp_path / "results_clip.json"
     src.write_text(json.dumps(doc))
     det = _import(tmp_path, src)
@@ -79,9 +110,19 @@ def test_mmpose1_rtmpose_predictions(tmp_path):
 
 
 def test_yolo_pose_json_and_txt(tmp_path):
-    frames = [[{"name": "person", "class": 0, "confidence": 0.9, "box": {"x1": 0, "y1": 0, "x2": 1, "y2": 1},
-                "keypoints": {"x": p[:, 0].tolist(), "y": p[:, 1].tolist(), "visible": p[:, 2].tolist()}}
-               for p in two_people("coco17", t)] for t in range(T)]
+    frames = [
+        [
+            {
+                "name": "person",
+                "class": 0,
+                "confidence": 0.9,
+                "box": {"x1": 0, "y1": 0, "x2": 1, "y2": 1},
+                "keypoints": {"x": p[:, 0].tolist(), "y": p[:, 1].tolist(), "visible": p[:, 2].tolist()},
+            }
+            for p in two_people("coco17", t)
+        ]
+        for t in range(T)
+    ]
     src = tmp_path / "yolo.json"
     src.write_text(json.dumps(frames))
     assert np.allclose(_hip_x(_import(tmp_path, src)), 200 + 4 * np.arange(T))
@@ -101,7 +142,9 @@ def test_yolo_pose_json_and_txt(tmp_path):
 
 def test_coco_wholebody_becomes_halpe26(tmp_path):
     body = person("coco17", 0)
-    feet = np.array([[180, 400, 0.8], [170, 395, 0.8], [185, 385, 0.8], [230, 400, 0.7], [240, 395, 0.7], [225, 385, 0.7]])
+    feet = np.array(
+        [[180, 400, 0.8], [170, 395, 0.8], [185, 385, 0.8], [230, 400, 0.7], [240, 395, 0.7], [225, 385, 0.7]]
+    )
     kp = np.concatenate([body, feet, np.full((110, 3), [300.0, 100.0, 0.5])])
     inst = [{"keypoints": kp[:, :2].tolist(), "keypoint_scores": kp[:, 2].tolist()}]
     src = tmp_path / "rtmw.json"
@@ -117,8 +160,10 @@ def test_openpose_body25_folder(tmp_path):
     folder = tmp_path / "openpose"
     folder.mkdir()
     for t in range(T):
-        people = [{"person_id": [-1], "pose_keypoints_2d": p.ravel().tolist(), "face_keypoints_2d": []}
-                  for p in two_people("body25", t)]
+        people = [
+            {"person_id": [-1], "pose_keypoints_2d": p.ravel().tolist(), "face_keypoints_2d": []}
+            for p in two_people("body25", t)
+        ]
         (folder / f"clip_{t:012d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": people}))
     det = _import(tmp_path, folder)
     assert det["layout"] == "body25" and len(det["frames"]) == T
@@ -174,6 +219,7 @@ def test_jump_to_another_person_is_left_empty():
 
 # --- bad input ----------------------------------------------------------------------------------
 
+
 def test_bad_inputs_say_what_is_wrong(tmp_path, capsys):
     out = tmp_path / "det.json"
     cases = {
@@ -181,17 +227,42 @@ def test_bad_inputs_say_what_is_wrong(tmp_path, capsys):
         "odd.json": (json.dumps({"hello": 1}), "unrecognised keypoints JSON"),
         "k5.json": (json.dumps([{"image_id": 0, "keypoints": [1, 2, 1] * 5}]), "5 keypoints a person"),
         "none.json": (json.dumps([{"image_id": 0, "keypoints": [0, 0, 0] * 17}]), "no frame has a person"),
-        "ours.json": (json.dumps({"schema": "physmotion.detections/1", "frames": []}), "already a physmotion detections file"),
+        "ours.json": (
+            json.dumps({"schema": "physmotion.detections/1", "frames": []}),
+            "already a physmotion detections file",
+        ),
     }
     for name, (text, expect) in cases.items():
         (tmp_path / name).write_text(text)
-        assert cli.main(["import", str(tmp_path / name), "-o", str(out), "--width", "640", "--height", "480", "--fps", "30"]) == 2
+        assert (
+            cli.main(
+                ["import", str(tmp_path / name), "-o", str(out), "--width", "640", "--height", "480", "--fps", "30"]
+            )
+            == 2
+        )
         assert expect in capsys.readouterr().err
     (tmp_path / "ok.json").write_text(json.dumps([{"image_id": 0, "keypoints": person("coco17", 0).ravel().tolist()}]))
     assert cli.main(["import", str(tmp_path / "ok.json"), "-o", str(out)]) == 2
     assert "--width --height --fps unknown" in capsys.readouterr().err
-    assert cli.main(["import", str(tmp_path / "ok.json"), "-o", str(out), "--width", "640", "--height", "480",
-                     "--fps", "30", "--layout", "halpe26"]) == 2
+    assert (
+        cli.main(
+            [
+                "import",
+                str(tmp_path / "ok.json"),
+                "-o",
+                str(out),
+                "--width",
+                "640",
+                "--height",
+                "480",
+                "--fps",
+                "30",
+                "--layout",
+                "halpe26",
+            ]
+        )
+        == 2
+    )
     assert "--layout halpe26 has 26 keypoints but the input has 17" in capsys.readouterr().err
     assert not out.exists()
     with pytest.raises(KeypointImportError, match="no such file"):

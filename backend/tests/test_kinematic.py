@@ -1,13 +1,13 @@
 """Kinematic stage on synthetic input with known truth (tests/conftest.py make_synthetic_clip)."""
+
 import numpy as np
 import pytest
+from conftest import make_synthetic_clip
 
 from physmotion.kinematic import VARIANTS, KinematicConfig, KinematicTrack, fit_kinematic
 from physmotion.observations import load_detections
 from physmotion.schema import SchemaError
 from physmotion.skeleton import load_skeleton
-
-from conftest import make_synthetic_clip
 
 
 def mpjpe_pa_mm(X: np.ndarray, Y: np.ndarray) -> float:
@@ -74,8 +74,9 @@ def test_track_layout_and_world_frame(full_fit):
 def test_given_ground_and_height(synthetic_clip):
     doc, truth = synthetic_clip
     det = load_detections(doc).subset(slice(0, 12))
-    track = fit_kinematic(det, KinematicConfig(variant="SO+G", max_iter=10), ground=truth["ground"],
-                          height_m=truth["height_m"])
+    track = fit_kinematic(
+        det, KinematicConfig(variant="SO+G", max_iter=10), ground=truth["ground"], height_m=truth["height_m"]
+    )
     assert track.info["ground_source"] == "given"
     assert np.allclose(track.ground["normal"], truth["ground"]["normal"], atol=1e-9)
     assert track.height_m == pytest.approx(truth["height_m"], abs=0.01)
@@ -95,8 +96,11 @@ def test_every_variant_runs(synthetic_clip, variant):
     doc, truth = synthetic_clip
     det = load_detections(doc).subset(slice(0, 10))
     seen = []
-    track = fit_kinematic(det, config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8),
-                          progress=lambda stage, frac: seen.append((stage, frac)))
+    track = fit_kinematic(
+        det,
+        config=KinematicConfig(variant=variant, max_iter=4, max_iter_seed=8),
+        progress=lambda stage, frac: seen.append((stage, frac)),
+    )
     assert track.info["variant"] == variant and np.isfinite(track.root_pos_cam).all()
     assert seen[0] == ("seed_shape", 0.0) and seen[-1] == ("done", 1.0)
     assert [f for _, f in seen] == sorted(f for _, f in seen)
@@ -111,14 +115,18 @@ def test_contact_term_holds_planted_feet():
     less from frame to frame than without the contact term, and the pose is no worse."""
     from physmotion.metrics import mpjpe, planted_motion
     from physmotion.synth import make_clip
+
     det, truth = make_clip("walk", max_frames=24)
     gn = list(truth["joint_names"])
     moved, err = {}, {}
     for v in ("SO+GT", "SO+GTC"):
         track = fit_kinematic(det, KinematicConfig(variant=v))
         jc, names = track.joints_cam, track.joint_names
-        moved[v] = float(np.concatenate([planted_motion(truth["feet"][f"{s}_heel"], jc[:, names.index(f"{s}_ankle")])
-                                         for s in "lr"]).mean())
+        moved[v] = float(
+            np.concatenate(
+                [planted_motion(truth["feet"][f"{s}_heel"], jc[:, names.index(f"{s}_ankle")]) for s in "lr"]
+            ).mean()
+        )
         common = [n for n in names if n in gn]
         truth_joints = np.asarray(truth["joints_cam"])[:, [gn.index(n) for n in common]]
         err[v] = mpjpe(jc[:, [names.index(n) for n in common]], truth_joints)
@@ -144,14 +152,17 @@ def test_camera_estimate_and_override(synthetic_clip):
     assert track.camera["estimated"] is False and track.camera["fx"] == 1000.0 and track.camera["cx"] == 640.0
 
 
-@pytest.mark.parametrize("ground, message", [
-    ({"normal": [0, 0, 0], "point": [0, 1, 4]}, "zero length"),
-    ({"normal": [0, -1, 0], "point": [0, -1.5, 4]}, "above the person's pelvis"),  # a ceiling
-    ({"normal": [0, 1, 0], "point": [0, 1.5, 4]}, "above the person's pelvis"),  # the floor, normal pointing down
-    ({"normal": [1, 0, 0], "point": [-1, 0, 4]}, "never comes within 0.5 m"),  # a wall
-    ({"normal": [0, -1, 0], "point": [0, 3, 4]}, "never comes within 0.5 m"),  # a floor far below the feet
-    ({"normal": [0, -1, float("nan")], "point": [0, 1, 4]}, "finite"),
-])
+@pytest.mark.parametrize(
+    "ground, message",
+    [
+        ({"normal": [0, 0, 0], "point": [0, 1, 4]}, "zero length"),
+        ({"normal": [0, -1, 0], "point": [0, -1.5, 4]}, "above the person's pelvis"),  # a ceiling
+        ({"normal": [0, 1, 0], "point": [0, 1.5, 4]}, "above the person's pelvis"),  # the floor, normal pointing down
+        ({"normal": [1, 0, 0], "point": [-1, 0, 4]}, "never comes within 0.5 m"),  # a wall
+        ({"normal": [0, -1, 0], "point": [0, 3, 4]}, "never comes within 0.5 m"),  # a floor far below the feet
+        ({"normal": [0, -1, float("nan")], "point": [0, 1, 4]}, "finite"),
+    ],
+)
 def test_ground_the_body_cannot_stand_on(synthetic_clip, ground, message):
     doc, _ = synthetic_clip
     doc["frames"] = doc["frames"][:6]
@@ -194,6 +205,7 @@ def test_level_camera_prior_fixes_a_rolling_ground():
     """The first 40 frames of the benchmark cartwheel: the body turns over and the lowest points
     lie near a line, so the plane is free to roll; the level-camera prior pins that (docs/design/kinematic.md)."""
     from physmotion.synth import make_clip
+
     det, truth = make_clip("cartwheel", max_frames=40)
     errors = {}
     for roll in (0.0, 50.0):
@@ -224,6 +236,7 @@ def _acceleration_mm(track: KinematicTrack) -> np.ndarray:
 
 def test_chunk_spans_cover_the_clip():
     from physmotion.kinematic import _chunk_spans
+
     assert _chunk_spans(40, 40, 6) == [(0, 40)]
     for T, chunk, overlap in [(40, 16, 6), (400, 150, 30), (3000, 150, 30), (151, 150, 30)]:
         spans = _chunk_spans(T, chunk, overlap)
@@ -247,12 +260,13 @@ def test_chunked_track_matches_one_problem(chunked_fits):
 
 def test_chunked_track_has_no_seam(chunked_fits):
     from physmotion.kinematic import _chunk_spans
+
     whole, chunked, _ = chunked_fits
     T = chunked.n_frames
     spans = _chunk_spans(T, CHUNK, OVERLAP)
     shared = np.zeros(T - 1, bool)  # steps t -> t + 1 that touch frames shared by two chunks
     for (_, b0), (a1, _) in zip(spans, spans[1:]):
-        shared[a1 - 1:b0] = True
+        shared[a1 - 1 : b0] = True
     # a seam is a step in (chunked - one-problem track); measured: at most 1.1 mm at the joins,
     # 0.5 elsewhere (a hard switch in the middle of the shared frames: 1.7); joint steps are ~40 mm
     jump = 1000.0 * np.linalg.norm(np.diff(chunked.joints_cam - whole.joints_cam, axis=0), axis=-1).mean(axis=1)
@@ -291,6 +305,7 @@ def test_normal_equations_match_a_dense_jacobian(term):
     """The solver's J^T J and J^T r, assembled frame by frame from one batched evaluation, equal those
     of scipy's plain finite-difference Jacobian of the whole residual vector, for every kind of term."""
     from scipy.optimize._numdiff import approx_derivative
+
     from physmotion import kinematic as K
 
     doc, _ = make_synthetic_clip(T=7)
@@ -331,6 +346,7 @@ def test_the_temporal_term_smooths_60_fps_as_it_smooths_30_fps():
     from physmotion.metrics import score_track
     from physmotion.reconstruct import reconstruct
     from physmotion.synth import make_clip
+
     scores = {}
     for fps in (30.0, 60.0):
         det, gt = make_clip("walk", seed=0, max_frames=int(1.3 * fps), fps=fps)

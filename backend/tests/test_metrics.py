@@ -1,4 +1,5 @@
 """Benchmark metrics on tiny hand-made inputs whose answers are known."""
+
 import numpy as np
 import pytest
 
@@ -120,23 +121,39 @@ def _gt(T=6):
     T_cw[:3, 3] = [0.0, 1.2, 5.0]
     cam = world @ T_cw[:3, :3].T + T_cw[:3, 3]
     heel = np.tile([-0.05, 0.01, 0.0], (T, 1))
-    return {"joint_names": names, "joints_cam": cam, "joints_world": world,
-            "lowest_point_world": np.tile([0.0, 0.0, 0.0], (T, 1)),
-            "feet": {"l_heel": heel, "l_toe": world[:, 2]}}
+    return {
+        "joint_names": names,
+        "joints_cam": cam,
+        "joints_world": world,
+        "lowest_point_world": np.tile([0.0, 0.0, 0.0], (T, 1)),
+        "feet": {"l_heel": heel, "l_toe": world[:, 2]},
+    }
 
 
 def test_score_track_perfect_and_shifted():
     gt = _gt()
     perfect = {"joints_cam": gt["joints_cam"], "joints_world": gt["joints_world"]}
     s = M.score_track(perfect, gt, CAM, FPS, gt["joint_names"])
-    for k in ("mpjpe_g_mm", "mpjpe_mm", "mpjpe_pa_mm", "err_2d_px", "vel_err_m_s", "foot_skate_pct", "float_pct", "penetration_cm"):
+    for k in (
+        "mpjpe_g_mm",
+        "mpjpe_mm",
+        "mpjpe_pa_mm",
+        "err_2d_px",
+        "vel_err_m_s",
+        "foot_skate_pct",
+        "float_pct",
+        "penetration_cm",
+    ):
         assert s[k] == pytest.approx(0.0, abs=1e-9), k
     assert s["planted_frames"] == 5 and s["joints"] == 4
     # 10 cm floating, sliding 3 cm a frame, with an extra joint the truth does not have
     slide = np.arange(6)[:, None, None] * np.array([0.03, 0.0, 0.0])
     world = gt["joints_world"] + [0.0, 0.1, 0.0] + slide
     extra = np.zeros((6, 1, 3))
-    track = {"joints_cam": np.concatenate([gt["joints_cam"], extra], 1), "joints_world": np.concatenate([world, extra], 1)}
+    track = {
+        "joints_cam": np.concatenate([gt["joints_cam"], extra], 1),
+        "joints_world": np.concatenate([world, extra], 1),
+    }
     s = M.score_track(track, gt, CAM, FPS, gt["joint_names"] + ["r_wrist"])
     assert s["joints"] == 4
     assert s["foot_skate_pct"] == 100.0 and s["float_pct"] == 100.0 and s["penetration_cm"] == 0.0
@@ -164,6 +181,7 @@ def test_planted_motion_counts_only_the_truths_planted_frames():
     """The result point's motion is returned for the frame pairs where the truth point is planted
     (low and still), and only there."""
     from physmotion.metrics import planted_motion
+
     gt = np.zeros((5, 3))
     gt[3:, 1] = 0.3  # the truth lifts its foot after frame 2: pairs (0,1), (1,2) planted
     res = np.zeros((5, 3))

@@ -1,4 +1,5 @@
 """DeepMimic clips posed on pybullet's humanoid: resampling, body points, heights, lowest point."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Trajectory optimization: splines, windows, CMA-ES lowering the loss, determinism, cancel."""
+
 import threading
 from dataclasses import replace
 
@@ -8,8 +9,17 @@ import pytest
 from physmotion.body import build_body
 from physmotion.executor import InlineExecutor, LocalExecutor
 from physmotion.losses import project
-from physmotion.optimize import (Cancelled, PhysicsProblem, config_for_budget, initial_state, optimize_windows,
-                                 plan_windows, spline_basis, substeps_for, window_context)
+from physmotion.optimize import (
+    Cancelled,
+    PhysicsProblem,
+    config_for_budget,
+    initial_state,
+    optimize_windows,
+    plan_windows,
+    spline_basis,
+    substeps_for,
+    window_context,
+)
 from physmotion.rotation import rotvec_to_matrix
 from physmotion.sim import Sim
 
@@ -21,7 +31,7 @@ def test_spline_basis_is_a_partition_of_unity_and_reproduces_lines():
     assert np.all(B >= 0)
     # clamped cubic B-splines reproduce a linear function exactly from Greville-placed control points
     knots = np.concatenate([[0] * 3, np.linspace(0, 45, 5), [45] * 3])
-    greville = np.array([knots[i + 1:i + 4].mean() for i in range(7)])
+    greville = np.array([knots[i + 1 : i + 4].mean() for i in range(7)])
     t = np.arange(1, 46, dtype=float)
     t[-1] -= 1e-9
     assert np.allclose(B @ (2 * greville + 1), 2 * t + 1, atol=1e-6)
@@ -106,25 +116,37 @@ def test_a_planted_start_turns_the_velocity_change_into_a_rotation_about_the_foo
     """Standing on both feet, the searched start velocity is a rigid rotation about the planted sole points:
     the pivot does not move, and the COM gets the asked change less its part along the pivot-COM line."""
     from physmotion.optimize import window_context
+
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
-    ctx = window_context(prob, cfg, 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), kinematic_start=True)
+    ctx = window_context(
+        prob, cfg, 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), kinematic_start=True
+    )
     assert ctx.start_pivot is not None and ctx.start_pivot[1] < 0.1  # on the floor
     x = np.zeros(ctx.n_params)
-    x[ctx.n_spline:ctx.n_spline + 3] = np.array([0.5, 0.2, 0.0]) / ctx.start_velocity_scale[0]
+    x[ctx.n_spline : ctx.n_spline + 3] = np.array([0.5, 0.2, 0.0]) / ctx.start_velocity_scale[0]
     lin, ang = ctx.start_velocity(x)
     assert np.allclose(lin + np.cross(ang, ctx.start_pivot - ctx.start_base_com), 0, atol=1e-9)  # the pivot stays
     r = ctx.com_prev - ctx.start_pivot
     want = np.array([0.5, 0.2, 0.0]) - (np.array([0.5, 0.2, 0.0]) @ r) / (r @ r) * r
     assert np.allclose(lin + np.cross(ang, ctx.com_prev - ctx.start_base_com), want, atol=1e-9)
-    free = window_context(prob, replace(cfg, start_velocity_pivot=False), 0, 0, 8, initial_state(prob, 0),
-                          np.stack([prob.joints[0]] * 2), kinematic_start=True)
+    free = window_context(
+        prob,
+        replace(cfg, start_velocity_pivot=False),
+        0,
+        0,
+        8,
+        initial_state(prob, 0),
+        np.stack([prob.joints[0]] * 2),
+        kinematic_start=True,
+    )
     assert np.allclose(free.start_velocity(x)[0], [0.5, 0.2, 0.0]) and not np.any(free.start_velocity(x)[1])
 
 
 def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state():
     """A replay after an edit may re-anchor elsewhere: its windows gain or lose the 6 start-velocity values."""
     from physmotion.optimize import window_context
+
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
     s0 = initial_state(prob, 0)
@@ -132,8 +154,8 @@ def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state
     sim = window_context(prob, cfg, 0, 0, 8, s0, np.stack([prob.joints[0]] * 2))
     assert kin.n_params == sim.n_params + 6 == kin.n_spline + 6
     x = np.arange(kin.n_params, dtype=float)
-    assert np.array_equal(sim.fit_params(x), x[:sim.n_params])
-    assert np.array_equal(kin.fit_params(x[:sim.n_params]), np.concatenate([x[:sim.n_params], np.zeros(6)]))
+    assert np.array_equal(sim.fit_params(x), x[: sim.n_params])
+    assert np.array_equal(kin.fit_params(x[: sim.n_params]), np.concatenate([x[: sim.n_params], np.zeros(6)]))
     assert np.array_equal(kin.fit_params(x), x)
     with pytest.raises(ValueError, match="re-optimize"):
         kin.fit_params(x[:5])
@@ -179,6 +201,7 @@ def test_initial_state_snaps_a_nearly_grounded_pose_onto_the_floor():
 
 def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
     from physmotion.optimize import Handover
+
     prob = standing_problem(T=20)
     cfg = config_for_budget("fast", **TINY)
     full = _run(prob, cfg)
@@ -197,6 +220,7 @@ def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
 
 def test_a_body_flung_away_is_a_clear_error_not_a_result():
     from physmotion.sim import SimulationDiverged
+
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
     s = initial_state(prob, 0)
@@ -268,8 +292,11 @@ def test_crossfade_blends_from_the_lost_tail_into_the_restarted_window():
     from physmotion.rollout import WindowRecord
 
     n, J = 3, 2
-    tail = {"base_pos": np.zeros((n, 3)), "base_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
-            "joint_quat": np.tile([0, 0, 0, 1.0], (n, J, 1))}
+    tail = {
+        "base_pos": np.zeros((n, 3)),
+        "base_quat": np.tile([0, 0, 0, 1.0], (n, 1)),
+        "joint_quat": np.tile([0, 0, 0, 1.0], (n, J, 1)),
+    }
     q90 = np.array([0, np.sin(np.pi / 4), 0, np.cos(np.pi / 4)])
     arrays = [np.tile([4.0, 0, 0], (5, 1)), np.tile(-q90, (5, 1)), np.tile(q90, (5, J, 1))]
     for arr in arrays:  # as a record that came back from Ray: read-only arrays
@@ -299,9 +326,9 @@ def test_independent_windows_start_each_window_from_the_kinematic_track():
     assert not np.allclose(a[:n], b[:n]) and np.allclose(a[n:], b[n:])  # only the blended frames change
 
 
-
 def test_planted_follows_the_benchmark_rule_on_the_kinematic_feet():
     from physmotion.optimize import planted
+
     # one point: standing (low, still), then lifting, then swinging high
     y = np.array([0.01, 0.01, 0.01, 0.04, 0.12, 0.12])
     x = np.array([0.0, 0.005, 0.01, 0.05, 0.15, 0.25])
@@ -313,6 +340,7 @@ def test_planted_follows_the_benchmark_rule_on_the_kinematic_feet():
 
 def test_feet_terms_measure_distance_and_sliding_of_planted_points():
     from physmotion.losses import feet_terms
+
     ref = np.zeros((3, 2, 3))
     feet = ref.copy()
     feet[:, 0, 0] = [0.01, 0.02, 0.03]  # point 0 slides 1 cm a frame; point 1 stays
@@ -324,6 +352,7 @@ def test_feet_terms_measure_distance_and_sliding_of_planted_points():
 
 def test_joint_velocity_term_compares_frame_to_frame_motion_with_the_reference():
     from physmotion.losses import joint_vel_term
+
     prev = np.zeros((2, 3))
     joints = np.zeros((3, 2, 3))
     joints[:, 0, 0] = [0.01, 0.02, 0.03]  # joint 0 moves 1 cm a frame along x (0.3 m/s at 30 fps); joint 1 stays
@@ -343,6 +372,7 @@ def test_the_joint_velocity_term_reaches_the_rollout_loss():
     cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, joint_vel=1.0))
     from physmotion.optimize import control_base, window_context
     from physmotion.rollout import Evaluator
+
     prob.control_base = control_base(prob, cfg)
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
     ev = Evaluator(prob.body, None, dt)
@@ -360,12 +390,14 @@ def test_the_joint_velocity_term_reaches_the_rollout_loss():
 
 def test_the_offset_term_scores_the_free_control_points_and_reaches_the_rollout_loss():
     from physmotion.losses import offset_term
+
     cp = np.array([[0.5, 0.5], [0.1, 0.0], [0.1, 0.2]])  # the first (fixed at the seam) does not count
     assert offset_term(cp) == pytest.approx((0.01 + 0.01 + 0.04) / 4)
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)
     from physmotion.optimize import control_base, window_context
     from physmotion.rollout import Evaluator
+
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, base.sim_hz))
     ev = Evaluator(prob.body, None, dt)
     try:
@@ -392,6 +424,7 @@ def test_the_feet_terms_reach_the_rollout_loss():
     cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, feet=40.0, skate=10.0))
     from physmotion.optimize import control_base, window_context
     from physmotion.rollout import Evaluator
+
     prob.control_base = control_base(prob, cfg)
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
     ev = Evaluator(prob.body, None, dt)
@@ -413,8 +446,9 @@ def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track
     prob = standing_problem(T=31)
     s0 = initial_state(prob, 0)
     s0.base_lin_vel = s0.base_lin_vel + np.array([0.0, 0.0, 0.3])
-    base = config_for_budget("fast", window_frames=31, overlap_frames=3, iterations=0, start_velocity_sigma=(),
-                             reanchor_com_m=0.0)
+    base = config_for_budget(
+        "fast", window_frames=31, overlap_frames=3, iterations=0, start_velocity_sigma=(), reanchor_com_m=0.0
+    )
     drift = {}
     for kp, kd in ((0.0, 0.0), (0.5, 0.3)):
         rec = _run(prob, replace(base, balance_kp=kp, balance_kd=kd), start_state=s0)[0].record
@@ -423,8 +457,9 @@ def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track
     assert drift[0.5] < 0.6 * drift[0.0]  # ... and the ankles bring it back (leaning the wrong way, it falls)
 
 
-@pytest.mark.parametrize("fps, frames", [(30.0, (16, 6, 8.0)), (60.0, (32, 12, 16.0)), (240.0, (128, 48, 64.0)),
-                                         (5.0, (4, 1, 4 / 3))])
+@pytest.mark.parametrize(
+    "fps, frames", [(30.0, (16, 6, 8.0)), (60.0, (32, 12, 16.0)), (240.0, (128, 48, 64.0)), (5.0, (4, 1, 4 / 3))]
+)
 def test_windows_and_knots_are_sized_in_seconds(fps, frames):
     """The default window is 16/30 s whatever the frame rate (at least the 4 frames the B-spline needs)."""
     cfg = config_for_budget("fast").at_fps(fps)
@@ -445,11 +480,20 @@ def test_a_frame_rate_outside_5_to_240_fps_is_refused(fps):
         config_for_budget("fast").at_fps(fps)
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("popsize", 1, "popsize"), ("iterations", -1, "iterations"), ("window_s", 0.0, "window_s"),
-    ("overlap_s", 1.0, "overlap_s"), ("solver_iterations", 0, "solver_iterations"),
-    ("tracking", {"kp_joint": -1.0}, "tracking.kp_joint"), ("tracking", {"motor_force": 2.0}, "tracking.motor_force"),
-    ("tracking", {"fade_m": [0.05, 0.01]}, "tracking.fade_m"), ("tracking", {"friction": 0.0}, "tracking.friction")])
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("popsize", 1, "popsize"),
+        ("iterations", -1, "iterations"),
+        ("window_s", 0.0, "window_s"),
+        ("overlap_s", 1.0, "overlap_s"),
+        ("solver_iterations", 0, "solver_iterations"),
+        ("tracking", {"kp_joint": -1.0}, "tracking.kp_joint"),
+        ("tracking", {"motor_force": 2.0}, "tracking.motor_force"),
+        ("tracking", {"fade_m": [0.05, 0.01]}, "tracking.fade_m"),
+        ("tracking", {"friction": 0.0}, "tracking.friction"),
+    ],
+)
 def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         config_for_budget("fast", **{field: value})
@@ -458,10 +502,13 @@ def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(fie
 def test_the_residual_vector_sums_to_the_loss():
     """Levenberg-Marquardt steps on residuals whose squares add up to the loss CMA-ES ranks by (every term on)."""
     from physmotion.rollout import Evaluator
+
     prob = standing_problem(T=9)
     w = {"skate": 2.0, "joints": 5.0, "terminal": 1.0, "offset": 3.0}
     cfg = config_for_budget("fast", **TINY, weights=w)
-    ctx = window_context(prob, cfg.at_fps(prob.fps), 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), True)
+    ctx = window_context(
+        prob, cfg.at_fps(prob.fps), 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), True
+    )
     ev = Evaluator(prob.body, None, 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz)))
     ev.set_context(ctx)
     X = np.random.default_rng(0).normal(size=(3, ctx.n_params)) * 0.05

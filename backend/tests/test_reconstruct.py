@@ -1,4 +1,5 @@
 """End to end on a short synthetic clip: detections -> result file that validates, replay, CLI."""
+
 import json
 import subprocess
 import sys
@@ -41,7 +42,9 @@ def test_result_validates_and_has_both_tracks(run):
     assert all(c["normal_force"] > 0 for fc in phys["contacts"] for c in fc)
     assert len(res["windows"]) == len(windows) and all(w["evaluations"] == 1 + 3 * 6 for w in res["windows"])
     m = res["metrics"]
-    assert m["timing"]["rollout_overhead"] > 0 and m["timing"]["rollouts"] == sum(w["evaluations"] for w in res["windows"])
+    assert m["timing"]["rollout_overhead"] > 0 and m["timing"]["rollouts"] == sum(
+        w["evaluations"] for w in res["windows"]
+    )
     assert m["physics"]["reproj_px"] >= 0
     json.dumps(res)  # plain JSON
 
@@ -62,14 +65,27 @@ def test_cli_reconstruct_writes_a_result_and_refuses_bad_input(clip, tmp_path):
     src = tmp_path / "det.json"
     src.write_text(json.dumps(det))
     out = tmp_path / "result.json"
-    cmd = [sys.executable, "-m", "physmotion", "reconstruct", str(src), "-o", str(out), "--budget", "fast", "--no-physics"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "physmotion",
+        "reconstruct",
+        str(src),
+        "-o",
+        str(out),
+        "--budget",
+        "fast",
+        "--no-physics",
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "kinematic" in p.stdout and "reproj_px" in p.stdout
     schema.validate("result", json.loads(out.read_text()))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**det, "layout": "coco99"}))
-    p = subprocess.run([*cmd[:4], str(bad), "-o", str(tmp_path / "r2.json")], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [*cmd[:4], str(bad), "-o", str(tmp_path / "r2.json")], capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 2 and "layout" in p.stderr
     assert not (tmp_path / "r2.json").exists()
 
@@ -79,11 +95,21 @@ def test_progress_into_a_file_is_one_line_per_window_without_carriage_returns(tm
     from types import SimpleNamespace
 
     from physmotion.reconstruct import _progress_printer
+
     with open(tmp_path / "log.txt", "w") as f:
         on_progress, on_window = _progress_printer(f)
         for it in range(1, 4):
-            on_progress({"window": 0, "n_windows": 2, "iteration": it, "iterations": 3, "best_loss": 1.0 / it,
-                         "evaluations": 12 * it, "eta_s": 3.0})
+            on_progress(
+                {
+                    "window": 0,
+                    "n_windows": 2,
+                    "iteration": it,
+                    "iterations": 3,
+                    "best_loss": 1.0 / it,
+                    "evaluations": 12 * it,
+                    "eta_s": 3.0,
+                }
+            )
         on_window(SimpleNamespace(start=0, end=16, loss_history=[1.0, 0.3], evaluations=36, wall_s=1.5))
     text = (tmp_path / "log.txt").read_text()
     assert "\r" not in text and text.count("\n") == 1 and "window frames 0-15" in text

@@ -1,6 +1,7 @@
 """Parallel segments (physmotion.segments): the plan, segments=1 unchanged, S=2 joined and replayed
 into one continuous physics track with a seam report that validates, both segments' samples in
 one executor call, determinism across runs, the local pool and Ray."""
+
 import json
 import threading
 
@@ -183,6 +184,7 @@ def test_ray_equals_the_local_pool(rec, cfg, pool_run, monkeypatch):
     import ray
 
     from physmotion.cluster import RayExecutor
+
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     assert not ray.is_initialized()
     with RayExecutor(rec.body, rec.scene, rec.dt_s(cfg), n_workers=2) as ex:
@@ -208,6 +210,7 @@ def test_cli_flag_reaches_the_reconstruction_and_the_summary_prints_the_seam(two
     import argparse
 
     from physmotion import reconstruct as rc
+
     _, _, _, r2 = two
     p = argparse.ArgumentParser()
     add_args(p)

@@ -1,5 +1,6 @@
 """HTTP API without running jobs: projects, uploads, documents and their versions, bad input,
 path traversal, cross-project access, CORS, the OpenAPI document against the routes."""
+
 from __future__ import annotations
 
 import io
@@ -8,7 +9,6 @@ import re
 import struct
 
 import pytest
-
 from server_fixtures import SAMPLE_VIDEO, clip, make_app
 
 BAD_IDS = ["..", "..%2F..%2Fetc", "%2e%2e", "0" * 31, "g" * 32, "ABCDEF" + "0" * 26, "1;DROP TABLE projects"]
@@ -58,7 +58,9 @@ def test_project_lifecycle(client, pid, app):
     assert client.get(f"/api/projects/{pid}/detections").json["schema"] == "physmotion.detections/1"
     assert client.delete(f"/api/projects/{pid}").status_code == 204
     assert_error(client.get(f"/api/projects/{pid}"), 404, "not_found")
-    assert not list((app.config["DATA_DIR"] and __import__("pathlib").Path(app.config["DATA_DIR"]) / "projects").glob("*"))
+    assert not list(
+        (app.config["DATA_DIR"] and __import__("pathlib").Path(app.config["DATA_DIR"]) / "projects").glob("*")
+    )
 
 
 def test_create_from_uploaded_detections_file(client, detections):
@@ -90,8 +92,14 @@ def test_create_from_video_and_range_requests(client):
     assert_error(client.get(f"/api/projects/{p['id']}/frames/0/image.png?max_side=big"), 400, "invalid", "max_side")
 
 
-@pytest.mark.parametrize("content,name", [(b"hello, this is text" * 10, "clip.mp4"), (b"\x00\x00\x00\x18ftypmp42garbage" * 4, "x.mp4"),
-                                          (b"\x89PNG\r\n\x1a\n" + b"\0" * 64, "video.webm")])
+@pytest.mark.parametrize(
+    "content,name",
+    [
+        (b"hello, this is text" * 10, "clip.mp4"),
+        (b"\x00\x00\x00\x18ftypmp42garbage" * 4, "x.mp4"),
+        (b"\x89PNG\r\n\x1a\n" + b"\0" * 64, "video.webm"),
+    ],
+)
 def test_a_file_that_is_not_a_video_is_refused_and_nothing_is_stored(client, content, name):
     r = client.post("/api/projects", data={"video": (io.BytesIO(content), name)}, content_type="multipart/form-data")
     assert_error(r, 415, "not_a_video")
@@ -101,8 +109,9 @@ def test_a_file_that_is_not_a_video_is_refused_and_nothing_is_stored(client, con
 
 def test_oversized_upload_is_413(tmp_path):
     app = make_app(tmp_path, START_JOBS=False, MAX_CONTENT_LENGTH=1000)
-    r = app.test_client().post("/api/projects", data={"video": (io.BytesIO(b"\0" * 5000), "big.mp4")},
-                               content_type="multipart/form-data")
+    r = app.test_client().post(
+        "/api/projects", data={"video": (io.BytesIO(b"\0" * 5000), "big.mp4")}, content_type="multipart/form-data"
+    )
     err = assert_error(r, 413, "payload_too_large")
     assert "1000 bytes" in err["message"]
     app.extensions["physmotion.jobs"].stop()
@@ -111,8 +120,12 @@ def test_oversized_upload_is_413(tmp_path):
 def test_bad_create_requests(client, detections):
     assert_error(client.post("/api/projects", data="{nope", content_type="application/json"), 400, "malformed_json")
     assert_error(client.post("/api/projects", data="[1]", content_type="application/json"), 400, "malformed_json")
-    assert_error(client.post("/api/projects", data=json.dumps({"detections": detections}), content_type="text/plain"), 415)
-    assert_error(client.post("/api/projects", json={"detections": detections, "colour": "red"}), 422, "invalid", "colour")
+    assert_error(
+        client.post("/api/projects", data=json.dumps({"detections": detections}), content_type="text/plain"), 415
+    )
+    assert_error(
+        client.post("/api/projects", json={"detections": detections, "colour": "red"}), 422, "invalid", "colour"
+    )
     assert_error(client.post("/api/projects", json={"name": "x"}), 422, "invalid", "detections")
     bad = {**detections, "fps": -3}
     assert_error(client.post("/api/projects", json={"detections": bad}), 422, "invalid", "fps")
@@ -125,9 +138,15 @@ def test_bad_create_requests(client, detections):
 
 @pytest.mark.parametrize("bad", BAD_IDS)
 def test_malformed_ids_and_traversal_are_404(client, pid, bad):
-    for path in (f"/api/projects/{bad}", f"/api/projects/{bad}/scene", f"/api/projects/{bad}/video",
-                 f"/api/projects/{pid}/jobs/{bad}", f"/api/projects/{pid}/jobs/{bad}/windows/0/base_pos.bin",
-                 f"/api/projects/{pid}/tracks/{bad}/joints_world.bin", f"/api/projects/{pid}/events?job={bad}"):
+    for path in (
+        f"/api/projects/{bad}",
+        f"/api/projects/{bad}/scene",
+        f"/api/projects/{bad}/video",
+        f"/api/projects/{pid}/jobs/{bad}",
+        f"/api/projects/{pid}/jobs/{bad}/windows/0/base_pos.bin",
+        f"/api/projects/{pid}/tracks/{bad}/joints_world.bin",
+        f"/api/projects/{pid}/events?job={bad}",
+    ):
         r = client.get(path)
         assert r.status_code == 404, (path, r.status_code)
         assert "error" in r.json and client.application.config["DATA_DIR"] not in r.json["error"]["message"]
@@ -137,8 +156,11 @@ def test_one_projects_job_is_not_reachable_through_another(client, pid, detectio
     other = client.post("/api/projects", json={"detections": detections}).json["id"]
     jid = client.post(f"/api/projects/{pid}/jobs", json={"kind": "kinematic"}).json["id"]
     assert client.get(f"/api/projects/{pid}/jobs/{jid}").status_code == 200
-    for path in (f"/api/projects/{other}/jobs/{jid}", f"/api/projects/{other}/jobs/{jid}/windows",
-                 f"/api/projects/{other}/events?job={jid}"):
+    for path in (
+        f"/api/projects/{other}/jobs/{jid}",
+        f"/api/projects/{other}/jobs/{jid}/windows",
+        f"/api/projects/{other}/events?job={jid}",
+    ):
         assert_error(client.get(path), 404)
     assert_error(client.post(f"/api/projects/{other}/jobs/{jid}/cancel"), 404)
 
@@ -153,10 +175,18 @@ def test_delete_refuses_while_a_job_is_queued(client, pid):
 def test_bad_job_requests(client, pid):
     assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "dance"}), 422, "invalid", "kind")
     assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "detect"}), 409, "no_video")
-    assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [2, 99]}), 422, "out_of_range")
-    assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [3, 1]}), 422, "out_of_range")
-    assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [0, 5]}), 409, "no_physics")
-    assert_error(client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "turbo": 1}), 422, "invalid", "turbo")
+    assert_error(
+        client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [2, 99]}), 422, "out_of_range"
+    )
+    assert_error(
+        client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [3, 1]}), 422, "out_of_range"
+    )
+    assert_error(
+        client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [0, 5]}), 409, "no_physics"
+    )
+    assert_error(
+        client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "turbo": 1}), 422, "invalid", "turbo"
+    )
     assert client.get(f"/api/projects/{pid}/jobs").json["jobs"] == []
 
 
@@ -180,8 +210,10 @@ def put(client, pid, kind, doc, version):
 def test_scene_versions_and_conflicts(client, pid):
     r = client.get(f"/api/projects/{pid}/scene")
     assert r.json == {"version": 0, "scene": {}} and r.headers["ETag"] == '"0"'
-    scene = {"ground": {"height_m": 0.05, "lateral_friction": 0.5, "contact_stiffness": 3e4, "contact_damping": 300},
-             "obstacles": [{"type": "box", "center_m": [1, 0.2, 0], "half_extents_m": [0.3, 0.2, 0.3]}]}
+    scene = {
+        "ground": {"height_m": 0.05, "lateral_friction": 0.5, "contact_stiffness": 3e4, "contact_damping": 300},
+        "obstacles": [{"type": "box", "center_m": [1, 0.2, 0], "half_extents_m": [0.3, 0.2, 0.3]}],
+    }
     r = put(client, pid, "scene", scene, 0)
     assert r.status_code == 200 and r.json["version"] == 1 and r.headers["ETag"] == '"1"'
     err = assert_error(put(client, pid, "scene", {"ground": {"height_m": 0.1}}, 0), 409, "version_conflict")
@@ -191,16 +223,22 @@ def test_scene_versions_and_conflicts(client, pid):
     assert client.get(f"/api/projects/{pid}").json["versions"]["scene"] == 1
 
 
-@pytest.mark.parametrize("scene,field", [
-    ({"ground": {"lateral_friction": -0.1}}, "ground.lateral_friction"),
-    ({"ground": {"restitution": 2}}, "ground.restitution"),
-    ({"ground": {"tilt_deg": [0, 90]}}, "ground.tilt_deg[1]"),
-    ({"ground": {"contact_stiffness": 0}}, "ground.contact_stiffness"),
-    ({"ground": {"bounciness": 1}}, "ground"),
-    ({"obstacles": [{"type": "box", "center_m": [0, 0, 0], "half_extents_m": [0, 1, 1]}]}, "obstacles[0].half_extents_m[0]"),
-    ({"obstacles": [{"type": "sphere", "center_m": [0, 0, 0], "half_extents_m": [1, 1, 1]}]}, "obstacles[0].type"),
-    ({"gravity_mps2": -9.8}, "gravity_mps2"),
-])
+@pytest.mark.parametrize(
+    "scene,field",
+    [
+        ({"ground": {"lateral_friction": -0.1}}, "ground.lateral_friction"),
+        ({"ground": {"restitution": 2}}, "ground.restitution"),
+        ({"ground": {"tilt_deg": [0, 90]}}, "ground.tilt_deg[1]"),
+        ({"ground": {"contact_stiffness": 0}}, "ground.contact_stiffness"),
+        ({"ground": {"bounciness": 1}}, "ground"),
+        (
+            {"obstacles": [{"type": "box", "center_m": [0, 0, 0], "half_extents_m": [0, 1, 1]}]},
+            "obstacles[0].half_extents_m[0]",
+        ),
+        ({"obstacles": [{"type": "sphere", "center_m": [0, 0, 0], "half_extents_m": [1, 1, 1]}]}, "obstacles[0].type"),
+        ({"gravity_mps2": -9.8}, "gravity_mps2"),
+    ],
+)
 def test_physically_impossible_scenes_are_422_and_store_nothing(client, pid, scene, field):
     err = assert_error(put(client, pid, "scene", scene, 0), 422, "invalid")
     assert err["field"] == field and field.split(".")[0].split("[")[0] in err["message"]
@@ -208,14 +246,20 @@ def test_physically_impossible_scenes_are_422_and_store_nothing(client, pid, sce
 
 
 def test_nan_in_a_document_is_refused(client, pid):
-    r = client.put(f"/api/projects/{pid}/scene", data='{"ground": {"height_m": NaN}}', content_type="application/json",
-                   headers={"If-Match": '"0"'})
+    r = client.put(
+        f"/api/projects/{pid}/scene",
+        data='{"ground": {"height_m": NaN}}',
+        content_type="application/json",
+        headers={"If-Match": '"0"'},
+    )
     assert_error(r, 400, "malformed_json")
 
 
 def test_known_ground(client, pid):
     assert client.get(f"/api/projects/{pid}/ground").json == {"version": 0, "ground": {}}
-    err = assert_error(put(client, pid, "ground", {"normal": [0, 0, 0], "point": [0, 1.5, 4]}, 0), 422, "invalid", "ground.normal")
+    err = assert_error(
+        put(client, pid, "ground", {"normal": [0, 0, 0], "point": [0, 1.5, 4]}, 0), 422, "invalid", "ground.normal"
+    )
     assert "zero length" in err["message"]
     assert_error(put(client, pid, "ground", {"normal": [0, -1], "point": [0, 1.5, 4]}, 0), 422, "invalid")
     assert_error(put(client, pid, "ground", {"normal": [0, -1, 0]}, 0), 422, "invalid")
@@ -247,9 +291,13 @@ def test_cors_is_off_unless_configured(client, pid, tmp_path):
     assert "Access-Control-Allow-Origin" not in r.headers
     app = make_app(tmp_path / "cors", START_JOBS=False, CORS_ORIGINS=("http://localhost:5173",))
     c = app.test_client()
-    assert c.get("/api/projects", headers={"Origin": "http://localhost:5173"}).headers["Access-Control-Allow-Origin"] == \
-        "http://localhost:5173"
-    assert "Access-Control-Allow-Origin" not in c.get("/api/projects", headers={"Origin": "http://evil.example"}).headers
+    assert (
+        c.get("/api/projects", headers={"Origin": "http://localhost:5173"}).headers["Access-Control-Allow-Origin"]
+        == "http://localhost:5173"
+    )
+    assert (
+        "Access-Control-Allow-Origin" not in c.get("/api/projects", headers={"Origin": "http://evil.example"}).headers
+    )
     app.extensions["physmotion.jobs"].stop()
 
 
@@ -282,6 +330,7 @@ def test_health(client):
 
 def test_serve_binds_loopback_by_default():
     from physmotion.cli import build_parser
+
     args = build_parser("serve").parse_args(["serve"])
     assert args.host == "127.0.0.1" and args.port == 8000
 
@@ -317,9 +366,11 @@ def test_create_from_the_built_in_sample(client):
 
 
 def test_physics_job_lists_its_window_plan_and_result_summary_leaves_out_arrays(client, pid):
+    from server_fixtures import TINY
+
     from physmotion.optimize import plan_windows
     from physmotion.server import pipeline
-    from server_fixtures import TINY
+
     r = client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics"})
     assert r.status_code == 202, r.json
     plan = r.json["plan"]

@@ -2,11 +2,11 @@
 long stretch is reconstructed in pieces (the window plan, the windows, the tracks' runs, frames in
 the gap, replay), a trim range in the settings restricts the kinematic and physics jobs, bad trims
 are refused naming the field."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from server_fixtures import TINY, clip, make_app, wait_job
 
 GAP = range(14, 24)

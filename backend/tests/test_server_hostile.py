@@ -3,6 +3,7 @@
 path, and writes nothing. Also: bodies read with limits, detections checked by the engine's own
 rules at upload, sane ground planes, error messages that name routes that exist, the studio route
 that tells nothing about files outside it, and the start-up sweep of what a killed upload left."""
+
 from __future__ import annotations
 
 import copy
@@ -13,7 +14,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from server_fixtures import clip, make_app
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,7 +61,9 @@ def state(client, app) -> tuple:
     """What a refused request must not change: the projects, their document versions and jobs, the files."""
     projects = client.get("/api/projects").json["projects"]
     jobs = [len(client.get(f"/api/projects/{p['id']}/jobs").json["jobs"]) for p in projects]
-    files = sorted(str(p.relative_to(app.config["DATA_DIR"])) for p in (Path(app.config["DATA_DIR"]) / "projects").rglob("*"))
+    files = sorted(
+        str(p.relative_to(app.config["DATA_DIR"])) for p in (Path(app.config["DATA_DIR"]) / "projects").rglob("*")
+    )
     return [(p["id"], p["name"], p["versions"]) for p in projects], jobs, files
 
 
@@ -73,9 +75,15 @@ def nested(depth: int) -> str:
 def json_routes(pid: str) -> list[tuple[str, str, dict]]:
     """(method, path, headers) of every route that takes a JSON body."""
     m = {"If-Match": '"0"'}
-    return [("post", "/api/projects", {}), ("patch", f"/api/projects/{pid}", {}), ("post", f"/api/projects/{pid}/jobs", {}),
-            ("put", f"/api/projects/{pid}/scene", m), ("put", f"/api/projects/{pid}/body", m),
-            ("put", f"/api/projects/{pid}/settings", {"If-Match": '"1"'}), ("put", f"/api/projects/{pid}/ground", m)]
+    return [
+        ("post", "/api/projects", {}),
+        ("patch", f"/api/projects/{pid}", {}),
+        ("post", f"/api/projects/{pid}/jobs", {}),
+        ("put", f"/api/projects/{pid}/scene", m),
+        ("put", f"/api/projects/{pid}/body", m),
+        ("put", f"/api/projects/{pid}/settings", {"If-Match": '"1"'}),
+        ("put", f"/api/projects/{pid}/ground", m),
+    ]
 
 
 @pytest.mark.parametrize("depth", [40, 979, 980, DEEP])
@@ -117,9 +125,18 @@ def send(client, method: str, path: str, body: dict):
 
 
 def test_wrong_types_everywhere_else_are_4xx_and_write_nothing(client, app, pid):
-    cases = [("patch", "", "name"), ("post", "/jobs", "kind"), ("post", "/jobs", "frames"), ("put", "/scene", "ground"),
-             ("put", "/scene", "obstacles"), ("put", "/body", "height_m"), ("put", "/settings", "popsize"),
-             ("put", "/settings", "weights"), ("put", "/ground", "normal"), ("put", "/ground", "point")]
+    cases = [
+        ("patch", "", "name"),
+        ("post", "/jobs", "kind"),
+        ("post", "/jobs", "frames"),
+        ("put", "/scene", "ground"),
+        ("put", "/scene", "obstacles"),
+        ("put", "/body", "height_m"),
+        ("put", "/settings", "popsize"),
+        ("put", "/settings", "weights"),
+        ("put", "/ground", "normal"),
+        ("put", "/ground", "point"),
+    ]
     for method, route, field in cases:
         for value in WRONG:
             body = {"kind": "physics", "frames": value} if field == "frames" else {field: value}
@@ -176,7 +193,9 @@ def test_a_json_body_over_the_limit_is_a_413_and_is_not_read(client, app, pid, p
     path = path if path.startswith("/api") else f"/api/projects/{pid}{path}"
     method = client.post if path == "/api/projects" else client.put
     body = CountingStream(500 * 2**20)
-    r = method(path, input_stream=body, content_length=body.size, content_type="application/json", headers={"If-Match": '"0"'})
+    r = method(
+        path, input_stream=body, content_length=body.size, content_type="application/json", headers={"If-Match": '"0"'}
+    )
     err = refused(r, 413, app, "payload_too_large")
     assert f"{app.config[limit_key] / 2**20:g} MiB" in err["message"]
     assert body.read_bytes == 0
@@ -188,8 +207,14 @@ def test_a_body_without_length_is_read_only_to_the_limit(tmp_path):
     pid = client.post("/api/projects", json={"sample": "pose2sim"}).json["id"]
     body = CountingStream(10_000_000)
     from werkzeug.test import EnvironBuilder
-    env = EnvironBuilder(path=f"/api/projects/{pid}", method="PATCH", input_stream=body, content_type="application/json",
-                         headers={"X-Requested-With": "physmotion"}).get_environ()
+
+    env = EnvironBuilder(
+        path=f"/api/projects/{pid}",
+        method="PATCH",
+        input_stream=body,
+        content_type="application/json",
+        headers={"X-Requested-With": "physmotion"},
+    ).get_environ()
     env.pop("CONTENT_LENGTH", None)
     env["wsgi.input_terminated"] = True  # a chunked body, as an ASGI or HTTP/1.1 server hands it on
     r = client.open(env)
@@ -199,8 +224,13 @@ def test_a_body_without_length_is_read_only_to_the_limit(tmp_path):
 
 
 def test_a_chunked_body_is_a_411_that_asks_for_a_length(client, app, pid):
-    r = client.patch(f"/api/projects/{pid}", data=b'{"name": "x"}', content_type="application/json",
-                     headers={"Transfer-Encoding": "chunked"}, environ_overrides={"CONTENT_LENGTH": ""})
+    r = client.patch(
+        f"/api/projects/{pid}",
+        data=b'{"name": "x"}',
+        content_type="application/json",
+        headers={"Transfer-Encoding": "chunked"},
+        environ_overrides={"CONTENT_LENGTH": ""},
+    )
     err = refused(r, 411, app, "length_required")
     assert "Content-Length" in err["message"]
     assert client.get(f"/api/projects/{pid}").json["name"] == "walk"
@@ -231,10 +261,18 @@ def bad_detections(detections: dict, how: str) -> dict:
     return d
 
 
-@pytest.mark.parametrize("how,field", [("negative score", "frames[0].keypoints[3]"), ("score above 1", "frames[0].keypoints[3]"),
-                                       ("layout mismatch", "frames[0].keypoints"), ("missing keypoint", "frames[0].keypoints"),
-                                       ("world landmarks of another layout", "frames[0].world_landmarks"),
-                                       ("no person", "frames"), ("one frame", "frames")])
+@pytest.mark.parametrize(
+    "how,field",
+    [
+        ("negative score", "frames[0].keypoints[3]"),
+        ("score above 1", "frames[0].keypoints[3]"),
+        ("layout mismatch", "frames[0].keypoints"),
+        ("missing keypoint", "frames[0].keypoints"),
+        ("world landmarks of another layout", "frames[0].world_landmarks"),
+        ("no person", "frames"),
+        ("one frame", "frames"),
+    ],
+)
 def test_detections_the_engine_would_refuse_are_refused_at_upload(client, app, detections, how, field):
     doc = bad_detections(detections, how)
     err = refused(client.post("/api/projects", json={"detections": doc}), 422, app, "invalid")
@@ -281,11 +319,16 @@ def test_an_undecodable_video_is_a_415_without_paths_or_decoder_text(client, app
     assert not list((Path(app.config["DATA_DIR"]) / "projects").glob("*"))
 
 
-@pytest.mark.parametrize("ground,field", [({"normal": [1e300, 1e300, 1e300], "point": [0, 1.5, 4]}, "ground.normal"),
-                                          ({"normal": [1e7, 0, 0], "point": [0, 1.5, 4]}, "ground.normal"),
-                                          ({"normal": [0, -1, 0], "point": [0, 1e300, 0]}, "ground.point"),
-                                          ({"normal": [0, -1, 0], "point": [0, 5000, 0]}, "ground.point"),
-                                          ({"normal": [1e-300, 0, 0], "point": [0, 1.5, 4]}, "ground.normal")])
+@pytest.mark.parametrize(
+    "ground,field",
+    [
+        ({"normal": [1e300, 1e300, 1e300], "point": [0, 1.5, 4]}, "ground.normal"),
+        ({"normal": [1e7, 0, 0], "point": [0, 1.5, 4]}, "ground.normal"),
+        ({"normal": [0, -1, 0], "point": [0, 1e300, 0]}, "ground.point"),
+        ({"normal": [0, -1, 0], "point": [0, 5000, 0]}, "ground.point"),
+        ({"normal": [1e-300, 0, 0], "point": [0, 1.5, 4]}, "ground.normal"),
+    ],
+)
 def test_a_ground_plane_must_be_finite_and_sane(client, app, pid, ground, field):
     r = client.put(f"/api/projects/{pid}/ground", json=ground, headers={"If-Match": '"0"'})
     refused(r, 422, app, "invalid", field)
@@ -323,8 +366,14 @@ def test_the_studio_route_answers_the_same_for_any_path_outside_its_files(tmp_pa
     app = make_app(tmp_path / "data", START_JOBS=False, STUDIO_DIR=str(studio))
     c = app.test_client()
     index = c.get("/").data
-    for path in ["/..%2f..%2f..%2fetc%2fpasswd", "/..%2f..%2f..%2fetc%2fno-such-file", "/%2e%2e/%2e%2e/etc/hostname",
-                 "/../../../../etc/passwd", "/no/such/page", "/..%2fdata%2fphysmotion.sqlite3"]:
+    for path in [
+        "/..%2f..%2f..%2fetc%2fpasswd",
+        "/..%2f..%2f..%2fetc%2fno-such-file",
+        "/%2e%2e/%2e%2e/etc/hostname",
+        "/../../../../etc/passwd",
+        "/no/such/page",
+        "/..%2fdata%2fphysmotion.sqlite3",
+    ]:
         r = c.get(path)
         assert (r.status_code, r.data) == (200, index), path
     app.extensions["physmotion.jobs"].stop()

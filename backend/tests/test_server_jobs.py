@@ -1,16 +1,16 @@
 """Jobs through the flask test client: kinematic and physics jobs, the event stream and its
 resumption with Last-Event-ID, finished windows as binary arrays, tracks, frames, replay under an
 edited scene, re-optimizing a frame range, cancel and resume, queueing, export, detection."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+from server_fixtures import SAMPLE_VIDEO, clip, make_app, parse_sse, wait_job
 
 from physmotion.server.pipeline import ReconstructionCache, cache_key
-
-from server_fixtures import SAMPLE_VIDEO, clip, make_app, parse_sse, wait_job
 
 
 @pytest.fixture(scope="module")
@@ -61,10 +61,16 @@ def test_stream_of_a_physics_job(project):
 def test_stream_resumes_after_last_event_id(client, project):
     pid, jid, events = project
     k = len(events) // 2
-    rest = parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}",
-                                headers={"Last-Event-ID": str(events[k]["id"])}).get_data(as_text=True))
-    assert [e["id"] for e in rest] == [e["id"] for e in events[k + 1:]]
-    assert parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}&after={events[-1]['id']}").get_data(as_text=True)) == []
+    rest = parse_sse(
+        client.get(f"/api/projects/{pid}/events?job={jid}", headers={"Last-Event-ID": str(events[k]["id"])}).get_data(
+            as_text=True
+        )
+    )
+    assert [e["id"] for e in rest] == [e["id"] for e in events[k + 1 :]]
+    assert (
+        parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}&after={events[-1]['id']}").get_data(as_text=True))
+        == []
+    )
     r = client.get(f"/api/projects/{pid}/events?job={jid}", headers={"Last-Event-ID": "abc"})
     assert r.status_code == 400 and r.json["error"]["code"] == "bad_event_id"
 
@@ -76,7 +82,7 @@ def test_window_arrays_match_the_physics_track(client, project):
     for ev in (e["data"] for e in events if e["event"] == "window"):
         a = get_array(client, ev["arrays"]["joints_world"])
         f0, f1 = ev["frames"]
-        assert np.allclose(a, joints[f0:f1 + 1], atol=1e-4)
+        assert np.allclose(a, joints[f0 : f1 + 1], atol=1e-4)
         assert get_array(client, ev["arrays"]["base_quat"]).shape == (f1 - f0 + 1, 4)
     listed = client.get(f"/api/projects/{pid}/jobs/{jid}/windows").json["windows"]
     assert [w["start"] for w in listed] == [0, 5, 10]
@@ -106,11 +112,15 @@ def test_tracks_frames_metrics_body(client, project):
     summary = client.get(f"/api/projects/{pid}/result?summary=1").json  # what the studio reads
     assert summary["camera"] == result["camera"] and summary["windows"] == result["windows"]
     phys = summary["tracks"]["physics"]
-    assert set(phys) == {"frames", "contacts", "n_frames"} and phys["n_frames"] == len(result["tracks"]["physics"]["joints_world"])
+    assert set(phys) == {"frames", "contacts", "n_frames"} and phys["n_frames"] == len(
+        result["tracks"]["physics"]["joints_world"]
+    )
     assert phys["contacts"] == result["tracks"]["physics"]["contacts"]
 
 
-@pytest.mark.parametrize("fmt,magic", [("bvh", b"HIERARCHY"), ("glb", b"glTF"), ("csv", b"frame,time_s"), ("json", b"{")])
+@pytest.mark.parametrize(
+    "fmt,magic", [("bvh", b"HIERARCHY"), ("glb", b"glTF"), ("csv", b"frame,time_s"), ("json", b"{")]
+)
 def test_export_over_http(client, project, fmt, magic):
     pid, _, _ = project
     r = client.get(f"/api/projects/{pid}/export?format={fmt}")
@@ -151,10 +161,14 @@ def test_reoptimizing_a_range_keeps_the_windows_outside_it(client, project):
     b, a = before["windows"], after["windows"]
     assert [w["start"] for w in a] == [w["start"] for w in b]
     assert a[0]["params"] == b[0]["params"] and a[2]["params"] == b[2]["params"]
-    pa, pb = np.asarray(after["tracks"]["physics"]["joints_world"]), np.asarray(before["tracks"]["physics"]["joints_world"])
+    pa, pb = (
+        np.asarray(after["tracks"]["physics"]["joints_world"]),
+        np.asarray(before["tracks"]["physics"]["joints_world"]),
+    )
     assert np.allclose(pa[:6], pb[:6], atol=1e-5)  # frames before the range: the same simulation
     # make this project's current physics job the full one again for the other tests
     from physmotion.server import db as sdb
+
     with client.application.app_context():
         sdb.get_db().execute("UPDATE projects SET physics_job=? WHERE id=?", (jid, pid))
 
@@ -182,12 +196,14 @@ def test_cancel_then_resume_a_physics_job(client, app):
     assert wait_job(client, pid, jid)["state"] == "done"
     assert wait_job(client, pid, second)["state"] == "done"
     starts = [w["start"] for w in client.get(f"/api/projects/{pid}/jobs/{jid}/windows").json["windows"]]
-    assert starts[:len(kept)] == kept and starts == [0, 5, 10]
+    assert starts[: len(kept)] == kept and starts == [0, 5, 10]
     assert client.post(f"/api/projects/{pid}/jobs/{jid}/resume").status_code == 409
 
 
 def test_detect_job_on_an_uploaded_video(client):
-    r = client.post("/api/projects", data={"video": (open(SAMPLE_VIDEO, "rb"), "sample.mp4")}, content_type="multipart/form-data")
+    r = client.post(
+        "/api/projects", data={"video": (open(SAMPLE_VIDEO, "rb"), "sample.mp4")}, content_type="multipart/form-data"
+    )
     pid = r.json["id"]
     assert client.get(f"/api/projects/{pid}/frames/0").status_code == 404
     jid = client.post(f"/api/projects/{pid}/jobs", json={"kind": "detect"}).json["id"]
@@ -203,7 +219,9 @@ def test_controls_that_no_longer_fit_the_settings_fail_clearly(client, project):
     v = client.get(f"/api/projects/{pid}/settings").json
     changed = {**v["settings"], "window_frames": 10}
     ver = v["version"]
-    assert client.put(f"/api/projects/{pid}/settings", json=changed, headers={"If-Match": f'"{ver}"'}).status_code == 200
+    assert (
+        client.put(f"/api/projects/{pid}/settings", json=changed, headers={"If-Match": f'"{ver}"'}).status_code == 200
+    )
     r = client.post(f"/api/projects/{pid}/replay")
     assert r.status_code == 409 and "re-optimize" in r.json["error"]["message"]
     jid = client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics", "frames": [6, 9]}).json["id"]
@@ -231,6 +249,7 @@ def test_the_kinematic_reconstruction_survives_a_restart_on_disk(app, project):
 
 def test_a_known_ground_reaches_the_kinematic_stage(client):
     from physmotion.synth import make_clip
+
     det, gt = make_clip("walk", max_frames=14)
     pid = client.post("/api/projects", json={"detections": det}).json["id"]
     ground = {"normal": [float(v) for v in gt["ground"]["normal"]], "point": [float(v) for v in gt["ground"]["point"]]}
@@ -248,7 +267,9 @@ def test_a_window_handed_over_again_is_rewritten_and_sent_again_as_revised(clien
     event sent again with revised: true (docs/user/service.md, "Restart and resume")."""
     import dataclasses
     import json
+
     from physmotion.server import pipeline
+
     pid, _, _ = project
     real, jump = pipeline.optimize, {"frame": 5, "com_m": 0.4, "root_deg": 12.0}
 
@@ -261,6 +282,7 @@ def test_a_window_handed_over_again_is_rewritten_and_sent_again_as_revised(clien
                 on_window(seen[0])
             seen.append(w)
             on_window(w)
+
         return real(rec, cfg, on_window=engine_like, **kw)
 
     monkeypatch.setattr(pipeline, "optimize", optimize)
@@ -269,7 +291,10 @@ def test_a_window_handed_over_again_is_rewritten_and_sent_again_as_revised(clien
     events = parse_sse(client.get(f"/api/projects/{pid}/events?job={jid}").get_data(as_text=True))
     sent = [(e["data"]["window"], e["data"]["revised"]) for e in events if e["event"] == "window"]
     assert sent == [(0, False), (0, True), (1, False), (2, False)]
-    stored = json.loads((Path(client.application.config["DATA_DIR"]) / "projects" / pid / "jobs" / jid / "windows" /
-                         "w00000.json").read_text())
+    stored = json.loads(
+        (
+            Path(client.application.config["DATA_DIR"]) / "projects" / pid / "jobs" / jid / "windows" / "w00000.json"
+        ).read_text()
+    )
     assert stored["handover"]["reanchored"] == jump
     assert [w["window"] for w in client.get(f"/api/projects/{pid}/jobs/{jid}/windows").json["windows"]] == [0, 1, 2]

@@ -1,6 +1,7 @@
 """A real server process on loopback: the event stream over HTTP, resumed with Last-Event-ID
 after a disconnect, and restart safety: kill -9 during a physics job, restart, resume; the
 finished windows are byte-identical and the result equals an uninterrupted run's."""
+
 from __future__ import annotations
 
 import hashlib
@@ -9,9 +10,7 @@ import time
 
 import numpy as np
 import pytest
-
 import requests  # noqa: E402  (test extra; a missing install must fail, not skip)
-
 from server_fixtures import API_HEADERS, ServerProcess, clip, parse_sse, write_instance_config  # noqa: E402
 
 SETTINGS = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 8, "seed": 3}
@@ -32,7 +31,9 @@ def start_physics(url: str, detections: dict) -> tuple[str, str]:
     return pid, r.json()["id"]
 
 
-def wait_state(url: str, pid: str, jid: str, states=("done", "failed", "cancelled", "interrupted"), timeout=180.0) -> dict:
+def wait_state(
+    url: str, pid: str, jid: str, states=("done", "failed", "cancelled", "interrupted"), timeout=180.0
+) -> dict:
     t_end = time.time() + timeout
     while time.time() < t_end:
         job = requests.get(f"{url}/api/projects/{pid}/jobs/{jid}", timeout=10).json()
@@ -108,7 +109,10 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
         assert job["state"] == "interrupted" and job["windows_finished"] == len(before)
         events = parse_sse(requests.get(f"{url}/api/projects/{pid}/events?job={jid}", timeout=30).text)
         assert events[-1]["event"] == "interrupted" and events[-1]["data"]["windows_finished"] == len(before)
-        assert requests.post(f"{url}/api/projects/{pid}/jobs/{jid}/resume", headers=API_HEADERS, timeout=10).status_code == 202
+        assert (
+            requests.post(f"{url}/api/projects/{pid}/jobs/{jid}/resume", headers=API_HEADERS, timeout=10).status_code
+            == 202
+        )
         assert wait_state(url, pid, jid)["state"] == "done"
         after = _window_files(tmp_path, pid, jid)
         assert {k: hashlib.sha256(after[k]).hexdigest() for k in before} == digests  # not rewritten
@@ -122,9 +126,13 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
         srv.stop()
     assert sorted(after) == sorted(clean)
     for name in before:  # the windows finished before the kill are the uninterrupted run's
-        assert _without_timing(after[name]) == _without_timing(clean[name]), f"window {name} differs from the uninterrupted run"
+        assert _without_timing(after[name]) == _without_timing(clean[name]), (
+            f"window {name} differs from the uninterrupted run"
+        )
     later = [n for n in after if n not in before]
-    first_later = [json.loads(after[n])["loss_history"][0] == json.loads(clean[n])["loss_history"][0] for n in later[:1]]
+    first_later = [
+        json.loads(after[n])["loss_history"][0] == json.loads(clean[n])["loss_history"][0] for n in later[:1]
+    ]
     assert all(first_later)  # resumed from exactly the uninterrupted state
     for n in later:  # CMA-ES is seeded by the window's index in the whole plan: resume is exact
         assert _without_timing(after[n]) == _without_timing(clean[n]), f"resumed window {n} differs"
@@ -136,13 +144,23 @@ def test_kill_9_during_a_physics_job_then_resume(tmp_path):
 def _upload_raw(url: str, video: bytes) -> None:
     """A multipart video upload written straight to a socket (the answer is not waited for)."""
     import socket
+
     host, port = url.split("//")[1].split(":")
     boundary = "physmotionkillloop"
-    body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"video\"; filename=\"clip.mp4\"\r\n"
-            f"Content-Type: video/mp4\r\n\r\n").encode() + video + f"\r\n--{boundary}--\r\n".encode()
+    body = (
+        (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="video"; filename="clip.mp4"\r\n'
+            f"Content-Type: video/mp4\r\n\r\n"
+        ).encode()
+        + video
+        + f"\r\n--{boundary}--\r\n".encode()
+    )
     s = socket.create_connection((host, int(port)), timeout=10)
-    s.sendall(f"POST /api/projects HTTP/1.1\r\nHost: {host}:{port}\r\nX-Requested-With: kill-loop\r\n"
-              f"Content-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {len(body)}\r\n\r\n".encode() + body)
+    s.sendall(
+        f"POST /api/projects HTTP/1.1\r\nHost: {host}:{port}\r\nX-Requested-With: kill-loop\r\n"
+        f"Content-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {len(body)}\r\n\r\n".encode()
+        + body
+    )
     return s
 
 
@@ -152,7 +170,9 @@ def _put_burst(url: str, pid: str, acked: list, stop) -> None:
     while not stop.is_set():
         doc = {**SETTINGS, "seed": version + 1}
         try:
-            r = requests.put(f"{url}/api/projects/{pid}/settings", json=doc, headers={"If-Match": f'"{version}"'}, timeout=10)
+            r = requests.put(
+                f"{url}/api/projects/{pid}/settings", json=doc, headers={"If-Match": f'"{version}"'}, timeout=10
+            )
         except requests.RequestException:
             return  # killed
         if r.status_code != 200:
@@ -165,7 +185,9 @@ def test_kill_9_loop_loses_nothing_acknowledged_and_leaves_no_orphans(tmp_path):
     """kill -9 at several moments during an upload and a burst of PUTs: after each restart every
     acknowledged PUT is there, no project folder exists without its project, no temporary file is left."""
     import threading
+
     from server_fixtures import SAMPLE_VIDEO
+
     write_instance_config(tmp_path, SETTINGS)
     video = SAMPLE_VIDEO.read_bytes()
     srv = ServerProcess(tmp_path).start()

@@ -1,12 +1,12 @@
 """Job state changes under concurrency: each is one conditional UPDATE whose rows-affected count
 decides, so of ten concurrent resumes (or cancels) of one job exactly one is accepted and the job
 runs once."""
+
 from __future__ import annotations
 
 import threading
 
 import pytest
-
 from server_fixtures import clip, make_app, wait_job
 
 
@@ -44,7 +44,9 @@ def _at_once(app, n: int, method: str, url: str) -> list[int]:
 def _events(app, jid: str) -> list[dict]:
     """The job's events as logged (read from the database: a stream of a queued job would wait)."""
     import json
+
     from physmotion.server import db
+
     conn = db.connect(app.config["DATABASE"])
     try:
         rows = conn.execute("SELECT type, data FROM events WHERE job_id=? ORDER BY id", (jid,)).fetchall()
@@ -76,6 +78,7 @@ def test_concurrent_cancels_of_a_queued_job_log_one_cancelled_event(app):
 def test_a_job_cancelled_after_it_was_read_from_the_queue_does_not_start(app):
     """The runner takes a job with UPDATE ... WHERE state='queued': a cancel in between wins."""
     from physmotion.server import db
+
     client = app.test_client()
     pid, jid = _cancelled_job(client)
     conn = db.connect(app.config["DATABASE"])

@@ -2,13 +2,13 @@
 worker): hundreds of idle streams hold no request thread, so GET /api/health still answers at once
 and a job's events still reach a stream; a client past its share of streams gets a clear 429; a
 network bind with PHYSMOTION_TOKEN answers 401 without the token and 200 with it."""
+
 from __future__ import annotations
 
 import time
 
 import pytest
 import requests
-
 from server_fixtures import API_HEADERS, ServerProcess, clip, open_streams, write_instance_config
 
 SETTINGS = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 3}
@@ -44,7 +44,9 @@ def test_200_idle_streams_leave_the_api_answering_and_events_flowing(gunicorn):
     try:
         assert all(first.startswith(b"HTTP/1.1 200") and b"retry: 2000" in first for _, first in streams)
         lat = health_latencies(url)
-        print(f"/api/health with 200 idle streams open: max {max(lat) * 1000:.1f} ms, median {sorted(lat)[5] * 1000:.1f} ms")
+        print(
+            f"/api/health with 200 idle streams open: max {max(lat) * 1000:.1f} ms, median {sorted(lat)[5] * 1000:.1f} ms"
+        )
         assert max(lat) < 2.0
         assert requests.get(f"{url}/api/projects/{pid}", timeout=10).status_code == 200
         jid = requests.post(f"{url}/api/projects/{pid}/jobs", json={"kind": "kinematic"}, timeout=10).json()["id"]
@@ -93,7 +95,10 @@ def test_a_network_bind_with_a_token_answers_401_without_it_and_200_with_it(tmp_
     try:
         url = srv.url  # requests go to 127.0.0.1 only
         assert requests.get(f"{url}/api/projects", timeout=10).status_code == 401
-        assert requests.get(f"{url}/api/projects", headers={"Authorization": "Bearer wrong"}, timeout=10).status_code == 401
+        assert (
+            requests.get(f"{url}/api/projects", headers={"Authorization": "Bearer wrong"}, timeout=10).status_code
+            == 401
+        )
         ok = {"Authorization": f"Bearer {token}"}
         assert requests.get(f"{url}/api/projects", headers=ok, timeout=10).status_code == 200
         pid = new_project(url, ok)

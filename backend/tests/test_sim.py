@@ -1,4 +1,5 @@
 """Physics: contacts with the ground and boxes, scene parameters change the outcome, determinism."""
+
 import numpy as np
 import pytest
 
@@ -116,8 +117,15 @@ def _hold_crouch_error(floor: float) -> np.ndarray:
     sim.set_state(sim.rest_state())
     names = b.skeleton.joint_names
     rv = np.zeros((sim.n_skeleton_joints, 3))
-    for n, v in (("l_knee", 0.3), ("r_knee", 0.3), ("l_hip", -0.15), ("r_hip", -0.15),
-                 ("l_ankle", -0.15), ("r_ankle", -0.15), ("neck", 0.3)):
+    for n, v in (
+        ("l_knee", 0.3),
+        ("r_knee", 0.3),
+        ("l_hip", -0.15),
+        ("r_hip", -0.15),
+        ("l_ankle", -0.15),
+        ("r_ankle", -0.15),
+        ("neck", 0.3),
+    ):
         rv[names.index(n), 0] = v
     tq = rotvec_to_quat(rv)
     _, _, jq = sim.rollout(np.tile(tq, (90, 1, 1)), 1, 6.0)

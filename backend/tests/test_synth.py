@@ -1,4 +1,5 @@
 """Synthetic detections from mocap: schema, camera, noise model, seeding, ground truth."""
+
 import numpy as np
 import pytest
 
@@ -78,7 +79,9 @@ def test_detector_noise_persists_over_frames_with_the_stated_size():
         assert _lag1(d, ok) == pytest.approx(rho_px, abs=0.1)
         sigma = synth.NOISE_PRESETS[preset].pixel_sigma_px
         assert np.std(d[np.broadcast_to(ok, d.shape)]) == pytest.approx(sigma, rel=0.25)  # the per-frame size is kept
-        wl = np.array([f["world_landmarks"] for f in det["frames"]]) - np.array([f["world_landmarks"] for f in clean["frames"]])
+        wl = np.array([f["world_landmarks"] for f in det["frames"]]) - np.array(
+            [f["world_landmarks"] for f in clean["frames"]]
+        )
         assert _lag1(wl) == pytest.approx(rho_lm, abs=0.1)
     with pytest.raises(ValueError, match="landmark_corr must be in"):
         synth.make_clip("walk", noise={"landmark_corr": 1.0}, max_frames=2)

@@ -1,5 +1,6 @@
 """The tracking controller on real pybullet: its dynamics model agrees with Bullet's, a standing body stays up,
 a joint follows a moving target, and an optimization with it is the same whatever the number of workers."""
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -30,8 +31,16 @@ def test_pinocchio_model_predicts_bullets_accelerations(body):
     jv = rng.normal(size=(J, 3))
     fixed = body.skeleton.joint_fixed
     jq[fixed], jv[fixed] = [0, 0, 0, 1], 0
-    sim.set_state(SimState(np.array([0, 3.0, 0]), rotvec_to_quat(rng.normal(size=3) * 0.5), rng.normal(size=3),
-                           rng.normal(size=3), jq, jv))
+    sim.set_state(
+        SimState(
+            np.array([0, 3.0, 0]),
+            rotvec_to_quat(rng.normal(size=3) * 0.5),
+            rng.normal(size=3),
+            rng.normal(size=3),
+            jq,
+            jv,
+        )
+    )
     dyn = Dynamics(body, sim.active, sim.scene["gravity_mps2"])
     q, v = dyn.generalized(*sim.read_raw())
     tau = rng.normal(size=(len(sim.active), 3)) * 5
@@ -87,24 +96,26 @@ def test_a_joint_follows_a_moving_target(body):
     for i in range(90):
         t, w = i * sim.dt_s, 2 * np.pi
         q_ref, v_ref, a_ref = q0.copy(), np.zeros(dyn.nv), np.zeros(dyn.nv)
-        q_ref[iq:iq + 4] = rotvec_to_quat(np.array([0.6 * np.sin(w * t), 0, 0]))
+        q_ref[iq : iq + 4] = rotvec_to_quat(np.array([0.6 * np.sin(w * t), 0, 0]))
         v_ref[iv] = 0.6 * w * np.cos(w * t)
         a_ref[iv] = -0.6 * w * w * np.sin(w * t)
         tr.control(q_ref, v_ref, a_ref)
         sim.step()
         q, _ = tr.state()
         target = rotvec_to_quat(np.array([0.6 * np.sin(w * (t + sim.dt_s)), 0, 0]))
-        errors.append(2 * np.degrees(np.arccos(min(1.0, abs(float(q[iq:iq + 4] @ target))))))
+        errors.append(2 * np.degrees(np.arccos(min(1.0, abs(float(q[iq : iq + 4] @ target))))))
     assert max(errors) < 3.0 and np.mean(errors) < 2.5
 
 
 def test_unknown_controller_is_refused():
     from physmotion.optimize import config_for_budget
+
     with pytest.raises(ValueError, match="controller 'stable'"):
         config_for_budget("fast", controller="stable")
 
 
 def test_tracking_gains_from_a_settings_dict():
     from physmotion.optimize import config_for_budget
+
     cfg = config_for_budget("fast", controller="track", tracking={"kp_joint": 300.0, "fade_m": [0.02, 0.05]})
     assert cfg.tracking == TrackingGains(kp_joint=300.0, fade_m=(0.02, 0.05))

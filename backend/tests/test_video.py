@@ -1,16 +1,26 @@
 """physmotion.video on small videos written here with PyAV, and on the in-repo sample."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest_video import (
+    SAMPLE_VIDEO,
+    write_audio_only,
+    write_size_change,
+    write_truncated,
+    write_unknown_codec,
+    write_video,
+    write_zero_frames,
+)
 
-from conftest_video import (SAMPLE_VIDEO, write_audio_only, write_size_change, write_truncated, write_unknown_codec,
-                            write_video, write_zero_frames)
 from physmotion.video import Video, VideoError, probe, scaled_size
 
 
-@pytest.mark.parametrize("ext,codec", [("mp4", "libx264"), ("mov", "libx264"), ("mkv", "libx264"),
-                                       ("webm", "libvpx-vp9"), ("mkv", "libsvtav1")])
+@pytest.mark.parametrize(
+    "ext,codec",
+    [("mp4", "libx264"), ("mov", "libx264"), ("mkv", "libx264"), ("webm", "libvpx-vp9"), ("mkv", "libsvtav1")],
+)
 def test_containers_and_codecs_decode_every_frame(tmp_path, ext, codec):
     size = (64, 64) if codec == "libsvtav1" else (64, 48)
     path = write_video(tmp_path / f"clip.{ext}", codec=codec, n=12, size=size)
@@ -26,7 +36,9 @@ def test_containers_and_codecs_decode_every_frame(tmp_path, ext, codec):
 
 @pytest.mark.parametrize("ext,codec", [("mp4", "libx264"), ("mkv", "libx264"), ("webm", "libvpx-vp9")])
 def test_frame_by_index_matches_streamed_frame(tmp_path, ext, codec):
-    path = write_video(tmp_path / f"clip.{ext}", codec=codec, n=25, stream_options={"g": "8"})  # a keyframe every 8 frames
+    path = write_video(
+        tmp_path / f"clip.{ext}", codec=codec, n=25, stream_options={"g": "8"}
+    )  # a keyframe every 8 frames
     video = Video(path)
     streamed = {f.index: f.image for f in video.frames()}
     for i in (0, 7, 13, 24):
@@ -78,6 +90,7 @@ def test_sample_video_probes():
 
 # --- bad input: a VideoError that says what is wrong ------------------------------------------
 
+
 def test_not_a_video(tmp_path):
     path = tmp_path / "notes.mp4"
     path.write_text("these are not frames")
@@ -101,7 +114,9 @@ def test_zero_frames(tmp_path, ext):
         probe(write_zero_frames(tmp_path / f"zero.{ext}"))
 
 
-@pytest.mark.parametrize("ext,options", [("mp4", None), ("mp4", {"movflags": "faststart"}), ("mkv", None), ("webm", None)])
+@pytest.mark.parametrize(
+    "ext,options", [("mp4", None), ("mp4", {"movflags": "faststart"}), ("mkv", None), ("webm", None)]
+)
 def test_truncated(tmp_path, ext, options):
     codec = "libvpx-vp9" if ext == "webm" else "libx264"
     src = write_video(tmp_path / f"whole.{ext}", codec=codec, n=30, noise=True, options=options)

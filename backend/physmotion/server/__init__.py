@@ -8,6 +8,7 @@ then `test_config`. Every service is attached by its `init_app`; nothing lives a
 worker with the app of physmotion.server.asgi (event streams on the event loop), one process that
 owns the jobs (physmotion.server.serving); `serve` binds 127.0.0.1 unless told otherwise.
 """
+
 from __future__ import annotations
 
 import os
@@ -53,6 +54,7 @@ def create_app(test_config: dict | None = None) -> Flask:
     app.json.sort_keys = False
 
     from . import data, db, documents, errors, exports, guard, jobs, jobs_api, openapi, projects, storage, stream
+
     errors.init_app(app)
     guard.init_app(app)
     db.init_app(app)
@@ -74,7 +76,9 @@ def _cors(app: Flask) -> None:
         origin = request.headers.get("Origin")
         if origin and origin in allowed:
             resp.headers["Access-Control-Allow-Origin"] = origin
-            resp.headers["Access-Control-Allow-Headers"] = "Authorization, Content-Type, If-Match, Last-Event-ID, X-Requested-With"
+            resp.headers["Access-Control-Allow-Headers"] = (
+                "Authorization, Content-Type, If-Match, Last-Event-ID, X-Requested-With"
+            )
             resp.headers["Access-Control-Allow-Methods"] = "GET, POST, PUT, PATCH, DELETE, OPTIONS"
             resp.headers["Access-Control-Expose-Headers"] = "ETag"
             resp.headers["Vary"] = "Origin"
@@ -104,13 +108,25 @@ def _studio(app: Flask) -> None:
 
 # --- `physmotion serve` --------------------------------------------------------------------------
 def add_args(p):
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only; any other "
-                   "needs the access token $PHYSMOTION_TOKEN, generated and printed when not set)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default 127.0.0.1: this machine only; any other "
+        "needs the access token $PHYSMOTION_TOKEN, generated and printed when not set)",
+    )
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--data", default=None, help="data directory (projects, database; default $PHYSMOTION_DATA or ./physmotion-data)")
-    p.add_argument("--executor", choices=["local", "inline", "ray"], default=None, help="where rollouts run (default local)")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="data directory (projects, database; default $PHYSMOTION_DATA or ./physmotion-data)",
+    )
+    p.add_argument(
+        "--executor", choices=["local", "inline", "ray"], default=None, help="where rollouts run (default local)"
+    )
     p.add_argument("--workers", type=int, default=None, help="rollout workers (default: number of cores)")
-    p.add_argument("--cors", action="append", default=None, metavar="ORIGIN", help="allow this browser origin (repeatable)")
+    p.add_argument(
+        "--cors", action="append", default=None, metavar="ORIGIN", help="allow this browser origin (repeatable)"
+    )
 
 
 def main(args) -> int:
@@ -125,4 +141,5 @@ def main(args) -> int:
         cfg["CORS_ORIGINS"] = tuple(args.cors)
     host = f"[{args.host}]" if ":" in args.host else args.host
     from .serving import run
+
     return run(cfg, f"{host}:{args.port}")

@@ -1,4 +1,5 @@
 """python -m physmotion.server [--host 127.0.0.1] [--port 8000] [--data DIR]"""
+
 import argparse
 import sys
 

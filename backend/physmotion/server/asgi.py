@@ -10,6 +10,7 @@ on every new event of that project (and at least every keepalive interval).
 
     create_asgi(test_config=None) -> Service
 """
+
 from __future__ import annotations
 
 import asyncio

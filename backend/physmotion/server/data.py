@@ -1,6 +1,7 @@
 """Data for the studio: the video (HTTP range requests), detections, the result, each track's
 arrays as {dtype, shape, href} + little-endian float32 bytes, per-frame data (landmarks detected
 and reprojected, contacts and forces), metrics and the body."""
+
 from __future__ import annotations
 
 import bisect
@@ -20,8 +21,15 @@ from .projects import get_project
 
 bp = Blueprint("data", __name__, url_prefix="/api/projects/<pid>")
 TRACKS = ("kinematic", "physics", "replay")
-TRACK_ARRAYS = ("joints_world", "joints_cam", "root_pos_world", "root_quat_world", "joint_rotvecs", "com_world",
-                "lowest_height_world")
+TRACK_ARRAYS = (
+    "joints_world",
+    "joints_cam",
+    "root_pos_world",
+    "root_quat_world",
+    "joint_rotvecs",
+    "com_world",
+    "lowest_height_world",
+)
 VIDEO_TYPES = {"mp4": "video/mp4", "mkv": "video/x-matroska", "avi": "video/x-msvideo"}
 
 
@@ -116,8 +124,13 @@ def video(pid: str):
         raise APIError(404, "no_video", "the project was created from detections and has no video")
     path = storage.project_dir(pid) / project["video_file"]
     ext = path.suffix.lstrip(".")
-    return send_file(path, mimetype=VIDEO_TYPES.get(ext, "application/octet-stream"), conditional=True,
-                     download_name=f"video.{ext}", max_age=0)
+    return send_file(
+        path,
+        mimetype=VIDEO_TYPES.get(ext, "application/octet-stream"),
+        conditional=True,
+        download_name=f"video.{ext}",
+        max_age=0,
+    )
 
 
 def png_bytes(img: np.ndarray) -> bytes:
@@ -128,33 +141,46 @@ def png_bytes(img: np.ndarray) -> bytes:
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 1)) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(raw, 1))
+        + chunk(b"IEND", b"")
+    )
 
 
 @bp.get("/frames/<int(signed=True):i>/image.png")
 def frame_image(pid: str, i: int):
     """One video frame as PNG, the longer side at most ?max_side= pixels (default 1280)."""
     from ..video import Video, VideoError, scaled_size
+
     project = get_project(pid)
     if not project["video_file"]:
         raise APIError(404, "no_video", "the project was created from detections and has no video")
     try:
         max_side = int(request.args.get("max_side", 1280))
     except ValueError:
-        raise APIError(400, "invalid", f"max_side {request.args.get('max_side')!r} is not an integer", "max_side") from None
+        raise APIError(
+            400, "invalid", f"max_side {request.args.get('max_side')!r} is not an integer", "max_side"
+        ) from None
     if not 16 <= max_side <= 4096:
         raise APIError(400, "invalid", f"max_side {max_side} must be between 16 and 4096 pixels", "max_side")
     with Video(storage.project_dir(pid) / project["video_file"]) as v:
         n = v.info.frame_count
         if not 0 <= i < n:
-            raise APIError(404, "out_of_range", f"frame {i} is out of range; the video has frames 0 to {n - 1}", "frame")
+            raise APIError(
+                404, "out_of_range", f"frame {i} is out of range; the video has frames 0 to {n - 1}", "frame"
+            )
         try:
             img = v.frame(i, size=scaled_size(v.info, max_side))
         except VideoError as e:
             current_app.logger.info("frame %d of project %s does not decode: %s", i, pid, e)
-            raise APIError(422, "undecodable", f"frame {i} of the video cannot be decoded; the studio plays the video "
-                           "itself (GET .../video), or upload the video again re-encoded (for example H.264 in MP4)") from None
+            raise APIError(
+                422,
+                "undecodable",
+                f"frame {i} of the video cannot be decoded; the studio plays the video "
+                "itself (GET .../video), or upload the video again re-encoded (for example H.264 in MP4)",
+            ) from None
     return Response(png_bytes(img), mimetype="image/png", headers={"Cache-Control": "max-age=3600"})
 
 
@@ -173,8 +199,13 @@ def result(pid: str):
     from P/tracks) but keeps each track's frames and contacts."""
     doc = load_result(pid, request.args.get("source"))["doc"]
     if request.args.get("summary") in ("1", "true"):
-        doc = {**doc, "tracks": {name: {k: v for k, v in t.items() if k in ("frames", "contacts")} | {"n_frames": len(t["joints_world"])}
-                                 for name, t in doc["tracks"].items()}}
+        doc = {
+            **doc,
+            "tracks": {
+                name: {k: v for k, v in t.items() if k in ("frames", "contacts")} | {"n_frames": len(t["joints_world"])}
+                for name, t in doc["tracks"].items()
+            },
+        }
     return jsonify(doc)
 
 
@@ -204,9 +235,16 @@ def tracks(pid: str):
     out = {}
     for name, entry, track, frames in available_tracks(pid):
         base = f"/api/projects/{pid}/tracks/{name}"
-        out[name] = {"frames": [frames[0], frames[-1]], "n_frames": len(frames), "runs": frame_runs(frames),
-                     "arrays": {k: {"dtype": "float32", "shape": list(np.shape(track[k])), "href": f"{base}/{k}.bin"}
-                                for k in TRACK_ARRAYS if k in track}}
+        out[name] = {
+            "frames": [frames[0], frames[-1]],
+            "n_frames": len(frames),
+            "runs": frame_runs(frames),
+            "arrays": {
+                k: {"dtype": "float32", "shape": list(np.shape(track[k])), "href": f"{base}/{k}.bin"}
+                for k in TRACK_ARRAYS
+                if k in track
+            },
+        }
     return jsonify({"tracks": out})
 
 
@@ -214,10 +252,15 @@ def tracks(pid: str):
 def track_array(pid: str, name: str, array_name: str):
     entry, track = track_entry(pid, name)
     if array_name not in TRACK_ARRAYS or array_name not in track:
-        raise APIError(404, "not_found", f"track {name} has no array {array_name!r}; expected one of {', '.join(TRACK_ARRAYS)}")
+        raise APIError(
+            404, "not_found", f"track {name} has no array {array_name!r}; expected one of {', '.join(TRACK_ARRAYS)}"
+        )
     a = array(entry, name, track, array_name)
-    return Response(a.tobytes(), mimetype="application/octet-stream",
-                    headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, a.shape))})
+    return Response(
+        a.tobytes(),
+        mimetype="application/octet-stream",
+        headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, a.shape))},
+    )
 
 
 def _project_2d(p_cam: np.ndarray, camera: dict) -> list:
@@ -236,17 +279,26 @@ def frame(pid: str, i: int):
     T = len(det["frames"])
     if not 0 <= i < T:
         raise APIError(404, "out_of_range", f"frame {i} is out of range; the project has frames 0 to {T - 1}", "frame")
-    out = {"frame": i, "n_frames": T, "time_s": round(i / det["fps"], 6), "detections": det["frames"][i]["keypoints"],
-           "layout": det["layout"], "tracks": {}}
+    out = {
+        "frame": i,
+        "n_frames": T,
+        "time_s": round(i / det["fps"], 6),
+        "detections": det["frames"][i]["keypoints"],
+        "layout": det["layout"],
+        "tracks": {},
+    }
     for name, entry, track, frames in available_tracks(pid):
         k = bisect.bisect_left(frames, i)  # the row of frame i (a track in pieces skips frames)
         if k >= len(frames) or frames[k] != i:
             continue
-        camera = (entry["doc"].get("camera") if name != "replay" else load_result(pid)["doc"].get("camera"))
+        camera = entry["doc"].get("camera") if name != "replay" else load_result(pid)["doc"].get("camera")
         cam = array(entry, name, track, "joints_cam")[k].astype(float)
-        t = {"joints_world": track["joints_world"][k], "joints_cam": track["joints_cam"][k],
-             "com_world": track["com_world"][k] if "com_world" in track else None,
-             "reprojected": _project_2d(cam, camera) if camera else None}
+        t = {
+            "joints_world": track["joints_world"][k],
+            "joints_cam": track["joints_cam"][k],
+            "com_world": track["com_world"][k] if "com_world" in track else None,
+            "reprojected": _project_2d(cam, camera) if camera else None,
+        }
         if "contacts" in track:
             t["contacts"] = track["contacts"][k]
         out["tracks"][name] = t

@@ -4,6 +4,7 @@ settings), jobs and the event log the streams replay. Large arrays live in files
 The schema is versioned with `PRAGMA user_version`; MIGRATIONS[i] takes version i to i + 1 and
 runs once, in order, when the app starts.
 """
+
 from __future__ import annotations
 
 import json
@@ -56,8 +57,10 @@ def migrate(conn: sqlite3.Connection) -> int:
     """Bring the database to SCHEMA_VERSION; returns the version it had before."""
     before = conn.execute("PRAGMA user_version").fetchone()[0]
     if before > SCHEMA_VERSION:
-        raise RuntimeError(f"database schema version {before} is newer than this server's {SCHEMA_VERSION}; "
-                           "upgrade physmotion or point --data at another directory")
+        raise RuntimeError(
+            f"database schema version {before} is newer than this server's {SCHEMA_VERSION}; "
+            "upgrade physmotion or point --data at another directory"
+        )
     for v in range(before, SCHEMA_VERSION):
         conn.executescript("BEGIN;" + MIGRATIONS[v] + f"; PRAGMA user_version={v + 1}; COMMIT;")
     return before
@@ -93,8 +96,10 @@ def now() -> float:
 
 def latest_document(conn: sqlite3.Connection, project_id: str, kind: str) -> tuple[int, dict | None]:
     """(version, document) of the newest stored version; (0, None) when none was stored."""
-    row = conn.execute("SELECT version, body FROM documents WHERE project_id=? AND kind=? ORDER BY version DESC LIMIT 1",
-                       (project_id, kind)).fetchone()
+    row = conn.execute(
+        "SELECT version, body FROM documents WHERE project_id=? AND kind=? ORDER BY version DESC LIMIT 1",
+        (project_id, kind),
+    ).fetchone()
     return (0, None) if row is None else (row["version"], json.loads(row["body"]))
 
 
@@ -106,8 +111,10 @@ def store_document(conn: sqlite3.Connection, project_id: str, kind: str, expect_
         if cur != expect_version:
             conn.execute("ROLLBACK")
             return None
-        conn.execute("INSERT INTO documents (project_id, kind, version, body, created) VALUES (?,?,?,?,?)",
-                     (project_id, kind, cur + 1, json.dumps(doc), now()))
+        conn.execute(
+            "INSERT INTO documents (project_id, kind, version, body, created) VALUES (?,?,?,?,?)",
+            (project_id, kind, cur + 1, json.dumps(doc), now()),
+        )
         conn.execute("UPDATE projects SET updated=? WHERE id=?", (now(), project_id))
         conn.execute("COMMIT")
         return cur + 1
@@ -118,13 +125,20 @@ def store_document(conn: sqlite3.Connection, project_id: str, kind: str, expect_
 
 
 def add_event(conn: sqlite3.Connection, project_id: str, job_id: str | None, type_: str, data: dict) -> int:
-    cur = conn.execute("INSERT INTO events (project_id, job_id, type, data, created) VALUES (?,?,?,?,?)",
-                       (project_id, job_id, type_, json.dumps(data), now()))
+    cur = conn.execute(
+        "INSERT INTO events (project_id, job_id, type, data, created) VALUES (?,?,?,?,?)",
+        (project_id, job_id, type_, json.dumps(data), now()),
+    )
     return int(cur.lastrowid)
 
 
-def transition(conn: sqlite3.Connection, job_id: str, from_states: tuple[str, ...], sets: dict,
-               event: tuple[str, str, str, dict] | None = None) -> bool:
+def transition(
+    conn: sqlite3.Connection,
+    job_id: str,
+    from_states: tuple[str, ...],
+    sets: dict,
+    event: tuple[str, str, str, dict] | None = None,
+) -> bool:
     """Move a job out of one of `from_states` in one UPDATE ... WHERE state IN (...): True when this call
     made the change (rows affected 1), False when the job was no longer in those states (another
     request or thread won). `event` = (project, job, type, data) is logged in the same transaction,
@@ -135,8 +149,9 @@ def transition(conn: sqlite3.Connection, job_id: str, from_states: tuple[str, ..
         conn.execute("BEGIN IMMEDIATE")
         if event is not None:
             add_event(conn, *event)
-        cur = conn.execute(f"UPDATE jobs SET {cols} WHERE id=? AND state IN ({marks})",
-                           (*sets.values(), job_id, *from_states))
+        cur = conn.execute(
+            f"UPDATE jobs SET {cols} WHERE id=? AND state IN ({marks})", (*sets.values(), job_id, *from_states)
+        )
         conn.execute("COMMIT" if cur.rowcount == 1 else "ROLLBACK")
         return cur.rowcount == 1
     except BaseException:
@@ -146,6 +161,15 @@ def transition(conn: sqlite3.Connection, job_id: str, from_states: tuple[str, ..
 
 
 def job_dict(row: sqlite3.Row) -> dict:
-    return {"id": row["id"], "project_id": row["project_id"], "kind": row["kind"], "state": row["state"],
-            "params": json.loads(row["params"]), "progress": json.loads(row["progress"]) if row["progress"] else None,
-            "error": row["error"], "created": row["created"], "started": row["started"], "finished": row["finished"]}
+    return {
+        "id": row["id"],
+        "project_id": row["project_id"],
+        "kind": row["kind"],
+        "state": row["state"],
+        "params": json.loads(row["params"]),
+        "progress": json.loads(row["progress"]) if row["progress"] else None,
+        "error": row["error"],
+        "created": row["created"],
+        "started": row["started"],
+        "finished": row["finished"],
+    }

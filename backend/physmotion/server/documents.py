@@ -1,6 +1,7 @@
 """Scene, body and optimization settings of a project (GET / PUT, each PUT a new version; the
 version check answers 409 when another client stored one in between) and replay: the stored
 controls simulated under the current scene and body, no optimization."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,8 +42,12 @@ def validate(kind: str, doc: dict) -> None:
         names = {f.name for f in dataclasses.fields(LossWeights)}
         for k in doc.get("weights", {}):
             if k not in names:
-                raise APIError(422, "invalid", f"settings: weights.{k}: unknown loss term; expected one of {', '.join(sorted(names))}",
-                               f"weights.{k}")
+                raise APIError(
+                    422,
+                    "invalid",
+                    f"settings: weights.{k}: unknown loss term; expected one of {', '.join(sorted(names))}",
+                    f"weights.{k}",
+                )
         try:
             pipeline.check_settings(doc)
         except schema.SchemaError as e:
@@ -62,14 +67,29 @@ def validate_ground(doc: dict) -> None:
     with np.errstate(over="ignore"):
         length, dist = float(np.linalg.norm(n)), float(np.linalg.norm(q))
     if not length > 1e-9:
-        raise APIError(422, "invalid", f"ground.normal {n.tolist()} has zero length; give the floor's up direction in "
-                       "camera coordinates, e.g. [0, -1, 0] for a level camera, or {} to estimate the ground", "ground.normal")
+        raise APIError(
+            422,
+            "invalid",
+            f"ground.normal {n.tolist()} has zero length; give the floor's up direction in "
+            "camera coordinates, e.g. [0, -1, 0] for a level camera, or {} to estimate the ground",
+            "ground.normal",
+        )
     if not length <= 1e6:
-        raise APIError(422, "invalid", f"ground.normal has length {length:g}; give a direction of length about 1, "
-                       "e.g. [0, -1, 0] for a level camera", "ground.normal")
+        raise APIError(
+            422,
+            "invalid",
+            f"ground.normal has length {length:g}; give a direction of length about 1, "
+            "e.g. [0, -1, 0] for a level camera",
+            "ground.normal",
+        )
     if not dist <= GROUND_MAX_M:
-        raise APIError(422, "invalid", f"ground.point is {dist:g} m from the camera; give a point on the floor in metres, "
-                       f"within {GROUND_MAX_M:g} m (e.g. [0, 1.5, 4])", "ground.point")
+        raise APIError(
+            422,
+            "invalid",
+            f"ground.point is {dist:g} m from the camera; give a point on the floor in metres, "
+            f"within {GROUND_MAX_M:g} m (e.g. [0, 1.5, 4])",
+            "ground.point",
+        )
 
 
 def current(pid: str, kind: str) -> tuple[int, dict]:
@@ -88,12 +108,18 @@ def _answer(kind: str, version: int, doc: dict):
 def _expected_version() -> int:
     raw = request.headers.get("If-Match")
     if raw is None:
-        raise APIError(428, "version_required", "send the version you edited in an If-Match header (the ETag of the GET, "
-                       "e.g. If-Match: \"3\") so that concurrent edits are not lost")
+        raise APIError(
+            428,
+            "version_required",
+            "send the version you edited in an If-Match header (the ETag of the GET, "
+            'e.g. If-Match: "3") so that concurrent edits are not lost',
+        )
     try:
         return int(raw.strip().strip('"').removeprefix("W/").strip('"'))
     except ValueError:
-        raise APIError(400, "bad_version", f"If-Match {raw!r} is not a version number; send the ETag of the GET") from None
+        raise APIError(
+            400, "bad_version", f"If-Match {raw!r} is not a version number; send the ETag of the GET"
+        ) from None
 
 
 def _get(pid: str, kind: str):
@@ -109,8 +135,12 @@ def _put(pid: str, kind: str):
     version = db.store_document(db.get_db(), pid, kind, expect, doc)
     if version is None:
         have = current(pid, kind)[0]
-        raise APIError(409, "version_conflict", f"the {kind} is at version {have}, not {expect}: another client changed it; "
-                       f"GET it again, re-apply your edit and PUT with If-Match: \"{have}\"")
+        raise APIError(
+            409,
+            "version_conflict",
+            f"the {kind} is at version {have}, not {expect}: another client changed it; "
+            f'GET it again, re-apply your edit and PUT with If-Match: "{have}"',
+        )
     return _answer(kind, version, doc)
 
 
@@ -140,14 +170,27 @@ def replay(pid: str):
     except ValueError as e:
         raise APIError(409, "controls_mismatch", str(e)) from None
     t2 = time.time()
-    doc = {"versions": versions, "physics_job": project["physics_job"], "track": track,
-           "simulate_s": round(t2 - t1, 4), "prepare_s": round(t1 - t0, 4),
-           "loss": {str(w.start): float(w.record.loss) for w in windows}}
+    doc = {
+        "versions": versions,
+        "physics_job": project["physics_job"],
+        "track": track,
+        "simulate_s": round(t2 - t1, 4),
+        "prepare_s": round(t1 - t0, 4),
+        "loss": {str(w.start): float(w.record.loss) for w in windows},
+    }
     storage.write_json(storage.project_dir(pid) / "replay.json", doc)
     base = f"/api/projects/{pid}/tracks/replay"
     n = len(track["joints_world"])
-    return jsonify({"simulate_s": doc["simulate_s"], "prepare_s": doc["prepare_s"], "wall_s": round(time.time() - t0, 4),
-                    "frames": [track["frames"][0], track["frames"][-1]], "n_frames": n, "versions": versions,
-                    "loss": doc["loss"],
-                    "arrays": {k: storage.array_ref(track[k], f"{base}/{k}.bin") for k in REPLAY_ARRAYS},
-                    "track": f"{base}"})
+    return jsonify(
+        {
+            "simulate_s": doc["simulate_s"],
+            "prepare_s": doc["prepare_s"],
+            "wall_s": round(time.time() - t0, 4),
+            "frames": [track["frames"][0], track["frames"][-1]],
+            "n_frames": n,
+            "versions": versions,
+            "loss": doc["loss"],
+            "arrays": {k: storage.array_ref(track[k], f"{base}/{k}.bin") for k in REPLAY_ARRAYS},
+            "track": f"{base}",
+        }
+    )

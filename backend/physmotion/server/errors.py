@@ -1,5 +1,6 @@
 """JSON errors: every 4xx/5xx answers {"error": {"code", "message", "field"}}; messages say what is
 wrong, the value, what was expected and what to do. Nothing internal (paths, tracebacks) leaks."""
+
 from __future__ import annotations
 
 import json
@@ -25,7 +26,9 @@ def error_response(status: int, code: str, message: str, field: str | None = Non
 
 
 def not_found(what: str, value: str, listing: str = "/api/projects"):
-    return APIError(404, "not_found", f"no {what} {str(value)[:80]!r}; list them with GET {listing} (ids are 32 hex digits)")
+    return APIError(
+        404, "not_found", f"no {what} {str(value)[:80]!r}; list them with GET {listing} (ids are 32 hex digits)"
+    )
 
 
 def read_body(limit: int | None = None, what: str = "the JSON body", hint: str = "send a smaller document") -> bytes:
@@ -60,8 +63,12 @@ def parse_json(data: bytes, what: str = "the body"):
     except ValueError as e:
         raise APIError(400, "malformed_json", f"{what} is not valid JSON ({_short(e)}); send a JSON object") from None
     if doc is None or not depth_within(doc, max_depth):
-        raise APIError(400, "too_deep", f"{what} nests arrays or objects more than {max_depth} deep; "
-                       "no document of this API needs that many levels")
+        raise APIError(
+            400,
+            "too_deep",
+            f"{what} nests arrays or objects more than {max_depth} deep; "
+            "no document of this API needs that many levels",
+        )
     return doc
 
 
@@ -74,7 +81,7 @@ def depth_within(doc, max_depth: int) -> bool:
     stack = [(doc, 1)] if isinstance(doc, (dict, list)) else []
     while stack:
         x, d = stack.pop()
-        for v in (x.values() if isinstance(x, dict) else x):
+        for v in x.values() if isinstance(x, dict) else x:
             if isinstance(v, (dict, list)):
                 if d >= max_depth:
                     return False
@@ -90,7 +97,9 @@ def json_body(required: bool = True, limit: int | None = None, hint: str = "send
     data = read_body(limit, "the JSON body", hint)
     if not data:
         if required:
-            raise APIError(400, "missing_body", "the request has no body; send a JSON object with Content-Type: application/json")
+            raise APIError(
+                400, "missing_body", "the request has no body; send a JSON object with Content-Type: application/json"
+            )
         return {}
     _require_json()
     doc = parse_json(data)
@@ -105,8 +114,11 @@ def json_body(required: bool = True, limit: int | None = None, hint: str = "send
 
 def _require_json() -> None:
     if not (request.mimetype or "").endswith("json"):
-        raise APIError(415, "unsupported_media_type",
-                       f"Content-Type is {request.mimetype or 'missing'!r}; send JSON with Content-Type: application/json")
+        raise APIError(
+            415,
+            "unsupported_media_type",
+            f"Content-Type is {request.mimetype or 'missing'!r}; send JSON with Content-Type: application/json",
+        )
 
 
 def _reject_constant(name: str):
@@ -120,8 +132,12 @@ def _http_code(e: HTTPException) -> str:
 def _require_length():
     """A chunked request body would reach the app empty (the WSGI bridge gives no length): say so."""
     if "chunked" in request.headers.get("Transfer-Encoding", "").lower() and request.content_length is None:
-        return error_response(411, "length_required", "the body was sent in chunks without Content-Length; send it "
-                              "with a Content-Length header (as browsers and HTTP libraries do for a file or JSON)")
+        return error_response(
+            411,
+            "length_required",
+            "the body was sent in chunks without Content-Length; send it "
+            "with a Content-Length header (as browsers and HTTP libraries do for a file or JSON)",
+        )
     return None
 
 
@@ -140,17 +156,29 @@ def init_app(app: Flask) -> None:
     def _http(e: HTTPException):
         if e.code == 413:
             limit = current_app.config["MAX_CONTENT_LENGTH"]
-            return error_response(413, "payload_too_large", f"the request body is larger than the limit of {limit} bytes "
-                                  f"({limit / 2**20:.0f} MiB); send a shorter video or raise MAX_CONTENT_LENGTH")
+            return error_response(
+                413,
+                "payload_too_large",
+                f"the request body is larger than the limit of {limit} bytes "
+                f"({limit / 2**20:.0f} MiB); send a shorter video or raise MAX_CONTENT_LENGTH",
+            )
         if e.code == 404:
-            return error_response(404, "not_found", f"no route {request.path!r}; the API is described at /api/openapi.json")
+            return error_response(
+                404, "not_found", f"no route {request.path!r}; the API is described at /api/openapi.json"
+            )
         if e.code == 405:
-            return error_response(405, "method_not_allowed", f"{request.method} is not allowed on {request.path}; "
-                                  f"allowed: {', '.join(e.valid_methods or [])}")
+            return error_response(
+                405,
+                "method_not_allowed",
+                f"{request.method} is not allowed on {request.path}; allowed: {', '.join(e.valid_methods or [])}",
+            )
         return error_response(e.code or 500, _http_code(e), e.description or e.name)
 
     @app.errorhandler(Exception)
     def _internal(e: Exception):
         app.logger.exception("unhandled error on %s %s", request.method, request.path)
-        return error_response(500, "internal", f"the server failed on {request.method} {request.path} "
-                              f"({type(e).__name__}); see the server log")
+        return error_response(
+            500,
+            "internal",
+            f"the server failed on {request.method} {request.path} ({type(e).__name__}); see the server log",
+        )

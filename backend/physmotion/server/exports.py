@@ -1,4 +1,5 @@
 """Export a project's motion: BVH, GLB, CSV or JSON of joint positions (physmotion.export)."""
+
 from __future__ import annotations
 
 from flask import Blueprint, Response, request
@@ -24,5 +25,6 @@ def export_motion(pid: str):
         data = export.export_bytes(result, fmt, track)
     except export.ExportError as e:
         raise APIError(404, "no_result", str(e), "track") from None
-    return Response(data, mimetype=export.MEDIA_TYPES[fmt],
-                    headers={"Content-Disposition": f'attachment; filename="motion.{fmt}"'})
+    return Response(
+        data, mimetype=export.MEDIA_TYPES[fmt], headers={"Content-Disposition": f'attachment; filename="motion.{fmt}"'}
+    )

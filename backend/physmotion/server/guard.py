@@ -15,6 +15,7 @@
   every request but GET /api/health needs `Authorization: Bearer <token>` or the studio's cookie,
   which opening the printed link (`/?token=<token>`) sets (401 otherwise).
 """
+
 from __future__ import annotations
 
 import hmac
@@ -42,7 +43,7 @@ def bind_host(bind: str | None) -> str:
         return "127.0.0.1"  # a socket only a local proxy reaches
     bind = bind.split(",")[0].strip()
     if bind.startswith("["):
-        return bind[1:bind.index("]")]
+        return bind[1 : bind.index("]")]
     return bind.rsplit(":", 1)[0] if bind.count(":") == 1 else bind
 
 
@@ -78,7 +79,7 @@ def host_name(raw: str) -> str:
     """The name of a Host header without its port, lower case ("[::1]:8000" -> "::1")."""
     raw = raw.strip().lower()
     if raw.startswith("["):
-        return raw[1:raw.find("]")] if "]" in raw else raw
+        return raw[1 : raw.find("]")] if "]" in raw else raw
     return raw.rsplit(":", 1)[0].rstrip(".") if raw.count(":") == 1 else raw.rstrip(".")
 
 
@@ -124,12 +125,16 @@ def _error(status: int, code: str, message: str, field: str | None = None) -> Re
 
 
 def _unauthorized() -> Response:
-    msg = ("this server needs its access token: send the header Authorization: Bearer <token> (PHYSMOTION_TOKEN, or "
-           "the token the server printed when it started), or open the link it printed (…/?token=<token>) in the browser")
+    msg = (
+        "this server needs its access token: send the header Authorization: Bearer <token> (PHYSMOTION_TOKEN, or "
+        "the token the server printed when it started), or open the link it printed (…/?token=<token>) in the browser"
+    )
     if request.path.startswith("/api/"):
         resp = _error(401, "unauthorized", msg)
     else:
-        resp = Response(f"<!doctype html><title>physmotion: token needed</title><p>{msg}</p>", 401, mimetype="text/html")
+        resp = Response(
+            f"<!doctype html><title>physmotion: token needed</title><p>{msg}</p>", 401, mimetype="text/html"
+        )
     resp.headers["WWW-Authenticate"] = 'Bearer realm="physmotion"'
     return resp
 
@@ -153,12 +158,22 @@ def check() -> Response | None:
     raw_host = request.headers.get("Host", "")
     name = host_name(raw_host)
     if not host_allowed(name, cfg["bind"], cfg["hosts"]):
-        return _error(400, "bad_host", f"Host {raw_host[:80]!r} is not a name of this server; open it by an address "
-                      f"it answers to (e.g. http://127.0.0.1), or add the name to PHYSMOTION_HOSTS", "Host")
+        return _error(
+            400,
+            "bad_host",
+            f"Host {raw_host[:80]!r} is not a name of this server; open it by an address "
+            f"it answers to (e.g. http://127.0.0.1), or add the name to PHYSMOTION_HOSTS",
+            "Host",
+        )
     origin = request.headers.get("Origin")
     if origin is not None and not origin_allowed(origin, raw_host, cfg["cors"]):
-        return _error(403, "forbidden_origin", f"requests from pages of {origin[:80]!r} are not accepted; use the studio "
-                      "this server serves, or add the origin to CORS_ORIGINS (--cors)", "Origin")
+        return _error(
+            403,
+            "forbidden_origin",
+            f"requests from pages of {origin[:80]!r} are not accepted; use the studio "
+            "this server serves, or add the origin to CORS_ORIGINS (--cors)",
+            "Origin",
+        )
     if cfg["token"] and request.path not in OPEN_PATHS and request.method != "OPTIONS":  # preflights carry no token
         link = _cookie_from_link(cfg["token"])
         if link is not None:
@@ -174,9 +189,14 @@ def _check_change() -> Response | None:
         return None
     if (request.mimetype or "").endswith("json") or request.headers.get(HEADER) or request.headers.get("Authorization"):
         return None
-    return _error(403, "header_required", f"{request.method} {request.path} needs Content-Type: application/json or an "
-                  f"{HEADER} header (so that no other web page can send it from a browser); the studio and physmotion's "
-                  f"scripts send it, with curl add -H '{HEADER}: physmotion'", HEADER)
+    return _error(
+        403,
+        "header_required",
+        f"{request.method} {request.path} needs Content-Type: application/json or an "
+        f"{HEADER} header (so that no other web page can send it from a browser); the studio and physmotion's "
+        f"scripts send it, with curl add -H '{HEADER}: physmotion'",
+        HEADER,
+    )
 
 
 def init_app(app: Flask) -> None:
@@ -184,10 +204,17 @@ def init_app(app: Flask) -> None:
     token, generated = resolve_token(bind, app.config.get("TOKEN") or os.environ.get("PHYSMOTION_TOKEN"))
     extra = [h for h in os.environ.get("PHYSMOTION_HOSTS", "").split(",") if h.strip()]
     hosts = frozenset(h.strip().lower() for h in list(app.config.get("ALLOWED_HOSTS") or ()) + extra)
-    app.extensions["physmotion.guard"] = {"bind": bind_host(bind), "token": token, "hosts": hosts,
-                                          "cors": frozenset(app.config.get("CORS_ORIGINS") or ())}
+    app.extensions["physmotion.guard"] = {
+        "bind": bind_host(bind),
+        "token": token,
+        "hosts": hosts,
+        "cors": frozenset(app.config.get("CORS_ORIGINS") or ()),
+    }
     app.config["TOKEN"] = token
     if generated:
-        print("physmotion: no PHYSMOTION_TOKEN was given for a bind on " f"{bind}; this run's token is {token}\n"
-              + "".join(f"  open {u}\n" for u in studio_links(bind, token)), flush=True)
+        print(
+            "physmotion: no PHYSMOTION_TOKEN was given for a bind on "
+            f"{bind}; this run's token is {token}\n" + "".join(f"  open {u}\n" for u in studio_links(bind, token)),
+            flush=True,
+        )
     app.before_request(check)

@@ -6,6 +6,7 @@ States: queued -> running -> done | failed | cancelled; a job that was running w
 died is marked `interrupted` on start and can be resumed: a physics job then continues after its
 last finished window (each one is written atomically as it arrives, so a kill -9 loses none).
 """
+
 from __future__ import annotations
 
 import json
@@ -68,19 +69,25 @@ class JobRunner:
             for row in conn.execute("SELECT id, project_id FROM jobs WHERE state='running'").fetchall():
                 pid, jid = row["project_id"], row["id"]
                 n = len(storage.list_windows(pid, jid, self.root))
-                data = {"state": "interrupted", "windows_finished": n,
-                        "message": f"the server stopped while this job ran; {n} finished windows are kept; "
-                                   f"POST /api/projects/{pid}/jobs/{jid}/resume continues after the last one"}
-                self._transition(conn, pid, jid, ("running",), {"state": "interrupted", "finished": db.now()},
-                                 ("interrupted", data))
+                data = {
+                    "state": "interrupted",
+                    "windows_finished": n,
+                    "message": f"the server stopped while this job ran; {n} finished windows are kept; "
+                    f"POST /api/projects/{pid}/jobs/{jid}/resume continues after the last one",
+                }
+                self._transition(
+                    conn, pid, jid, ("running",), {"state": "interrupted", "finished": db.now()}, ("interrupted", data)
+                )
         finally:
             conn.close()
 
     # --- requests ----------------------------------------------------------------------------------
     def submit(self, conn, pid: str, kind: str, params: dict) -> str:
         jid = storage.new_id()
-        conn.execute("INSERT INTO jobs (id, project_id, kind, state, params, created) VALUES (?,?,?,?,?,?)",
-                     (jid, pid, kind, "queued", json.dumps(params), db.now()))
+        conn.execute(
+            "INSERT INTO jobs (id, project_id, kind, state, params, created) VALUES (?,?,?,?,?,?)",
+            (jid, pid, kind, "queued", json.dumps(params), db.now()),
+        )
         self._emit(conn, pid, jid, "queued", {"state": "queued", "kind": kind})
         with self.lock:
             self.lock.notify_all()
@@ -89,9 +96,14 @@ class JobRunner:
     def cancel(self, conn, job: dict) -> bool:
         """Cancel a queued job at once, or ask a running one to stop; False when it is neither (any more)."""
         with self.lock:
-            queued = self._transition(conn, job["project_id"], job["id"], ("queued",),
-                                      {"state": "cancelled", "finished": db.now()},
-                                      ("cancelled", {"state": "cancelled", "windows_finished": 0}))
+            queued = self._transition(
+                conn,
+                job["project_id"],
+                job["id"],
+                ("queued",),
+                {"state": "cancelled", "finished": db.now()},
+                ("cancelled", {"state": "cancelled", "windows_finished": 0}),
+            )
             if queued:
                 return True
             ev = self.cancels.get(job["id"])
@@ -101,9 +113,14 @@ class JobRunner:
 
     def resume(self, conn, job: dict) -> bool:
         """Queue a stopped job again; False when another request resumed it first (or it is not stopped)."""
-        ok = self._transition(conn, job["project_id"], job["id"], RESUMABLE,
-                              {"state": "queued", "error": None, "finished": None},
-                              ("queued", {"state": "queued", "kind": job["kind"], "resumed": True}))
+        ok = self._transition(
+            conn,
+            job["project_id"],
+            job["id"],
+            RESUMABLE,
+            {"state": "queued", "error": None, "finished": None},
+            ("queued", {"state": "queued", "kind": job["kind"], "resumed": True}),
+        )
         if ok:
             with self.lock:
                 self.lock.notify_all()
@@ -171,9 +188,14 @@ class JobRunner:
         return f"{type(e).__name__}: {e}".replace(str(self.root), "DATA_DIR")[:2000]
 
     def _finish(self, conn, job: dict, state: str, error: str | None, data: dict) -> None:
-        self._transition(conn, job["project_id"], job["id"], ("running",),
-                         {"state": state, "error": error, "finished": db.now()},
-                         (state, {"state": state, "error": error, **data}))
+        self._transition(
+            conn,
+            job["project_id"],
+            job["id"],
+            ("running",),
+            {"state": state, "error": error, "finished": db.now()},
+            (state, {"state": state, "error": error, **data}),
+        )
 
     def _emit(self, conn, pid: str, jid: str | None, type_: str, data: dict) -> int:
         eid = db.add_event(conn, pid, jid, type_, data)
@@ -207,11 +229,14 @@ class JobRunner:
     def _detections_path(self, pid: str) -> Path:
         p = storage.project_dir(pid, self.root) / "detections.json"
         if not p.exists():
-            raise ValueError("the project has no detections yet; run a detect job first (POST .../jobs {\"kind\": \"detect\"})")
+            raise ValueError(
+                'the project has no detections yet; run a detect job first (POST .../jobs {"kind": "detect"})'
+            )
         return p
 
     def _detect(self, conn, job: dict, cancel: threading.Event) -> dict:
         from ..detect import detect_video  # optional install group `detect`
+
         pid = job["project_id"]
         row = conn.execute("SELECT video_file FROM projects WHERE id=?", (pid,)).fetchone()
         if row is None or not row["video_file"]:
@@ -236,8 +261,9 @@ class JobRunner:
     def _reconstruction(self, job: dict):
         """The project's cached kinematic reconstruction for the job's detections and ground."""
         pid = job["project_id"]
-        return self.cache.get(pid, self._detections_path(pid), job["params"].get("ground") or None,
-                              job["params"].get("settings"))
+        return self.cache.get(
+            pid, self._detections_path(pid), job["params"].get("ground") or None, job["params"].get("settings")
+        )
 
     def _kinematic(self, conn, job: dict, cancel: threading.Event) -> dict:
         pid = job["project_id"]
@@ -278,9 +304,18 @@ class JobRunner:
             self._emit(conn, pid, jid, "window", window_event(pid, jid, doc, len(plan)) | {"revised": w.start in sent})
             sent.add(w.start)
 
-        new = pipeline.optimize(rec, cfg, executor=self.config["EXECUTOR"], workers=self.config["WORKERS"],
-                                on_progress=self._progress(conn, job), on_window=on_window, cancel=cancel,
-                                frames=tuple(frames) if frames else None, warm=dict(base) if frames else None, after=after)
+        new = pipeline.optimize(
+            rec,
+            cfg,
+            executor=self.config["EXECUTOR"],
+            workers=self.config["WORKERS"],
+            on_progress=self._progress(conn, job),
+            on_window=on_window,
+            cancel=cancel,
+            frames=tuple(frames) if frames else None,
+            warm=dict(base) if frames else None,
+            after=after,
+        )
         optimized = done + new
         windows = self._merge(rec, cfg, base, optimized) if frames else optimized
         self._store_physics(conn, job, rec, cfg, windows, settings)
@@ -326,20 +361,39 @@ def window_event(pid: str, jid: str, doc: dict, n_windows: int) -> dict:
     """The `window` event: where to fetch that window's kept frames as binary float arrays."""
     base = f"/api/projects/{pid}/jobs/{jid}/windows/{doc['start']}"
     n = len(doc["frames"])
-    shapes = {"joints_world": [n, len(doc["joints_world"][0]), 3], "base_pos": [n, 3], "base_quat": [n, 4],
-              "joint_quat": [n, len(doc["record"]["joint_quat"][0]), 4]}
-    return {"window": doc["index"], "n_windows": n_windows, "start": doc["start"], "end": doc["end"],
-            "keep_end": doc["keep_end"], "frames": [doc["frames"][0], doc["frames"][-1]],
-            "loss": doc["record"]["loss"], "evaluations": doc["evaluations"], "href": base,
-            "arrays": {k: {"dtype": "float32", "shape": s, "href": f"{base}/{k}.bin"} for k, s in shapes.items()}}
+    shapes = {
+        "joints_world": [n, len(doc["joints_world"][0]), 3],
+        "base_pos": [n, 3],
+        "base_quat": [n, 4],
+        "joint_quat": [n, len(doc["record"]["joint_quat"][0]), 4],
+    }
+    return {
+        "window": doc["index"],
+        "n_windows": n_windows,
+        "start": doc["start"],
+        "end": doc["end"],
+        "keep_end": doc["keep_end"],
+        "frames": [doc["frames"][0], doc["frames"][-1]],
+        "loss": doc["record"]["loss"],
+        "evaluations": doc["evaluations"],
+        "href": base,
+        "arrays": {k: {"dtype": "float32", "shape": s, "href": f"{base}/{k}.bin"} for k, s in shapes.items()},
+    }
 
 
 def replay_track(rec, cfg, controls: dict) -> tuple[dict, list]:
     """Simulate stored controls under rec's scene and body: (track dict as in the result, windows)."""
     windows = rec.replay(cfg, controls)
     arr = rec.physics_arrays(windows)
-    track, _, _ = track_dict(rec.body, arr["root_pos"], arr["root_R"], arr["joint_rotvec"], rec.prob.T_cam_world,
-                             frames=arr["frames"], contacts=arr["contacts"])
+    track, _, _ = track_dict(
+        rec.body,
+        arr["root_pos"],
+        arr["root_R"],
+        arr["joint_rotvec"],
+        rec.prob.T_cam_world,
+        frames=arr["frames"],
+        contacts=arr["contacts"],
+    )
     return track, windows
 
 

@@ -1,5 +1,6 @@
 """Jobs of a project: start (detect, kinematic, physics over all frames or a range), list, get,
 cancel, resume; the finished windows of a physics job (readable while later ones still run)."""
+
 from __future__ import annotations
 
 import json
@@ -40,8 +41,11 @@ def job_json(job: dict) -> dict:
     if job["kind"] == "physics":
         out["windows_finished"] = len(storage.list_windows(pid, jid))
         out["plan"] = _plan(pid, job)
-    out["links"] = {"self": f"/api/projects/{pid}/jobs/{jid}", "events": f"/api/projects/{pid}/events?job={jid}",
-                    "windows": f"/api/projects/{pid}/jobs/{jid}/windows"}
+    out["links"] = {
+        "self": f"/api/projects/{pid}/jobs/{jid}",
+        "events": f"/api/projects/{pid}/events?job={jid}",
+        "windows": f"/api/projects/{pid}/jobs/{jid}/windows",
+    }
     return out
 
 
@@ -50,6 +54,7 @@ def _plan(pid: str, job: dict) -> list[dict] | None:
     (per piece of the video: long gaps with no person, and the trim, leave frames out)."""
     from ..observations import MAX_GAP_S, doc_pieces, observed_frames
     from ..reconstruct import plan_pieces
+
     path = storage.project_dir(pid) / "detections.json"
     if not path.exists():
         return None
@@ -71,17 +76,30 @@ def _plan(pid: str, job: dict) -> list[dict] | None:
 def n_frames(pid: str) -> int:
     path = storage.project_dir(pid) / "detections.json"
     if not path.exists():
-        raise APIError(409, "no_detections", "the project has no detections yet; start a detect job first "
-                       "({\"kind\": \"detect\"}) and wait for it to finish")
+        raise APIError(
+            409,
+            "no_detections",
+            "the project has no detections yet; start a detect job first "
+            '({"kind": "detect"}) and wait for it to finish',
+        )
     return len(storage.read_json(path)["frames"])
 
 
 def _frames(value, pid: str) -> list[int]:
     T = n_frames(pid)
-    ok = (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value))
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    )
     if not ok or not (0 <= value[0] <= value[1] < T):
-        raise APIError(422, "out_of_range", f"frames {json.dumps(value)} must be [first, last] with 0 <= first <= last <= {T - 1} "
-                       f"(the project has {T} frames)", "frames")
+        raise APIError(
+            422,
+            "out_of_range",
+            f"frames {json.dumps(value)} must be [first, last] with 0 <= first <= last <= {T - 1} "
+            f"(the project has {T} frames)",
+            "frames",
+        )
     return value
 
 
@@ -92,7 +110,9 @@ def start(pid: str):
     body = json_body()
     unknown = set(body) - {"kind", "frames"}
     if unknown:
-        raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected kind and frames", sorted(unknown)[0])
+        raise APIError(
+            422, "invalid", f"unknown fields {sorted(unknown)}; expected kind and frames", sorted(unknown)[0]
+        )
     kind = body.get("kind")
     if kind not in KINDS:
         raise APIError(422, "invalid", f"kind {kind!r} is not a job kind; expected one of {', '.join(KINDS)}", "kind")
@@ -107,15 +127,24 @@ def start(pid: str):
         params["versions"] = {k: db.latest_document(conn, pid, k)[0] for k in DOCUMENTS}
         trim = (params["settings"] or {}).get("trim")
         if trim is not None and not 0 <= trim[0] <= trim[1] < T:
-            raise APIError(422, "out_of_range", f"settings.trim {json.dumps(trim)} must be [first, last] with 0 <= first <= "
-                           f"last <= {T - 1} (the project has {T} frames); change it with PUT .../settings", "trim")
+            raise APIError(
+                422,
+                "out_of_range",
+                f"settings.trim {json.dumps(trim)} must be [first, last] with 0 <= first <= "
+                f"last <= {T - 1} (the project has {T} frames); change it with PUT .../settings",
+                "trim",
+            )
     if "frames" in body:
         if kind != "physics":
             raise APIError(422, "invalid", "frames applies to physics jobs only", "frames")
         params["frames"] = _frames(body["frames"], pid)
         if not project["physics_job"]:
-            raise APIError(409, "no_physics", "re-optimizing a frame range needs a finished physics job over all frames; "
-                           "start one without frames first")
+            raise APIError(
+                409,
+                "no_physics",
+                "re-optimizing a frame range needs a finished physics job over all frames; "
+                "start one without frames first",
+            )
         params["base_job"] = project["physics_job"]
     jid = runner().submit(conn, pid, kind, params)
     resp = jsonify(job_json(get_job(pid, jid)))
@@ -152,11 +181,16 @@ def resume(pid: str, jid: str):
     """Queue a stopped job again. The state change is one conditional UPDATE: of concurrent
     resumes exactly one is accepted, the others get 409."""
     job = get_job(pid, jid)
-    active = db.get_db().execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,)).fetchone()
+    active = (
+        db.get_db()
+        .execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,))
+        .fetchone()
+    )
     if job["state"] not in RESUMABLE or not runner().resume(db.get_db(), job):
         state = get_job(pid, jid)["state"]
-        raise APIError(409, "not_resumable", f"job {jid} is {state}; only interrupted, failed or cancelled jobs "
-                       "can be resumed")
+        raise APIError(
+            409, "not_resumable", f"job {jid} is {state}; only interrupted, failed or cancelled jobs can be resumed"
+        )
     resp = jsonify(job_json(get_job(pid, jid)) | {"queued_behind": active["id"] if active else None})
     resp.status_code = 202
     return resp
@@ -174,17 +208,26 @@ def _window_doc(pid: str, jid: str, start: int) -> dict:
     get_job(pid, jid)
     path = storage.window_path(pid, jid, start)
     if not path.exists():
-        raise APIError(404, "not_found", f"window starting at frame {start} of job {jid} has not finished (or does not "
-                       "exist); list the finished ones at .../windows")
+        raise APIError(
+            404,
+            "not_found",
+            f"window starting at frame {start} of job {jid} has not finished (or does not "
+            "exist); list the finished ones at .../windows",
+        )
     return storage.read_json(path)
 
 
 @bp.get("/<jid>/windows/<int:start>")
 def window(pid: str, jid: str, start: int):
     doc = _window_doc(pid, jid, start)
-    return jsonify({k: doc[k] for k in ("index", "start", "end", "keep_end", "frames", "loss_history", "evaluations",
-                                        "wall_s")} | {"loss": doc["record"]["loss"], "terms": doc["record"]["terms"],
-                                                      "contacts": doc["record"]["contacts"][:len(doc["frames"])]})
+    return jsonify(
+        {k: doc[k] for k in ("index", "start", "end", "keep_end", "frames", "loss_history", "evaluations", "wall_s")}
+        | {
+            "loss": doc["record"]["loss"],
+            "terms": doc["record"]["terms"],
+            "contacts": doc["record"]["contacts"][: len(doc["frames"])],
+        }
+    )
 
 
 @bp.get("/<jid>/windows/<int:start>/<name>.bin")
@@ -195,5 +238,8 @@ def window_array(pid: str, jid: str, start: int, name: str):
     n = len(doc["frames"])
     arr = doc["joints_world"] if name == "joints_world" else doc["record"][name][:n]
     shape = np.asarray(arr).shape
-    return Response(storage.array_bytes(arr), mimetype="application/octet-stream",
-                    headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, shape))})
+    return Response(
+        storage.array_bytes(arr),
+        mimetype="application/octet-stream",
+        headers={"X-Array-Dtype": "float32", "X-Array-Shape": ",".join(map(str, shape))},
+    )

@@ -5,6 +5,7 @@ A window file holds everything `Reconstruction.result` needs to rebuild the Wind
 (JSON floats round-trip exactly), plus the handover the next window starts from, so a job that was
 killed resumes from its last file as if it had never stopped.
 """
+
 from __future__ import annotations
 
 import copy
@@ -17,19 +18,35 @@ from pathlib import Path
 
 import numpy as np
 
+from ..kinematic import KinematicConfig
 from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget, optimize_windows
 from ..reconstruct import Reconstruction, make_executor
 from ..rollout import WindowRecord
 from ..rotation import quat_to_matrix
-from ..kinematic import KinematicConfig
 from ..schema import SchemaError, to_plain
 from ..sim import SimState
 from . import storage
 
-SETTINGS_KEYS = ("window_s", "overlap_s", "knot_every_s", "window_frames", "overlap_frames", "knot_every_frames",
-                 "controller", "popsize", "iterations", "sigma0", "seed", "solver_iterations", "reanchor_com_m",
-                 "reanchor_root_deg", "reanchor_retry", "reanchor_blend_s", "reanchor_blend_frames",
-                 "independent_windows")
+SETTINGS_KEYS = (
+    "window_s",
+    "overlap_s",
+    "knot_every_s",
+    "window_frames",
+    "overlap_frames",
+    "knot_every_frames",
+    "controller",
+    "popsize",
+    "iterations",
+    "sigma0",
+    "seed",
+    "solver_iterations",
+    "reanchor_com_m",
+    "reanchor_root_deg",
+    "reanchor_retry",
+    "reanchor_blend_s",
+    "reanchor_blend_frames",
+    "independent_windows",
+)
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 
 
@@ -45,8 +62,10 @@ def check_settings(settings: dict) -> None:
     """Relations the schema cannot say; raises SchemaError naming the field."""
     w, o = settings.get("window_frames", 16), settings.get("overlap_frames", 6)
     if o >= w - 1:
-        raise SchemaError(f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap",
-                          field="overlap_frames")
+        raise SchemaError(
+            f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap",
+            field="overlap_frames",
+        )
     trim = settings.get("trim")
     if trim is not None and trim[0] > trim[1]:
         raise SchemaError(f"trim {trim}: the first frame comes after the last; give [first, last]", field="trim")
@@ -71,7 +90,9 @@ class ReconstructionCache:
         self._locks: dict[str, threading.Lock] = {}
         self._items: dict[str, tuple[str, Reconstruction]] = {}
 
-    def get(self, pid: str, detections_path: Path, ground: dict | None = None, settings: dict | None = None) -> Reconstruction:
+    def get(
+        self, pid: str, detections_path: Path, ground: dict | None = None, settings: dict | None = None
+    ) -> Reconstruction:
         """The project's reconstruction of these detections (and this known ground, if any; the frames
         the settings' trim and max_gap_s choose)."""
         with self._lock:
@@ -94,11 +115,14 @@ class ReconstructionCache:
             return None
         return rec if stored_key == key and isinstance(rec, Reconstruction) else None
 
-    def _build(self, detections_path: Path, key: str, ground: dict | None, frames: dict | None = None) -> Reconstruction:
+    def _build(
+        self, detections_path: Path, key: str, ground: dict | None, frames: dict | None = None
+    ) -> Reconstruction:
         frames = frames or {}
         kcfg = KinematicConfig(max_gap_s=frames["max_gap_s"]) if "max_gap_s" in frames else None
-        rec = Reconstruction(storage.read_json(detections_path), ground=ground or None, kinematic=kcfg,
-                             trim=frames.get("trim"))
+        rec = Reconstruction(
+            storage.read_json(detections_path), ground=ground or None, kinematic=kcfg, trim=frames.get("trim")
+        )
         blob = pickle.dumps((key, rec), protocol=pickle.HIGHEST_PROTOCOL)
         storage.write_bytes_atomic(detections_path.with_name(self.FILE), [blob])
         return rec
@@ -108,15 +132,19 @@ class ReconstructionCache:
             self._items.pop(pid, None)
 
 
-PICKLE_FORMAT = 2  # bumped when a Reconstruction's attributes change (2: detections with pieces): older pickles are rebuilt
+PICKLE_FORMAT = (
+    2  # bumped when a Reconstruction's attributes change (2: detections with pieces): older pickles are rebuilt
+)
 
 
 def cache_key(detections_path: Path, ground: dict | None) -> str:
     """Identity of a reconstruction's inputs: the detections file's size and hash, and the ground (and
     the layout of the pickled object)."""
     data = detections_path.read_bytes()
-    return (f"{len(data)}:{hashlib.sha256(data).hexdigest()}|{json.dumps(ground or None, sort_keys=True)}"
-            f"|format {PICKLE_FORMAT}")
+    return (
+        f"{len(data)}:{hashlib.sha256(data).hexdigest()}|{json.dumps(ground or None, sort_keys=True)}"
+        f"|format {PICKLE_FORMAT}"
+    )
 
 
 def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reconstruction:
@@ -133,20 +161,57 @@ def prepared(rec: Reconstruction, scene: dict | None, body: dict | None) -> Reco
     return r
 
 
-def optimize(rec: Reconstruction, cfg: OptimizeConfig, *, executor: str, workers, on_progress, on_window, cancel,
-             frames=None, warm=None, after: Handover | None = None) -> list[WindowResult]:
+def optimize(
+    rec: Reconstruction,
+    cfg: OptimizeConfig,
+    *,
+    executor: str,
+    workers,
+    on_progress,
+    on_window,
+    cancel,
+    frames=None,
+    warm=None,
+    after: Handover | None = None,
+) -> list[WindowResult]:
     """Reconstruction.optimize, resumed after `after` when given."""
     if "after" in inspect.signature(rec.optimize).parameters:
-        return rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
-                            cancel=cancel, frames=frames, warm=warm, after=after)
+        return rec.optimize(
+            cfg,
+            executor=executor,
+            workers=workers,
+            on_progress=on_progress,
+            on_window=on_window,
+            cancel=cancel,
+            frames=frames,
+            warm=warm,
+            after=after,
+        )
     if after is None:
-        return rec.optimize(cfg, executor=executor, workers=workers, on_progress=on_progress, on_window=on_window,
-                            cancel=cancel, frames=frames, warm=warm)
+        return rec.optimize(
+            cfg,
+            executor=executor,
+            workers=workers,
+            on_progress=on_progress,
+            on_window=on_window,
+            cancel=cancel,
+            frames=frames,
+            warm=warm,
+        )
     ex = make_executor(executor, rec.body, rec.scene, rec.dt_s(cfg), workers, cfg.solver_iterations)
     rec.n_workers = ex.n_workers
     try:
-        return optimize_windows(rec.prob, ex, cfg, on_progress=on_progress, on_window=on_window, cancel=cancel,
-                                frames=frames, warm=warm, after=after)
+        return optimize_windows(
+            rec.prob,
+            ex,
+            cfg,
+            on_progress=on_progress,
+            on_window=on_window,
+            cancel=cancel,
+            frames=frames,
+            warm=warm,
+            after=after,
+        )
     finally:
         ex.close()
 
@@ -155,8 +220,12 @@ def record_joints(rec: Reconstruction, record: WindowRecord) -> np.ndarray:
     """(F, R, 3) world positions of the result joints of a window's recorded frames."""
     body = rec.body
     sk = body.skeleton
-    R, p = sk.fk(body.shape, np.asarray(record.base_pos), quat_to_matrix(np.asarray(record.base_quat)),
-                 quat_to_matrix(np.asarray(record.joint_quat)))
+    R, p = sk.fk(
+        body.shape,
+        np.asarray(record.base_pos),
+        quat_to_matrix(np.asarray(record.base_quat)),
+        quat_to_matrix(np.asarray(record.joint_quat)),
+    )
     return sk.points(body.shape, R, p)[:, sk.result_idx]
 
 
@@ -165,29 +234,57 @@ def window_doc(rec: Reconstruction, w: WindowResult) -> dict:
     r = w.record
     n = w.keep_end - w.start
     return {
-        "index": w.index, "start": w.start, "end": w.end, "keep_end": w.keep_end,
+        "index": w.index,
+        "start": w.start,
+        "end": w.end,
+        "keep_end": w.keep_end,
         "frames": list(range(w.start + 1, w.keep_end + 1)),
-        "loss_history": [float(v) for v in w.loss_history], "evaluations": int(w.evaluations), "wall_s": float(w.wall_s),
+        "loss_history": [float(v) for v in w.loss_history],
+        "evaluations": int(w.evaluations),
+        "wall_s": float(w.wall_s),
         "x": np.asarray(w.x, dtype=float).tolist(),
-        "record": {"base_pos": np.asarray(r.base_pos).tolist(), "base_quat": np.asarray(r.base_quat).tolist(),
-                   "joint_quat": np.asarray(r.joint_quat).tolist(), "states": [s.to_dict() for s in r.states],
-                   "contacts": _plain(r.contacts), "terms": {k: float(v) for k, v in r.terms.items()}, "loss": float(r.loss)},
+        "record": {
+            "base_pos": np.asarray(r.base_pos).tolist(),
+            "base_quat": np.asarray(r.base_quat).tolist(),
+            "joint_quat": np.asarray(r.joint_quat).tolist(),
+            "states": [s.to_dict() for s in r.states],
+            "contacts": _plain(r.contacts),
+            "terms": {k: float(v) for k, v in r.terms.items()},
+            "loss": float(r.loss),
+        },
         "joints_world": record_joints(rec, r)[:n].tolist(),
         "handover": w.handover.to_dict() if w.handover is not None else None,
-        "start_velocity": None if w.start_velocity is None else [np.asarray(v, dtype=float).tolist() for v in w.start_velocity],
+        "start_velocity": None
+        if w.start_velocity is None
+        else [np.asarray(v, dtype=float).tolist() for v in w.start_velocity],
     }
 
 
 def window_result(doc: dict) -> WindowResult:
     """The WindowResult a window file was written from (exact: JSON floats round-trip)."""
     r = doc["record"]
-    record = WindowRecord(np.asarray(r["base_pos"], dtype=float), np.asarray(r["base_quat"], dtype=float),
-                          np.asarray(r["joint_quat"], dtype=float), [SimState.from_dict(s) for s in r["states"]],
-                          r["contacts"], dict(r["terms"]), float(r["loss"]))
-    return WindowResult(doc["index"], doc["start"], doc["end"], doc["keep_end"], record, list(doc["loss_history"]),
-                        doc["evaluations"], doc["wall_s"], np.asarray(doc["x"], dtype=float),
-                        Handover.from_dict(doc["handover"]) if doc.get("handover") else None,
-                        None if doc.get("start_velocity") is None else tuple(np.asarray(v, dtype=float) for v in doc["start_velocity"]))
+    record = WindowRecord(
+        np.asarray(r["base_pos"], dtype=float),
+        np.asarray(r["base_quat"], dtype=float),
+        np.asarray(r["joint_quat"], dtype=float),
+        [SimState.from_dict(s) for s in r["states"]],
+        r["contacts"],
+        dict(r["terms"]),
+        float(r["loss"]),
+    )
+    return WindowResult(
+        doc["index"],
+        doc["start"],
+        doc["end"],
+        doc["keep_end"],
+        record,
+        list(doc["loss_history"]),
+        doc["evaluations"],
+        doc["wall_s"],
+        np.asarray(doc["x"], dtype=float),
+        Handover.from_dict(doc["handover"]) if doc.get("handover") else None,
+        None if doc.get("start_velocity") is None else tuple(np.asarray(v, dtype=float) for v in doc["start_velocity"]),
+    )
 
 
 def _plain(x):

@@ -1,5 +1,6 @@
 """Projects: create from an uploaded video (type checked by content) or a detections file; list,
 get, rename, delete."""
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,7 @@ SAMPLES = {"pose2sim": ("pose2sim_single_person_cam01.mp4", "Pose2Sim sample (si
 def sniff_video(head: bytes) -> str | None:
     """File extension for a known video container signature, else None."""
     for offset, magic, ext in SIGNATURES:
-        if head[offset:offset + len(magic)] == magic:
+        if head[offset : offset + len(magic)] == magic:
             if ext == "avi" and head[8:11] != b"AVI":
                 continue
             return ext
@@ -55,19 +56,35 @@ def project_json(row: dict) -> dict:
     pid = row["id"]
     d = storage.project_dir(pid)
     versions = {k: db.latest_document(conn, pid, k)[0] for k in ("scene", "body", "settings", "ground")}
-    return {"id": pid, "name": row["name"], "created": row["created"], "updated": row["updated"], "source": row["source"],
-            "video": json.loads(row["video_info"]) if row["video_info"] else None,
-            "has_detections": (d / "detections.json").exists(), "has_kinematic": (d / "kinematic.json").exists(),
-            "physics_job": row["physics_job"], "versions": versions,
-            "links": {"self": f"/api/projects/{pid}", "events": f"/api/projects/{pid}/events",
-                      "jobs": f"/api/projects/{pid}/jobs", "video": f"/api/projects/{pid}/video" if row["video_file"] else None}}
+    return {
+        "id": pid,
+        "name": row["name"],
+        "created": row["created"],
+        "updated": row["updated"],
+        "source": row["source"],
+        "video": json.loads(row["video_info"]) if row["video_info"] else None,
+        "has_detections": (d / "detections.json").exists(),
+        "has_kinematic": (d / "kinematic.json").exists(),
+        "physics_job": row["physics_job"],
+        "versions": versions,
+        "links": {
+            "self": f"/api/projects/{pid}",
+            "events": f"/api/projects/{pid}/events",
+            "jobs": f"/api/projects/{pid}/jobs",
+            "video": f"/api/projects/{pid}/video" if row["video_file"] else None,
+        },
+    }
 
 
 def _name(value, default: str) -> str:
     name = default if value is None else value
     if not isinstance(name, str) or not name.strip() or len(name) > NAME_MAX or not _utf8(name):
-        raise APIError(422, "invalid", f"name {str(name)[:40]!r} must be a non-empty string of at most {NAME_MAX} characters",
-                       "name")
+        raise APIError(
+            422,
+            "invalid",
+            f"name {str(name)[:40]!r} must be a non-empty string of at most {NAME_MAX} characters",
+            "name",
+        )
     return name.strip()
 
 
@@ -83,12 +100,17 @@ def _utf8(s: str) -> bool:
 def _save_video(pid: str, upload) -> tuple[str, dict]:
     """Store the upload under a generated name; check by content that it is a video we can decode."""
     from ..video import VideoError, probe  # optional install group `video`/`detect`
+
     head = upload.stream.read(16)
     ext = sniff_video(head)
     shown = _shown_name(upload.filename)
     if ext is None:
-        raise APIError(415, "not_a_video", f"the upload {shown} is not a video (its first bytes "
-                       f"{head[:8].hex()} match no MP4/MOV, WebM/MKV or AVI container); upload a video file")
+        raise APIError(
+            415,
+            "not_a_video",
+            f"the upload {shown} is not a video (its first bytes "
+            f"{head[:8].hex()} match no MP4/MOV, WebM/MKV or AVI container); upload a video file",
+        )
     d = storage.project_dir(pid)
     path = d / f"video.{ext}"
 
@@ -105,12 +127,23 @@ def _save_video(pid: str, upload) -> tuple[str, dict]:
         info = probe(path)
     except VideoError as e:
         log.info("upload %s of project %s does not decode: %s", shown, pid, e)  # the decoder's words stay in the log
-        raise APIError(415, "not_a_video", f"the upload {shown} starts like a {ext.upper()} file but cannot be decoded; "
-                       "upload a playable video (for example H.264 in MP4)") from None
+        raise APIError(
+            415,
+            "not_a_video",
+            f"the upload {shown} starts like a {ext.upper()} file but cannot be decoded; "
+            "upload a playable video (for example H.264 in MP4)",
+        ) from None
     if info.frame_count < 2:
         raise APIError(422, "invalid", f"the video has {info.frame_count} frames; at least 2 are needed")
-    return path.name, {"width": info.width, "height": info.height, "fps": round(info.fps, 6), "frame_count": info.frame_count,
-                       "duration_s": round(info.duration_s, 4), "codec": info.codec, "container": info.container_format}
+    return path.name, {
+        "width": info.width,
+        "height": info.height,
+        "fps": round(info.fps, 6),
+        "frame_count": info.frame_count,
+        "duration_s": round(info.duration_s, 4),
+        "codec": info.codec,
+        "container": info.container_format,
+    }
 
 
 def _shown_name(filename: str | None) -> str:
@@ -121,8 +154,10 @@ def _shown_name(filename: str | None) -> str:
 
 def _detections_hint() -> str:
     cfg = current_app.config
-    return (f"detections may hold at most {cfg['DETECTIONS_MAX_FRAMES']} frames in {mib(cfg['DETECTIONS_MAX_BYTES'])}; "
-            "split a longer clip, or upload the video itself")
+    return (
+        f"detections may hold at most {cfg['DETECTIONS_MAX_FRAMES']} frames in {mib(cfg['DETECTIONS_MAX_BYTES'])}; "
+        "split a longer clip, or upload the video itself"
+    )
 
 
 def _read_detections(upload) -> dict:
@@ -153,8 +188,9 @@ def _check_detection_sizes(doc: dict) -> None:
         return  # the schema says what is wrong
     cap = int(current_app.config["DETECTIONS_MAX_FRAMES"])
     if len(frames) > cap:
-        raise APIError(422, "invalid", f"detections: frames: {len(frames)} frames, more than {cap}; {_detections_hint()}",
-                       "frames")
+        raise APIError(
+            422, "invalid", f"detections: frames: {len(frames)} frames, more than {cap}; {_detections_hint()}", "frames"
+        )
     k = len(load_skeleton().layouts[layout]) if isinstance(layout, str) and layout in load_skeleton().layouts else None
     for t, fr in enumerate(frames):
         if k is None or not isinstance(fr, dict):
@@ -162,8 +198,13 @@ def _check_detection_sizes(doc: dict) -> None:
         for key in ("keypoints", "world_landmarks"):
             v = fr.get(key)
             if isinstance(v, list) and len(v) != k:
-                raise APIError(422, "invalid", f"detections: frames[{t}].{key}: {len(v)} entries, but layout {layout!r} has "
-                               f"{k}; write one per keypoint in layout order (score 0 for a missing one)", f"frames[{t}].{key}")
+                raise APIError(
+                    422,
+                    "invalid",
+                    f"detections: frames[{t}].{key}: {len(v)} entries, but layout {layout!r} has "
+                    f"{k}; write one per keypoint in layout order (score 0 for a missing one)",
+                    f"frames[{t}].{key}",
+                )
 
 
 @bp.post("")
@@ -211,19 +252,32 @@ def _json_source():
     body = json_body(limit=current_app.config["DETECTIONS_MAX_BYTES"], hint=_detections_hint())
     unknown = set(body) - {"name", "detections", "sample"}
     if unknown:
-        raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; expected name and detections, or sample",
-                       sorted(unknown)[0])
+        raise APIError(
+            422,
+            "invalid",
+            f"unknown fields {sorted(unknown)}; expected name and detections, or sample",
+            sorted(unknown)[0],
+        )
     if "sample" in body:
         if "detections" in body:
             raise APIError(422, "invalid", "send either `sample` or `detections`, not both", "sample")
         if not isinstance(body["sample"], str) or body["sample"] not in SAMPLES:
-            raise APIError(422, "invalid", f"sample {str(body['sample'])[:40]!r} is not a built-in sample; expected one of "
-                           f"{', '.join(SAMPLES)}", "sample")
+            raise APIError(
+                422,
+                "invalid",
+                f"sample {str(body['sample'])[:40]!r} is not a built-in sample; expected one of {', '.join(SAMPLES)}",
+                "sample",
+            )
         file_name, default_name = SAMPLES[body["sample"]]
         return _source(body.get("name"), default_name, sample=file_name)
     if "detections" not in body:
-        raise APIError(422, "invalid", "JSON body needs `detections` (physmotion.detections/1) or `sample` "
-                       f"({', '.join(SAMPLES)}); upload a video as multipart field `video`", "detections")
+        raise APIError(
+            422,
+            "invalid",
+            "JSON body needs `detections` (physmotion.detections/1) or `sample` "
+            f"({', '.join(SAMPLES)}); upload a video as multipart field `video`",
+            "detections",
+        )
     return _source(body.get("name"), "detections", detections=_check_detections(body["detections"]))
 
 
@@ -232,10 +286,14 @@ def _insert(pid: str, name: str, video_file: str | None, info: dict | None) -> N
     conn, t = db.get_db(), db.now()
     conn.execute("BEGIN IMMEDIATE")
     try:
-        conn.execute("INSERT INTO projects (id, name, created, updated, source, video_file, video_info) VALUES (?,?,?,?,?,?,?)",
-                     (pid, name, t, t, "video" if video_file else "detections", video_file, json.dumps(info) if info else None))
-        conn.execute("INSERT INTO documents (project_id, kind, version, body, created) VALUES (?,?,?,?,?)",
-                     (pid, "settings", 1, json.dumps(dict(current_app.config["DEFAULT_SETTINGS"])), t))
+        conn.execute(
+            "INSERT INTO projects (id, name, created, updated, source, video_file, video_info) VALUES (?,?,?,?,?,?,?)",
+            (pid, name, t, t, "video" if video_file else "detections", video_file, json.dumps(info) if info else None),
+        )
+        conn.execute(
+            "INSERT INTO documents (project_id, kind, version, body, created) VALUES (?,?,?,?,?)",
+            (pid, "settings", 1, json.dumps(dict(current_app.config["DEFAULT_SETTINGS"])), t),
+        )
         conn.execute("COMMIT")
     except BaseException:
         conn.execute("ROLLBACK")
@@ -259,7 +317,9 @@ def rename(pid: str):
     body = json_body()
     unknown = set(body) - {"name"}
     if unknown:
-        raise APIError(422, "invalid", f"unknown fields {sorted(unknown)}; only `name` can be changed", sorted(unknown)[0])
+        raise APIError(
+            422, "invalid", f"unknown fields {sorted(unknown)}; only `name` can be changed", sorted(unknown)[0]
+        )
     name = _name(body.get("name"), "")
     db.get_db().execute("UPDATE projects SET name=?, updated=? WHERE id=?", (name, db.now(), pid))
     return jsonify(project_json(get_project(pid)))
@@ -271,8 +331,12 @@ def delete(pid: str):
     conn = db.get_db()
     active = conn.execute("SELECT id FROM jobs WHERE project_id=? AND state IN ('queued','running')", (pid,)).fetchone()
     if active is not None:
-        raise APIError(409, "busy", f"job {active['id']} of this project is queued or running; cancel it "
-                       f"(POST /api/projects/{pid}/jobs/{active['id']}/cancel) and delete again")
+        raise APIError(
+            409,
+            "busy",
+            f"job {active['id']} of this project is queued or running; cancel it "
+            f"(POST /api/projects/{pid}/jobs/{active['id']}/cancel) and delete again",
+        )
     conn.execute("DELETE FROM events WHERE project_id=?", (pid,))
     conn.execute("DELETE FROM projects WHERE id=?", (pid,))
     current_app.extensions["physmotion.jobs"].cache.drop(pid)

@@ -7,6 +7,7 @@ non-loopback bind when none is given, so that a restarted worker keeps it, and p
 studio's address with it; `post_fork` makes the worker die with the master (a `kill -9` of the
 server leaves no worker behind that goes on writing).
 """
+
 from __future__ import annotations
 
 import ctypes

@@ -10,6 +10,7 @@ file names), never taken from a request, and every id is checked before it becom
         jobs/<job id>/result.json             the physics job's result
         replay.json            the last replay
 """
+
 from __future__ import annotations
 
 import json
@@ -89,6 +90,7 @@ def sweep(app) -> list[str]:
     killed before its row was written) and temporary files of atomic writes that never finished
     (".<name>.<random>.tmp"). One server per data directory, so nothing of them is in use."""
     from . import db
+
     root = Path(app.config["DATA_DIR"]) / "projects"
     if not root.is_dir():
         return []

@@ -8,6 +8,7 @@ either streams from this request's thread (a plain WSGI server, the test client)
 evented server (physmotion.server.asgi), hands a `StreamSpec` to the event loop, where an idle
 stream holds no thread. Both read the event log through `poll`.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,12 +45,20 @@ class StreamSlots:
         """A release function, or APIError when this client or the server has no stream left."""
         with self.lock:
             if self.open[client] >= self.per_client:
-                raise APIError(429, "too_many_streams", f"this client ({client}) has {self.open[client]} event streams "
-                               f"open, the most STREAM_MAX_PER_CLIENT allows; close the streams it no longer reads (one "
-                               "per open project is enough) or raise STREAM_MAX_PER_CLIENT")
+                raise APIError(
+                    429,
+                    "too_many_streams",
+                    f"this client ({client}) has {self.open[client]} event streams "
+                    f"open, the most STREAM_MAX_PER_CLIENT allows; close the streams it no longer reads (one "
+                    "per open project is enough) or raise STREAM_MAX_PER_CLIENT",
+                )
             if sum(self.open.values()) >= self.total:
-                raise APIError(503, "too_many_streams", f"the server has {self.total} event streams open, the most "
-                               "STREAM_MAX_OPEN allows; try again in a minute")
+                raise APIError(
+                    503,
+                    "too_many_streams",
+                    f"the server has {self.total} event streams open, the most "
+                    "STREAM_MAX_OPEN allows; try again in a minute",
+                )
             self.open[client] += 1
         done = []
 
@@ -60,6 +69,7 @@ class StreamSlots:
                     self.open[client] -= 1
                     if self.open[client] <= 0:
                         del self.open[client]
+
         return release
 
     def count(self, client: str | None = None) -> int:
@@ -70,6 +80,7 @@ class StreamSlots:
 @dataclass
 class StreamSpec:
     """What one stream reads: a project's events after `last` (only job `jid`'s when given)."""
+
     pid: str
     jid: str | None
     last: int
@@ -82,7 +93,8 @@ class StreamSpec:
 def slots() -> StreamSlots:
     cfg = current_app.config
     return current_app.extensions.setdefault(
-        "physmotion.streams", StreamSlots(int(cfg["STREAM_MAX_PER_CLIENT"]), int(cfg["STREAM_MAX_OPEN"])))
+        "physmotion.streams", StreamSlots(int(cfg["STREAM_MAX_PER_CLIENT"]), int(cfg["STREAM_MAX_OPEN"]))
+    )
 
 
 def _last_id() -> int:
@@ -92,9 +104,13 @@ def _last_id() -> int:
     except ValueError:
         v = None
     if v is None or len(raw) > 40 or not 0 <= v <= MAX_EVENT_ID:
-        raise APIError(400, "bad_event_id", f"Last-Event-ID {raw[:40]!r} is not an event id (a whole number from 0 to "
-                       f"{MAX_EVENT_ID}); send the id of the last event received, or none to start from the beginning",
-                       "Last-Event-ID")
+        raise APIError(
+            400,
+            "bad_event_id",
+            f"Last-Event-ID {raw[:40]!r} is not an event id (a whole number from 0 to "
+            f"{MAX_EVENT_ID}); send the id of the last event received, or none to start from the beginning",
+            "Last-Event-ID",
+        )
     return v
 
 
@@ -127,8 +143,9 @@ def events(pid: str):
     if request.environ.get(EVENTED):
         request.environ[SPEC] = spec  # the event loop streams it (and releases the slot)
         return Response(b"", mimetype="text/event-stream", headers=HEADERS)
-    resp = Response(_threaded(spec, current_app.extensions["physmotion.jobs"].events), mimetype="text/event-stream",
-                    headers=HEADERS)
+    resp = Response(
+        _threaded(spec, current_app.extensions["physmotion.jobs"].events), mimetype="text/event-stream", headers=HEADERS
+    )
     resp.call_on_close(spec.release)
     return resp
 
@@ -140,10 +157,14 @@ def _open(pid: str) -> StreamSpec:
     if jid is not None:
         storage.check_id(jid, "job")
         if db.get_db().execute("SELECT 1 FROM jobs WHERE id=? AND project_id=?", (jid, pid)).fetchone() is None:
-            raise APIError(404, "not_found", f"no job {jid!r} in this project; list them with GET /api/projects/{pid}/jobs")
+            raise APIError(
+                404, "not_found", f"no job {jid!r} in this project; list them with GET /api/projects/{pid}/jobs"
+            )
     last, cfg = _last_id(), current_app.config
     release = slots().acquire(request.remote_addr or "unknown")
-    return StreamSpec(pid, jid, last, float(cfg["STREAM_KEEPALIVE_S"]), float(cfg["STREAM_MAX_S"]), cfg["DATABASE"], release)
+    return StreamSpec(
+        pid, jid, last, float(cfg["STREAM_KEEPALIVE_S"]), float(cfg["STREAM_MAX_S"]), cfg["DATABASE"], release
+    )
 
 
 def _threaded(spec: StreamSpec, wakeup: threading.Condition):
