@@ -87,7 +87,7 @@ def main() -> int:
         n = np.asarray(track.ground["normal"])
         if i == 0:
             P = track.points_cam()[0]
-            mid = lambda a, b: (P[names.index(a)] + P[names.index(b)]) / 2
+            mid = lambda a, b: (P[names.index(a)] + P[names.index(b)]) / 2  # noqa: B023 (used in this iteration)
             body = mid("l_shoulder", "r_shoulder") - mid("l_ankle", "r_ankle")
             print(f"check: ankles -> shoulders in frame 0 (standing) is {angle(body, truth):.1f} deg from it")
         r, p = roll_pitch(n)

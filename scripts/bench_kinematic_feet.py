@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """The kinematic stage alone, per clip, with how much its planted feet move.
 
-    .venv/bin/python scripts/bench_kinematic_feet.py ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N] [--noise detector] [--seed 0]
+    .venv/bin/python scripts/bench_kinematic_feet.py ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N]
+        [--noise detector] [--seed 0]
 
 Fits each benchmark clip's detections (KinematicConfig overrides as JSON; seed and noise preset as given)
 and prints MPJPE-G, MPJPE-PA, velocity error and foot skate as the benchmark scores them, plus the
@@ -70,7 +71,8 @@ def main() -> int:
         rows.append(row)
         print(
             f"{name:10s} MPJPE-G {row[0]:.1f} mm, PA {row[1]:.1f}, vel {row[2]:.3f} m/s, skate {row[3]:.1f} %, "
-            f"planted ankle {row[4]:.1f} mm/frame (truth {row[5]:.1f}), locked {kin.info.get('locked_foot_points', 0)}, "
+            f"planted ankle {row[4]:.1f} mm/frame (truth {row[5]:.1f}), "
+            f"locked {kin.info.get('locked_foot_points', 0)}, "
             f"{wall:.1f} s",
             flush=True,
         )

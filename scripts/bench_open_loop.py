@@ -10,9 +10,9 @@ of zero target offsets, from the kinematic state at frame 0, re-anchoring off. P
 (JSON overrides of OptimizeConfig; several give several columns) it prints the COM distance and the
 pelvis angle from the kinematic track at frames 4, 10, 20 and 30, and the mean joint error against
 the targets over the first 10 frames (simulated joints; and the joint that is worst on average), the mean
-rotation acceleration of the simulated joints over all frames (and its ratio to the kinematic track's), the COM height
-error at frame 6 (sag) and the cost of a bare physics step. --noise none with --known-ground takes estimation errors away
-(what is left is the physics); --no-gravity / --no-ground take the world's forces away.
+rotation acceleration of the simulated joints over all frames (and its ratio to the kinematic track's), the COM
+height error at frame 6 (sag) and the cost of a bare physics step. --noise none with --known-ground takes
+estimation errors away (what is left is the physics); --no-gravity / --no-ground take the world's forces away.
 """
 
 import argparse
@@ -32,7 +32,8 @@ AT = (4, 10, 20, 30)
 
 
 def _rotation_acceleration(q: np.ndarray, fps: float) -> np.ndarray:
-    """(T, J, 4) joint quaternions -> (T - 2, J) rotation acceleration, rad/s² (second difference of rotation vectors)."""
+    """(T, J, 4) joint quaternions -> (T - 2, J) rotation acceleration, rad/s² (second difference of rotation
+    vectors)."""
     rv = matrix_to_rotvec(quat_to_matrix(q))
     return np.linalg.norm(rv[2:] - 2 * rv[1:-1] + rv[:-2], axis=-1) * fps**2
 
@@ -60,7 +61,8 @@ def run(rec, over: dict, scene: dict) -> str:
     step = measure_rollout_overhead(rec.body, scene, rec.dt_s(cfg), ctx, cfg.solver_iterations)["step_us"]
     return (
         " ".join(cells) + f" | joints {err[:, moving].mean():.1f}°, worst {rec.body.skeleton.joint_names[worst]} "
-        f"{err.mean(0)[worst]:.1f}° | joint acc {acc:.0f} rad/s² ({acc / acc_kin:.2f}× kin) | COM height at 6: {sag:+.1f} cm | step {step:.0f} µs"
+        f"{err.mean(0)[worst]:.1f}° | joint acc {acc:.0f} rad/s² ({acc / acc_kin:.2f}× kin) | "
+        f"COM height at 6: {sag:+.1f} cm | step {step:.0f} µs"
     )
 
 

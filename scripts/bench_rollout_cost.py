@@ -58,7 +58,7 @@ def main() -> int:
             ev.evaluate(x)
             times.append((time.perf_counter() - a) / len(x))
     base = np.median(setups[0][6])
-    for text, cfg, dt, ctx, ev, x, times in setups:
+    for text, cfg, dt, ctx, ev, _x, times in setups:
         m = np.median(times)
         over = measure_rollout_overhead(prob.body, rec.scene, dt, ctx, cfg.solver_iterations)
         print(

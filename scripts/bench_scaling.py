@@ -137,7 +137,8 @@ def main(argv=None) -> int:
         f"Load average (1 min) before / after: {load0:.2f} / {os.getloadavg()[0]:.2f}.\n"
     )
     print(
-        "| executor | workers | rollouts/s | batch ms | wall s / video s | start s | Ray / local rollouts/s | Ray overhead per batch |"
+        "| executor | workers | rollouts/s | batch ms | wall s / video s | start s | Ray / local rollouts/s "
+        "| Ray overhead per batch |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for n in a.workers:
@@ -150,7 +151,8 @@ def main(argv=None) -> int:
             else:
                 ratio = over = ""
             print(
-                f"| {kind} | {n} | {r['rps']:.1f} | {r['batch_ms']:.1f} | {r['wall'] / video_s:.2f} | {r['start']:.2f} | {ratio} | {over} |"
+                f"| {kind} | {n} | {r['rps']:.1f} | {r['batch_ms']:.1f} | {r['wall'] / video_s:.2f} | "
+                f"{r['start']:.2f} | {ratio} | {over} |"
             )
     return 0 if same else 1
 

@@ -126,8 +126,10 @@ def main(argv=None) -> int:
     print(
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
         f"{load0:.1f} before and {os.getloadavg()[0]:.1f} after. Clip {a.clip}: {T} frames ({video_s:.2f} s), "
-        f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, windows of {cfg.at_fps(30.0).window_frames} "
-        f"frames sharing {cfg.at_fps(30.0).overlap_frames} at 30 fps), local pool of {a.workers} workers; kinematic stage {t_kin:.1f} s (once); "
+        f"budget {a.budget} (popsize {cfg.popsize} x {cfg.iterations} generations, "
+        f"windows of {cfg.at_fps(30.0).window_frames} "
+        f"frames sharing {cfg.at_fps(30.0).overlap_frames} at 30 fps), local pool of {a.workers} workers; "
+        f"kinematic stage {t_kin:.1f} s (once); "
         f"fastest of {a.repeats} interleaved repeat(s)."
     )
     if same is not None:
@@ -153,9 +155,9 @@ def main(argv=None) -> int:
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows.values():
         print(
-            f"| {r['S']} | {r['windows']} | {r['rollouts']} | {r['batches']} | {r['per_batch']:.1f} | {r['wall']:.1f} | "
-            f"{r['wall_video']:.1f} | {r['rps']:.1f} | {r['rps_batch']:.1f} | {r['replay_s']:.2f} | {r['loss']:.3f} | "
-            f"{r['mpjpe_g']:.1f} |"
+            f"| {r['S']} | {r['windows']} | {r['rollouts']} | {r['batches']} | {r['per_batch']:.1f} | "
+            f"{r['wall']:.1f} | {r['wall_video']:.1f} | {r['rps']:.1f} | {r['rps_batch']:.1f} | "
+            f"{r['replay_s']:.2f} | {r['loss']:.3f} | {r['mpjpe_g']:.1f} |"
         )
     for S, rep in reports.items():
         if not rep:
@@ -164,7 +166,8 @@ def main(argv=None) -> int:
         ranges = ", ".join(f"{g['start']}-{g['end']}" for g in rep["ranges"])
         print(
             f"S = {S}: segments (frames) {ranges}; "
-            f"sum of window losses: replay {rep['loss']['replay']:.3f} vs the segments' own {rep['loss']['segments']:.3f} "
+            f"sum of window losses: replay {rep['loss']['replay']:.3f} "
+            f"vs the segments' own {rep['loss']['segments']:.3f} "
             f"(x{rep['loss']['ratio']:.2f}); self-metrics replay / segments: "
             + ", ".join(
                 f"{k} {rep['metrics']['replay'][k]:.3g} / {rep['metrics']['segments'][k]:.3g}"

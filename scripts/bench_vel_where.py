@@ -54,7 +54,8 @@ def main() -> int:
     args = ap.parse_args()
     by_pos = {"physics": {}, "kinematic": {}}
     print(
-        "clip seed: velocity difference m/s, all joints (pelvis, pelvis-relative) — physics/GT | kinematic/GT | physics/kinematic"
+        "clip seed: velocity difference m/s, all joints (pelvis, pelvis-relative) — "
+        "physics/GT | kinematic/GT | physics/kinematic"
     )
     for seed, clip, result, gt in saved_clips(args.folder):
         tracks, g, pelvis = _joints(result, gt)

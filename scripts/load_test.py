@@ -172,7 +172,8 @@ def report(lat: list, errors: list, seconds: float, job: dict) -> None:
     for k in kinds + ["all"]:
         v = np.array([t for kk, t in lat if kk == k or (k == "all" and kk != "health")]) * 1000
         print(
-            f"  {k:7s} n={len(v):5d}  p50 {np.percentile(v, 50):7.1f} ms  p95 {np.percentile(v, 95):7.1f} ms  max {v.max():7.1f} ms"
+            f"  {k:7s} n={len(v):5d}  p50 {np.percentile(v, 50):7.1f} ms  p95 {np.percentile(v, 95):7.1f} ms  "
+            f"max {v.max():7.1f} ms"
         )
     for e in errors[:10]:
         print("  error:", e)

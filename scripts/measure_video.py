@@ -96,7 +96,8 @@ def memory(seconds: float, size: tuple[int, int]) -> None:
                     marks.append((f.index, round(rss_mb())))
             dt = time.perf_counter() - t
             print(
-                f"decode {label}: {v.info.frame_count / dt:.1f} fps; rss (frame, MiB): {marks}; peak so far {peak_mb():.0f} MiB",
+                f"decode {label}: {v.info.frame_count / dt:.1f} fps; rss (frame, MiB): {marks}; "
+                f"peak so far {peak_mb():.0f} MiB",
                 flush=True,
             )
 

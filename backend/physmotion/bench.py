@@ -570,7 +570,8 @@ def render_markdown(report: dict) -> str:
         )
     lines += [
         "",
-        "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s | rollout overhead | mocap pen. cm | re-anchored at |",
+        "| clip | frames | video s | wall s | wall s / video s | rollouts | rollouts / wall s | rollouts / video s "
+        "| rollout overhead | mocap pen. cm | re-anchored at |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     several = len({c.get("seed", 0) for c in report["clips"]}) > 1
@@ -579,7 +580,8 @@ def render_markdown(report: dict) -> str:
         lines.append(
             f"| {label} | {_fmt(c.get('frames'))} | {_fmt(c.get('video_s'), 2)} | {_fmt(c.get('wall_s'))} | "
             f"{_fmt(c.get('wall_s_per_video_s'))} | {_fmt(c.get('rollouts'))} | {_fmt(c.get('rollouts_per_wall_s'))} | "
-            f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | {_fmt(c.get('gt_penetration_cm'), 2)} | "
+            f"{_fmt(c.get('rollouts_per_video_s'))} | {_fmt(c.get('rollout_overhead'), 2)} | "
+            f"{_fmt(c.get('gt_penetration_cm'), 2)} | "
             f"{', '.join(str(r['frame']) for r in c.get('reanchors') or []) or '–'} |"
         )
     if s:

@@ -411,7 +411,8 @@ def objective_row(scorer: Scorer, case: Case, window: tuple, poses: Poses, param
 
 
 def _code_state() -> dict:
-    """The commit the engine ran from, and which of the engine's files differed from it (figures belong to a code state)."""
+    """The commit the engine ran from, and which of the engine's files differed from it (figures belong to a code
+    state)."""
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
@@ -636,9 +637,9 @@ def render_markdown(report: dict) -> str:
     L += [
         "## 1. The controller (open loop, no optimization)",
         "",
-        "COM distance (cm) / pelvis angle (°) from the kinematic track at each time; mean joint angle error against the "
-        "kinematic joint rotations (°, actuated joints); MPJPE-G mm / velocity error m/s against the mocap, open loop "
-        "and (for reference) the kinematic track, over all frames.",
+        "COM distance (cm) / pelvis angle (°) from the kinematic track at each time; mean joint angle error against "
+        "the kinematic joint rotations (°, actuated joints); MPJPE-G mm / velocity error m/s against the mocap, "
+        "open loop and (for reference) the kinematic track, over all frames.",
         "",
     ]
     head = (
@@ -687,8 +688,10 @@ def render_markdown(report: dict) -> str:
     for name, runs in opt["rows"].items():
         o = obj[name]
         cells = [
-            f"{_f(o['kinematic']['loss'], 4)} · {_f(o['kinematic']['mpjpe_g_mm'])} · {_f(o['kinematic']['vel_err_m_s'], 3)}",
-            f"{_f(o['open loop']['loss'], 4)} · {_f(o['open loop']['mpjpe_g_mm'])} · {_f(o['open loop']['vel_err_m_s'], 3)}",
+            f"{_f(o['kinematic']['loss'], 4)} · {_f(o['kinematic']['mpjpe_g_mm'])} · "
+            f"{_f(o['kinematic']['vel_err_m_s'], 3)}",
+            f"{_f(o['open loop']['loss'], 4)} · {_f(o['open loop']['mpjpe_g_mm'])} · "
+            f"{_f(o['open loop']['vel_err_m_s'], 3)}",
         ]
         cells += [
             f"{_f(runs[b]['loss'], 4)} · {_f(runs[b]['mpjpe_g_mm'])} · {_f(runs[b]['vel_err_m_s'], 3)}"

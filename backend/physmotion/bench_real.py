@@ -215,7 +215,8 @@ def redetect(sample_dir: Path = SAMPLE_DIR, views=VIEWS, persons=PERSONS, on_log
             if on_log:
                 src = doc["source"]
                 on_log(
-                    f"[real] detected {person} in {view}: frames without them {src['frames_without_person'] or 'none'}, "
+                    f"[real] detected {person} in {view}: "
+                    f"frames without them {src['frames_without_person'] or 'none'}, "
                     f"rejected detections of others at {src['rejected_frames'] or 'none'} -> {out[-1]}"
                 )
     return out
@@ -280,7 +281,8 @@ def load_cameras(sample_dir: Path, views=VIEWS, docs: dict | None = None) -> dic
         if tuple(doc["image_size"]) != cams[v].size:
             raise RealBenchError(
                 f"{path}: camera {v} is calibrated for {cams[v].size[0]}x{cams[v].size[1]} pixels, its "
-                f"detections are {doc['image_size'][0]}x{doc['image_size'][1]}; is this the calibration of this footage?"
+                f"detections are {doc['image_size'][0]}x{doc['image_size'][1]}; "
+                "is this the calibration of this footage?"
             )
     return {v: cams[v] for v in views}
 
@@ -922,7 +924,8 @@ def render_markdown(report: dict) -> str:
             if cfg.get("seeds", 1) > 1
             else f"seed {cfg['seed']}, "
         )
-        + f"workers {cfg['workers'] or 'all cores'}, ground {'given (calibrated)' if cfg['known_ground'] else 'estimated'}, "
+        + f"workers {cfg['workers'] or 'all cores'}, "
+        + f"ground {'given (calibrated)' if cfg['known_ground'] else 'estimated'}, "
         + f"windows {cfg['windows']}"
         + (f", at most {cfg['max_frames']} frames" if cfg.get("max_frames") else "")
         + f". Machine: {cfg['machine']}.",
@@ -938,8 +941,9 @@ def render_markdown(report: dict) -> str:
     lines += [
         "",
         "Protocol and metrics: docs/design/bench-real.md. Truth = 3-view triangulation of the detector's landmarks "
-        "(pseudo ground truth); the held-out view is reconstructed. Scored joints: pelvis (mid-hip), hips, knees, ankles, "
-        "shoulders, elbows, head (mid-ears). MPJPE-G in the held-out camera's coordinates; skate / float / pen. "
+        "(pseudo ground truth); the held-out view is reconstructed. Scored joints: pelvis (mid-hip), hips, knees, "
+        "ankles, shoulders, elbows, head (mid-ears). MPJPE-G in the held-out camera's coordinates; "
+        "skate / float / pen. "
         "against the truth's feet on its ground; jitter = mean joint acceleration ÷ the truth's (smoothed at 6 Hz).",
         "",
     ]
@@ -984,7 +988,8 @@ def _score_table(clips: list[dict], s: dict) -> list[str]:
 
 def _speed_table(clips: list[dict], s: dict) -> list[str]:
     lines = [
-        "| case | clip frames | scored | video s | wall s | wall s / video s | rollouts | rollout overhead | re-anchored at |",
+        "| case | clip frames | scored | video s | wall s | wall s / video s | rollouts | rollout overhead "
+        "| re-anchored at |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     several = len({c.get("seed", 0) for c in clips}) > 1
@@ -1054,8 +1059,8 @@ def _calibration_table(cal: dict) -> list[str]:
     if not cal:
         return []
     lines = [
-        f"Calibration: each camera's rotation refined against the others on {cal.get('points')} points seen by all four "
-        "views (median reprojection px of their 4-view triangulation):",
+        f"Calibration: each camera's rotation refined against the others on {cal.get('points')} points seen by all "
+        "four views (median reprojection px of their 4-view triangulation):",
         "",
         "| camera | rotation correction deg | median px before | after |",
         "|---|---|---|---|",

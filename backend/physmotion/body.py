@@ -134,7 +134,8 @@ class Body:
                 roll, pitch, yaw = _rpy(_frame_from_z(b - a)) if L > 1e-9 else (0.0, 0.0, 0.0)
                 lines.append("    <collision>")
                 lines.append(
-                    f'      <origin xyz="{mid[0]:.6f} {mid[1]:.6f} {mid[2]:.6f}" rpy="{roll:.6f} {pitch:.6f} {yaw:.6f}"/>'
+                    f'      <origin xyz="{mid[0]:.6f} {mid[1]:.6f} {mid[2]:.6f}" '
+                    f'rpy="{roll:.6f} {pitch:.6f} {yaw:.6f}"/>'
                 )
                 lines.append(f'      <geometry><capsule radius="{r:.6f}" length="{max(L, 1e-4):.6f}"/></geometry>')
                 lines.append("    </collision>")

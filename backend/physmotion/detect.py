@@ -57,7 +57,8 @@ class DetectError(ValueError):
 
 @dataclass
 class PoseOut:
-    """One detection in detection-image pixels: kp (33, 3) [x, y, visibility], world (33, 3) metres, mask (h, w) or None."""
+    """One detection in detection-image pixels: kp (33, 3) [x, y, visibility], world (33, 3) metres, mask (h, w) or
+    None."""
 
     kp: np.ndarray
     world: np.ndarray
@@ -533,7 +534,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "--max-side",
         type=int,
         default=1280,
-        help="shrink frames to this longer side before detection (0: full size; the detector sees a crop around the subject, so this barely changes its speed)",
+        help="shrink frames to this longer side before detection (0: full size; the detector sees a crop around the "
+        "subject, so this barely changes its speed)",
     )
     p.add_argument("--max-frames", type=int, help="only the first N frames")
     p.add_argument("--quiet", action="store_true", help="no progress output")

@@ -221,9 +221,9 @@ def glb_bytes(result: dict, track: str | None = None) -> bytes:
         t_acc = add(((frames[rows] - start) / fps).astype("<f4"), "SCALAR", minmax=True)
         samplers, channels = [], []
 
-        def animate(node: int, path: str, values: np.ndarray, type_: str) -> None:
-            samplers.append({"input": t_acc, "output": add(values, type_), "interpolation": "LINEAR"})
-            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
+        def animate(node: int, path: str, values: np.ndarray, type_: str) -> None:  # called in this iteration only
+            samplers.append({"input": t_acc, "output": add(values, type_), "interpolation": "LINEAR"})  # noqa: B023
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})  # noqa: B023
 
         animate(0, "translation", root_pos[rows], "VEC3")
         animate(0, "rotation", _unit(root_q[rows]), "VEC4")

@@ -151,7 +151,8 @@ def _mp_landmarks(lms, what: str) -> np.ndarray:
         lms = lms.get("landmark", lms.get("landmarks"))
     if not isinstance(lms, list) or len(lms) != 33:
         raise KeypointImportError(
-            f"{what}: expected 33 MediaPipe landmarks, found {len(lms) if isinstance(lms, list) else type(lms).__name__}"
+            f"{what}: expected 33 MediaPipe landmarks, "
+            f"found {len(lms) if isinstance(lms, list) else type(lms).__name__}"
         )
     return np.array([[l["x"], l["y"], l.get("z", 0.0), l.get("visibility", 1.0)] for l in lms], dtype=float)
 

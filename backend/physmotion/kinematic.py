@@ -140,10 +140,11 @@ class KinematicConfig:
     longer clips are fitted in overlapping chunks of at most this many consecutive frames, solved
     in order (0: never chunk). One problem over all frames does not scale in memory (400 frames:
     1.3 GB peak, 3000 frames: past 8.8 GB); in chunks the temporal stages' memory is bounded by
-    the chunk (400 frames: 0.5 GB peak for the whole fit). Time per frame is about the same either way (the LM runs its iterations per
-    chunk; the overlap adds 25 %). 150 keeps the benchmark clips (at most 133 frames) one problem,
-    fitted exactly as before. The per-frame fits (+O) of a longer clip run in blocks of this size
-    too (independent frames: no overlap needed). Measurements: docs/design/kinematic.md "Long clips: chunks and blocks"."""
+    the chunk (400 frames: 0.5 GB peak for the whole fit). Time per frame is about the same either
+    way (the LM runs its iterations per chunk; the overlap adds 25 %). 150 keeps the benchmark clips
+    (at most 133 frames) one problem, fitted exactly as before. The per-frame fits (+O) of a longer
+    clip run in blocks of this size too (independent frames: no overlap needed). Measurements:
+    docs/design/kinematic.md "Long clips: chunks and blocks"."""
     temporal_chunk_overlap: int = 30
     """Frames shared by consecutive chunks (at most half a chunk): the next chunk starts from the
     previous one's solution there (its temporal term anchored to the previous solution's
@@ -349,7 +350,6 @@ def _bridge(st: _State, unobserved: np.ndarray) -> _State:
     rotation between the two); held at the ends. Observed frames are unchanged."""
     if not unobserved.any() or unobserved.all():
         return st
-    T = len(unobserved)
     obs = np.flatnonzero(~unobserved)
     t = np.flatnonzero(unobserved)
     hi_i = np.clip(np.searchsorted(obs, t), 0, len(obs) - 1)

@@ -347,7 +347,8 @@ class Humanoid:
                 pt = c - Rs @ (np.sign(Rs[1]) * h)
             else:
                 raise ValueError(
-                    f"humanoid collision shape type {kind} on link {link} is not handled; expected sphere, capsule or box"
+                    f"humanoid collision shape type {kind} on link {link} is not handled; "
+                    "expected sphere, capsule or box"
                 )
             if pt[1] < best_y:
                 best_y, best = pt[1], pt

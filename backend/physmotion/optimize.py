@@ -765,18 +765,18 @@ def optimize_windows(
         k = index[s]
         t0 = time.time()
 
-        def progress(it, n_it, best_f, evals):
+        def progress(it, n_it, best_f, evals):  # called during this window's search only
             if on_progress:
                 elapsed = time.time() - t_start
-                done = i + it / n_it  # windows of this run done so far
+                done = i + it / n_it  # noqa: B023  (windows of this run done so far)
                 on_progress(
                     {
-                        "window": k,
+                        "window": k,  # noqa: B023
                         "n_windows": len(index),
                         "iteration": it,
                         "iterations": n_it,
                         "best_loss": best_f,
-                        "evaluations": evals_total + evals,
+                        "evaluations": evals_total + evals,  # noqa: B023
                         "elapsed_s": elapsed,
                         "eta_s": elapsed / done * (len(windows) - done),
                     }

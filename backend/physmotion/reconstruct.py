@@ -699,7 +699,8 @@ def print_summary(result: dict, path) -> None:
         j = sm["jump"]
         print(
             f"  seam at frame {sm['frame']}: replay vs segment's own state: root {100 * j['root_pos_m']:.1f} cm, "
-            f"{j['root_orient_deg']:.1f} deg, joints {j['joint_rms_deg']:.1f} deg RMS, COM velocity {j['com_vel_mps']:.2f} m/s"
+            f"{j['root_orient_deg']:.1f} deg, joints {j['joint_rms_deg']:.1f} deg RMS, "
+            f"COM velocity {j['com_vel_mps']:.2f} m/s"
         )
     if result.get("segments"):
         lo = result["segments"]["loss"]
@@ -712,7 +713,8 @@ def print_summary(result: dict, path) -> None:
     print(
         f"  wall {t['wall_s']:.1f} s for {t['video_s']:.2f} s of video ({t['wall_s_per_video_s']:.1f} s per second)"
         + (
-            f", {t['rollouts']} rollouts, {t['rollouts_per_s']:.0f}/s, overhead x{t.get('rollout_overhead', float('nan')):.2f}"
+            f", {t['rollouts']} rollouts, {t['rollouts_per_s']:.0f}/s, "
+            f"overhead x{t.get('rollout_overhead', float('nan')):.2f}"
             if "rollouts" in t
             else ""
         )

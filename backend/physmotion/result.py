@@ -62,7 +62,7 @@ def self_metrics(
     skates, planted = 0, 0
     T = len(points_world)
     step_ok = np.ones(max(T - 1, 0), dtype=bool) if frames is None else np.diff(np.asarray(frames)) == 1
-    for side, idx in sk.foot_points.items():
+    for idx in sk.foot_points.values():
         foot = points_world[:, idx]  # (T, n, 3)
         low = foot[..., 1].min(-1)
         horiz = foot[..., [0, 2]].mean(1)

@@ -86,7 +86,8 @@ def check_finite(doc: Any, path: str = "") -> None:
     """JSON from Python may carry NaN/Infinity, which the schema cannot catch."""
     if isinstance(doc, float) and not math.isfinite(doc):
         raise SchemaError(
-            f"{path or '(value)'}: {doc} is not a finite number; replace it by a number (or score 0 for a missing keypoint)",
+            f"{path or '(value)'}: {doc} is not a finite number; "
+            "replace it by a number (or score 0 for a missing keypoint)",
             field=path,
         )
     if isinstance(doc, dict):

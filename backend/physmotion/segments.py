@@ -170,7 +170,7 @@ class _Batcher:
             with self.cv:
                 self.turn = seg
                 self.cv.notify_all()
-                self.cv.wait_for(lambda: seg in self.pending or seg not in self.active or self.abort is not None)
+                self.cv.wait_for(lambda: seg in self.pending or seg not in self.active or self.abort is not None)  # noqa: B023
                 self.turn = None
                 if self.abort is not None:
                     return False

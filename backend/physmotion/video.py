@@ -97,13 +97,15 @@ def _video_stream(container, path: str):
             )
         if all(k == "audio" for k in kinds):
             raise VideoError(
-                f"{path}: audio only ({len(kinds)} audio stream(s), no video stream); expected a file with a video track"
+                f"{path}: audio only ({len(kinds)} audio stream(s), no video stream); "
+                "expected a file with a video track"
             )
         raise VideoError(f"{path}: no video stream (streams: {', '.join(kinds)}); expected a file with a video track")
     stream = container.streams.video[0]
     if stream.codec_context is None:
         raise VideoError(
-            f"{path}: unsupported video codec (FFmpeg does not know this stream's codec); this PyAV build cannot decode it. "
+            f"{path}: unsupported video codec (FFmpeg does not know this stream's codec); "
+            "this PyAV build cannot decode it. "
             "Re-encode to H.264 or VP9, e.g. `ffmpeg -i IN -c:v libx264 OUT.mp4`"
         )
     return stream
@@ -155,7 +157,8 @@ def probe(path: str | os.PathLike) -> VideoInfo:
         indexed = int(stream.frames or 0)
         if indexed > len(pts):
             raise VideoError(
-                f"{path}: truncated: the index lists {indexed} frames but only {len(pts)} are in the file; re-export or re-download it"
+                f"{path}: truncated: the index lists {indexed} frames but only {len(pts)} are in the file; "
+                "re-export or re-download it"
             )
         container.seek(0)
         first = _first_frame(container, stream, path)
@@ -308,7 +311,8 @@ class Video:
         """One frame (H, W, 3) uint8 by index (seeks to the keyframe before it)."""
         if not 0 <= index < self.info.frame_count:
             raise VideoError(
-                f"{self.path}: frame {index} is outside the video's {self.info.frame_count} frames (0..{self.info.frame_count - 1})"
+                f"{self.path}: frame {index} is outside the video's {self.info.frame_count} frames "
+                f"(0..{self.info.frame_count - 1})"
             )
         for f in self.frames(index, index + 1, size=size):
             return f.image

@@ -83,7 +83,7 @@ def test_the_three_tables_have_every_clip_budget_and_trajectory(run):
 def test_more_generations_never_end_with_a_higher_loss(run):
     """Same seed, same window, same popsize: the longer run samples what the shorter one did, then more."""
     report, _ = run
-    for clip, runs in report["optimizer"]["rows"].items():
+    for runs in report["optimizer"]["rows"].values():
         short, long = runs["8×2"]["history"], runs["8×5"]["history"]
         assert long[: len(short)] == pytest.approx(
             short, rel=1e-12

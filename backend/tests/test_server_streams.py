@@ -45,7 +45,8 @@ def test_200_idle_streams_leave_the_api_answering_and_events_flowing(gunicorn):
         assert all(first.startswith(b"HTTP/1.1 200") and b"retry: 2000" in first for _, first in streams)
         lat = health_latencies(url)
         print(
-            f"/api/health with 200 idle streams open: max {max(lat) * 1000:.1f} ms, median {sorted(lat)[5] * 1000:.1f} ms"
+            f"/api/health with 200 idle streams open: max {max(lat) * 1000:.1f} ms, "
+            f"median {sorted(lat)[5] * 1000:.1f} ms"
         )
         assert max(lat) < 2.0
         assert requests.get(f"{url}/api/projects/{pid}", timeout=10).status_code == 200

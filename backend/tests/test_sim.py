@@ -80,7 +80,7 @@ def test_same_controls_same_rollout_after_restore(body):
     tq = np.tile([0, 0, 0, 1.0], (60, sim.n_skeleton_joints, 1))
     tq[:, :, :3] += rng.normal(0, 0.05, tq[:, :, :3].shape)
     tq /= np.linalg.norm(tq, axis=-1, keepdims=True)
-    a = sim.rollout(tq, 3, 0.5)
+    sim.rollout(tq, 3, 0.5)
     sim.rollout(tq[::-1].copy(), 3, 0.5)  # something else in between
     sim.restore(sid)
     b = sim.rollout(tq, 3, 0.5)

@@ -98,7 +98,6 @@ def test_same_seed_same_clip_other_seed_other_noise():
 def test_camera_sees_the_whole_motion_and_the_ground(walk):
     det, gt = walk
     W, H = det["image_size"]
-    kp = _kp(det)
     clean, _ = synth.make_clip("walk", noise="none")
     uv = _kp(clean)[..., :2]
     assert uv[..., 0].min() > 0.05 * W - 1 and uv[..., 0].max() < 0.95 * W + 1

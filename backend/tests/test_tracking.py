@@ -92,7 +92,7 @@ def test_a_joint_follows_a_moving_target(body):
     k = list(sim.active).index(body.skeleton.joint_names.index("r_shoulder"))
     iq, iv = dyn.idx_q[k], dyn.idx_v[k]
     tr.start()
-    worst, errors = 0.0, []
+    errors = []
     for i in range(90):
         t, w = i * sim.dt_s, 2 * np.pi
         q_ref, v_ref, a_ref = q0.copy(), np.zeros(dyn.nv), np.zeros(dyn.nv)

@@ -233,7 +233,7 @@ def available_tracks(pid: str):
 def tracks(pid: str):
     """Each available track: its frames and where to fetch its arrays."""
     out = {}
-    for name, entry, track, frames in available_tracks(pid):
+    for name, _entry, track, frames in available_tracks(pid):
         base = f"/api/projects/{pid}/tracks/{name}"
         out[name] = {
             "frames": [frames[0], frames[-1]],

@@ -27,7 +27,9 @@ def settings(bind: str) -> dict:
         "worker_connections": 1000,  # open connections, streams included (STREAM_MAX_OPEN stays below)
         "timeout": 120,  # worker heartbeat
         "graceful_timeout": 10,  # open streams are cut after this on shutdown; clients reconnect
-        "keepalive": 65,  # longer than clients keep idle connections (and than any pause of the loop), so the server never closes one a request is already on
+        # longer than clients keep idle connections (and than any pause of the loop), so the server never closes
+        # one a request is already on
+        "keepalive": 65,
         "preload_app": False,  # the app (and its job threads) start in the worker, not in the master
         "accesslog": os.environ.get("PHYSMOTION_ACCESS_LOG", "-") or None,  # empty: no access log
         "errorlog": "-",
