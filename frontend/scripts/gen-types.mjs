@@ -28,7 +28,7 @@ const urnResolver = {
 };
 
 mkdirSync(outDir, { recursive: true });
-let stale = [];
+const stale = [];
 const index = [];
 for (const f of files) {
   const name = f.replace('.schema.json', '');

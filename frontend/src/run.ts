@@ -3,13 +3,13 @@
 // with Last-Event-ID) and draws each finished window the moment it arrives.
 import { h, errorBox } from './dom';
 import { getJson, postJson, request, errorText, ApiError } from './api';
-import { StreamClient, StreamStatus } from './sse';
+import { StreamClient, type StreamStatus } from './sse';
 import type { Job, Studio } from './state';
 import { TrackData, fillWindow, loadTrack } from './tracks';
 import { windowStates, etaText, observedFromDetections, unobservedRuns } from './timeline-math';
 import { LINK_NAMES, RESULT_JOINTS } from './skeleton';
 import { invertRigid } from './projection';
-import { linkFrames, centreOfMass, FkLink } from './fk';
+import { linkFrames, centreOfMass, type FkLink } from './fk';
 
 const Q = LINK_NAMES.length - 1; // joint rotations per frame (every non-root link)
 
@@ -118,7 +118,7 @@ export class RunController {
     const doc = { ...this.settings };
     if (range) doc.trim = range; else delete doc.trim;
     try {
-      let r;
+      let r: Awaited<ReturnType<typeof put>>;
       try { r = await put(this.settingsVersion, doc); } catch (e) {
         if (!(e instanceof ApiError && e.status === 409)) throw e;
         await this.loadSettings(); // another tab saved in between: the trim goes on top of its settings

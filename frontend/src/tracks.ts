@@ -1,6 +1,6 @@
 // One track (kinematic, physics, replay) as flat typed arrays over all frames of the project, so
 // that windows streamed in fill their frames in place and drawing never allocates.
-import { fetchArray, getJson, ArrayRef } from './api';
+import { fetchArray, getJson, type ArrayRef } from './api';
 
 export type TrackName = 'kinematic' | 'physics' | 'replay';
 export interface Contact { body: string; other?: string; point: [number, number, number]; normal_force: number }

@@ -5,7 +5,7 @@
 import { h } from './dom';
 import { apiUrl } from './api';
 import type { Studio } from './state';
-import { letterbox, projectCam, transformPoint, Letterbox } from './projection';
+import { letterbox, projectCam, transformPoint, type Letterbox } from './projection';
 import { edgesFor, layoutPoints, resultEdges } from './skeleton';
 import { frameAtTime } from './timeline-math';
 

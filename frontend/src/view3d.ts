@@ -9,7 +9,7 @@ import { h } from './dom';
 import type { BodyDescription, Studio } from './state';
 import type { TrackData } from './tracks';
 import { resultEdges } from './skeleton';
-import { linkFrames, FkLink } from './fk';
+import { linkFrames, type FkLink } from './fk';
 
 const TRAIL = 120;
 const MAX_CONTACTS = 32;

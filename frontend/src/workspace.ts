@@ -6,7 +6,7 @@ import { getJson, errorText, apiUrl } from './api';
 import { Studio } from './state';
 import { VideoPanel } from './video';
 import { View3D } from './view3d';
-import { Timeline, Seeker } from './timeline';
+import { Timeline, type Seeker } from './timeline';
 import { RunController } from './run';
 import { SceneEditor } from './editor';
 import { Plots } from './plots';

@@ -1,6 +1,6 @@
 import { describe, expect, it } from 'vitest';
 import { readFileSync } from 'node:fs';
-import { linkFrames, centreOfMass, FkLink } from '../src/fk';
+import { linkFrames, centreOfMass, type FkLink } from '../src/fk';
 import { rotvecToQuat } from '../src/tracks';
 
 // A few frames of a real reconstruction (tests/fk-fixture.json, from the back end's result file):

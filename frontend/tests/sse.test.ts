@@ -1,7 +1,7 @@
 import { describe, expect, it } from 'vitest';
 import http from 'node:http';
-import { AddressInfo } from 'node:net';
-import { SSEParser, StreamClient, Transport, fetchTransport, SSEMessage } from '../src/sse';
+import type { AddressInfo } from 'node:net';
+import { SSEParser, StreamClient, type Transport, fetchTransport, type SSEMessage } from '../src/sse';
 
 describe('SSEParser', () => {
   it('parses ids, events, multi-line data, comments and any line ending, across chunk splits', () => {
