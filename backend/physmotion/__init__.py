@@ -6,4 +6,10 @@ schema (files in/out) -> kinematic (camera, shape, pose, ground) -> body (capsul
 executor) -> result (tracks, contacts, metrics). `reconstruct.py` strings them together.
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
+
+try:
+    __version__ = _version("physmotion")  # the one source: [project] version in backend/pyproject.toml
+except PackageNotFoundError:  # a source tree that was never installed (scripts/setup installs it)
+    __version__ = "0+unknown"

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .metrics import METRIC_KEYS, score_track
 from .synth import NOISE_PRESETS, TRAIN_CLIPS, clip_names, make_clip
 
@@ -390,6 +391,7 @@ def run_bench(
             "windows": "independent" if independent_windows else "chained",
             "optimize": dict(optimize or {}),
             "machine": f"{platform.machine()}, {_cores()} cores, Python {platform.python_version()}",
+            "version": __version__,
         },
         "clips": [],
     }

@@ -68,7 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bench
+from . import __version__, bench
 from .metrics import METRIC_KEYS, score_track
 from .skeleton import load_skeleton
 from .triangulate import (
@@ -843,6 +843,7 @@ def run_real(
             "optimize": dict(optimize or {}),
             "footage": _shown(footage.sample_dir),
             "machine": bench_machine(),
+            "version": __version__,
         },
         "calibration": footage.refinement,
         "truth_agreement": footage.agreement,

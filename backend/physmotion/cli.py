@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from . import __version__
+
 # name -> (module, help). Each module defines add_args(parser) and main(args) -> int.
 COMMANDS = {
     "detect": ("physmotion.detect", "detect 2d/3d landmarks in a video -> detections.json"),
@@ -22,6 +24,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="physmotion", description="Physically plausible 3d human motion from monocular video."
     )
+    parser.add_argument("--version", action="version", version=f"physmotion {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -40,7 +43,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    if command is None and "--version" in argv:
+        command = ""  # the answer needs none of the commands' modules
+    args = build_parser(command if command in COMMANDS or command == "" else None).parse_args(argv)
     if getattr(args, "_missing", None):
         print(f"error: {args._missing}", file=sys.stderr)
         return 2

@@ -325,7 +325,10 @@ def test_openapi_document_matches_the_routes(app, client):
 
 
 def test_health(client):
-    assert client.get("/api/health").json["status"] == "ok"
+    import physmotion
+
+    body = client.get("/api/health").json
+    assert body["status"] == "ok" and body["version"] == physmotion.__version__
 
 
 def test_serve_binds_loopback_by_default():

@@ -7,6 +7,8 @@ import re
 
 from flask import Blueprint, jsonify
 
+from .. import __version__
+
 bp = Blueprint("openapi", __name__)
 
 P = "/api/projects/{pid}"
@@ -206,4 +208,4 @@ def openapi():
 def health():
     from . import db
 
-    return jsonify({"status": "ok", "schema_version": db.SCHEMA_VERSION, "api": "1"})
+    return jsonify({"status": "ok", "version": __version__, "schema_version": db.SCHEMA_VERSION, "api": "1"})
