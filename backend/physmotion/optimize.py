@@ -358,15 +358,24 @@ def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
     return SimState(pos, prob.root_quat[f].copy(), lin, ang, prob.joint_quat[f].copy(), jvel)
 
 
+def check_windows(cfg: OptimizeConfig) -> None:
+    """The window rule (cfg resolved by `at_fps`): at least 4 frames a window (the cubic B-spline) and
+    0 <= overlap < window - 1 (each window keeps at least one frame beyond its start)."""
+    w, o = cfg.window_frames, cfg.overlap_frames
+    if w is None or o is None:
+        raise ValueError("window in seconds not yet resolved to frames: use cfg.at_fps(fps)")
+    if w < 4:
+        raise ValueError(f"window_frames {w}: a window needs at least 4 frames; lengthen it")
+    if not 0 <= o < w - 1:
+        raise ValueError(
+            f"overlap_frames {o} must be at least 0 and smaller than window_frames - 1 = {w - 1} "
+            f"(windows of {w} frames); shorten the overlap"
+        )
+
+
 def plan_windows(T: int, cfg: OptimizeConfig) -> list[tuple[int, int, int]]:
     """[(start, end, keep_end)]: simulate frames start..end-1, keep start+1..keep_end (cfg resolved by `at_fps`)."""
-    if cfg.window_frames is None or cfg.overlap_frames is None:
-        raise ValueError("window in seconds not yet resolved to frames: use cfg.at_fps(fps)")
-    if cfg.window_frames < 4 or not 0 <= cfg.overlap_frames < cfg.window_frames - 1:
-        raise ValueError(
-            f"window of {cfg.window_frames} frames with overlap {cfg.overlap_frames}: "
-            "need window >= 4 and 0 <= overlap < window - 1"
-        )
+    check_windows(cfg)
     stride = cfg.window_frames - cfg.overlap_frames
     out, s = [], 0
     while s < T - 1:

@@ -13,7 +13,7 @@ from flask import Blueprint, current_app, jsonify, request
 
 from .. import schema
 from ..losses import LossWeights
-from . import db, pipeline, storage
+from . import data, db, pipeline, storage
 from .errors import APIError, json_body
 from .jobs import replay_track
 from .projects import get_project
@@ -24,8 +24,9 @@ DEFAULTS = {"scene": {}, "body": {"height_m": None, "mass_kg": None}, "ground": 
 REPLAY_ARRAYS = ("joints_world", "joints_cam", "root_pos_world", "root_quat_world", "com_world")
 
 
-def validate(kind: str, doc: dict) -> None:
-    """Against shared/schemas/<kind>.schema.json, plus what a schema cannot say."""
+def validate(kind: str, doc: dict, fps: float | None = None) -> None:
+    """Against shared/schemas/<kind>.schema.json, plus what a schema cannot say (settings: at the project's
+    frame rate `fps`, when known)."""
     if kind == "scene":
         schema.validate("scene", doc)
         return
@@ -49,7 +50,7 @@ def validate(kind: str, doc: dict) -> None:
                     f"weights.{k}",
                 )
         try:
-            pipeline.check_settings(doc)
+            pipeline.check_settings(doc, fps)
         except schema.SchemaError as e:
             raise APIError(422, "invalid", f"settings: {e}", e.field) from None
 
@@ -122,6 +123,11 @@ def _expected_version() -> int:
         ) from None
 
 
+def _project_fps(pid: str) -> float | None:
+    path = storage.project_dir(pid) / "detections.json"
+    return float(data.cache().get(path)["doc"]["fps"]) if path.exists() else None
+
+
 def _get(pid: str, kind: str):
     get_project(pid)
     return _answer(kind, *current(pid, kind))
@@ -131,7 +137,7 @@ def _put(pid: str, kind: str):
     get_project(pid)
     expect = _expected_version()
     doc = json_body()
-    validate(kind, doc)
+    validate(kind, doc, _project_fps(pid) if kind == "settings" else None)
     version = db.store_document(db.get_db(), pid, kind, expect, doc)
     if version is None:
         have = current(pid, kind)[0]

@@ -269,7 +269,9 @@ class JobRunner:
         pid = job["project_id"]
         scene, body, settings = self._snapshot(job)
         rec = pipeline.prepared(self._reconstruction(job), scene, body)
-        result = rec.result(pipeline.optimize_config(settings), [], budget=settings.get("budget", "fast"))
+        result = rec.result(
+            pipeline.optimize_config(settings), [], budget=settings.get("budget", pipeline.DEFAULT_BUDGET)
+        )
         storage.write_json(storage.project_dir(pid, self.root) / "kinematic.json", result)
         return {"frames": len(result["tracks"]["kinematic"]["joints_world"])}
 
@@ -340,7 +342,9 @@ class JobRunner:
 
     def _store_physics(self, conn, job: dict, rec, cfg, windows: list, settings: dict) -> None:
         pid, jid = job["project_id"], job["id"]
-        result = rec.result(cfg, windows, budget=settings.get("budget", "fast"), executor=self.config["EXECUTOR"])
+        result = rec.result(
+            cfg, windows, budget=settings.get("budget", pipeline.DEFAULT_BUDGET), executor=self.config["EXECUTOR"]
+        )
         d = storage.job_dir(pid, jid, self.root)
         storage.write_json(d / "controls.json", {str(w.start): [float(v) for v in w.x] for w in windows})
         storage.write_json(d / "result.json", result)

@@ -19,34 +19,31 @@ from pathlib import Path
 import numpy as np
 
 from ..kinematic import KinematicConfig
-from ..optimize import Handover, OptimizeConfig, WindowResult, config_for_budget, optimize_windows
+from ..optimize import (
+    FPS_RANGE,
+    Handover,
+    OptimizeConfig,
+    WindowResult,
+    check_windows,
+    config_for_budget,
+    optimize_windows,
+)
 from ..reconstruct import Reconstruction, make_executor
 from ..rollout import WindowRecord
 from ..rotation import quat_to_matrix
-from ..schema import SchemaError, to_plain
+from ..schema import SchemaError, load_shared, to_plain
 from ..sim import SimState
 from . import storage
 
-SETTINGS_KEYS = (
-    "window_s",
-    "overlap_s",
-    "knot_every_s",
-    "window_frames",
-    "overlap_frames",
-    "knot_every_frames",
-    "controller",
-    "popsize",
-    "iterations",
-    "sigma0",
-    "seed",
-    "solver_iterations",
-    "reanchor_com_m",
-    "reanchor_root_deg",
-    "reanchor_retry",
-    "reanchor_blend_s",
-    "reanchor_blend_frames",
-    "independent_windows",
-)
+# The settings document's fields are the properties of shared/schemas/settings.schema.json, routed so:
+# `budget` picks the preset (config_for_budget), `weights` are LossWeights fields over the default weights,
+# FRAME_KEYS choose the frames to reconstruct (Reconstruction's trim, KinematicConfig.max_gap_s), and every
+# other property is the OptimizeConfig field of its name (SETTINGS_KEYS; a test keeps them in step).
+SETTINGS_PROPERTIES = load_shared("schemas/settings.schema.json")["properties"]
+DEFAULT_BUDGET = SETTINGS_PROPERTIES["budget"]["default"]
+FRAME_KEYS = ("trim", "max_gap_s")
+SETTINGS_KEYS = tuple(k for k in SETTINGS_PROPERTIES if k not in ("budget", "weights", *FRAME_KEYS))
+REFERENCE_FPS = 30.0  # the rate the windows are checked at while a project has no detections yet
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 
 
@@ -55,26 +52,29 @@ def optimize_config(settings: dict) -> OptimizeConfig:
     overrides = {k: settings[k] for k in SETTINGS_KEYS if k in settings}
     if "weights" in settings:
         overrides["weights"] = settings["weights"]  # a dict of LossWeights fields (config_for_budget)
-    return config_for_budget(settings.get("budget", "fast"), **overrides)
+    return config_for_budget(settings.get("budget", DEFAULT_BUDGET), **overrides)
 
 
-def check_settings(settings: dict) -> None:
-    """Relations the schema cannot say; raises SchemaError naming the field."""
-    w, o = settings.get("window_frames", 16), settings.get("overlap_frames", 6)
-    if o >= w - 1:
-        raise SchemaError(
-            f"overlap_frames {o} must be smaller than window_frames - 1 = {w - 1}; shorten the overlap",
-            field="overlap_frames",
-        )
+def check_settings(settings: dict, fps: float | None = None) -> None:
+    """Relations the schema cannot say, by the engine's own rules: OptimizeConfig's checks (config_for_budget)
+    and the window rule (at_fps, check_windows) at `fps`, the project's frame rate (REFERENCE_FPS while it is
+    unknown or outside the engine's range; a physics job plans at its own). Raises SchemaError naming the field."""
     trim = settings.get("trim")
     if trim is not None and trim[0] > trim[1]:
         raise SchemaError(f"trim {trim}: the first frame comes after the last; give [first, last]", field="trim")
+    if fps is None or not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+        fps = REFERENCE_FPS
+    try:
+        check_windows(optimize_config(settings).at_fps(fps))
+    except ValueError as e:  # the engine's messages start with the field's name
+        name = str(e).split(" ", 1)[0].rstrip(":")
+        raise SchemaError(str(e), field=name if name in SETTINGS_PROPERTIES else None) from None
 
 
 def frame_settings(settings: dict | None) -> dict:
     """The settings that decide which frames are reconstructed (and so the kinematic stage)."""
     settings = settings or {}
-    return {k: settings[k] for k in ("trim", "max_gap_s") if settings.get(k) is not None}
+    return {k: settings[k] for k in FRAME_KEYS if settings.get(k) is not None}
 
 
 class ReconstructionCache:
