@@ -6,11 +6,8 @@
   chunks. Results do not depend on N (every rollout restores the same saved state).
 - `RayExecutor` (physmotion.cluster): the same protocol on Ray actors.
 
-Protocol: `set_context(ctx)`, `evaluate(X)`, `residuals(X)` (the loss as residual vectors, for the least-squares
-optimizer), `detail(x)` for one window at a time, and for several
-windows at once (parallel segments, physmotion.segments): `set_contexts({key: ctx})`,
-`evaluate_many([(key, X), ...])` (all rows in one batch, split evenly over the workers) and
-`detail_many([(key, x), ...])`.
+The protocol is `Executor` (one window at a time: what optimize_windows uses) and `MultiWindowExecutor`
+(several windows in one batch: parallel segments, physmotion.segments); all three satisfy both.
 """
 
 from __future__ import annotations
@@ -18,11 +15,51 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import traceback
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from .body import Body
-from .rollout import Evaluator, WindowContext
+from .rollout import Evaluator, WindowContext, WindowRecord
+
+
+@runtime_checkable
+class Executor(Protocol):
+    """Where one window's rollouts run: its context is set once, then batches of control parameters are
+    rolled out from the window's saved start state (results do not depend on n_workers)."""
+
+    n_workers: int
+    """Rollouts that run at once (1 in this process)."""
+
+    def set_context(self, ctx: WindowContext) -> None:
+        """The window the following calls roll out."""
+
+    def evaluate(self, X: np.ndarray) -> np.ndarray:
+        """(B, n_params) -> (B,) losses."""
+
+    def residuals(self, X: np.ndarray) -> list:
+        """(B, n_params) -> B residual vectors whose squares sum to the losses (None where a rollout diverged),
+        for the least-squares optimizer."""
+
+    def detail(self, x: np.ndarray) -> WindowRecord:
+        """One rollout again, with full states and contacts at every recorded frame."""
+
+    def close(self) -> None:
+        """Release the workers and their physics clients."""
+
+
+@runtime_checkable
+class MultiWindowExecutor(Executor, Protocol):
+    """Several windows' rollouts in one batch (parallel segments), windows named by a key."""
+
+    def set_contexts(self, table: dict) -> None:
+        """{key: WindowContext}: the windows the following calls roll out."""
+
+    def evaluate_many(self, items: list) -> list:
+        """[(key, X), ...] -> [(B_i,) losses, ...]: all rows in one batch, split evenly over the workers."""
+
+    def detail_many(self, items: list) -> list:
+        """[(key, x), ...] -> [WindowRecord, ...]."""
 
 
 def default_workers() -> int:

@@ -14,6 +14,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import cma
 import numpy as np
@@ -36,6 +37,9 @@ from .rotation import (
 )
 from .sim import SimState, SimulationDiverged
 from .tracking import TrackingGains, frame_reference, step_reference
+
+if TYPE_CHECKING:
+    from .executor import Executor
 
 
 class Cancelled(Exception):
@@ -744,7 +748,7 @@ def restart(prob: PhysicsProblem, h: Handover, f: int) -> Handover:
 
 def optimize_windows(
     prob: PhysicsProblem,
-    executor,
+    executor: Executor,
     cfg: OptimizeConfig,
     *,
     on_progress=None,
@@ -928,7 +932,7 @@ def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
 
 
 def replay_windows(
-    prob: PhysicsProblem, executor, cfg: OptimizeConfig, params: dict, start_state: SimState | None = None
+    prob: PhysicsProblem, executor: Executor, cfg: OptimizeConfig, params: dict, start_state: SimState | None = None
 ) -> list[WindowResult]:
     """Simulate stored controls ({window start frame: parameters}; missing windows: the kinematic
     targets) window by window, no optimization: the instant feedback for a scene or body edit."""

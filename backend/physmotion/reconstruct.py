@@ -23,7 +23,7 @@ import numpy as np
 
 from . import schema
 from .body import build_body
-from .executor import InlineExecutor, LocalExecutor, WorkerError, default_workers
+from .executor import InlineExecutor, LocalExecutor, MultiWindowExecutor, WorkerError, default_workers
 from .kinematic import KinematicConfig, fit_kinematic
 from .observations import load_detections
 from .optimize import (
@@ -46,7 +46,9 @@ from .schema import to_plain, write_json_atomic
 from .sim import SimulationDiverged, resolve_scene
 
 
-def make_executor(kind: str, body, scene, dt_s: float, workers: int | None, solver_iterations: int):
+def make_executor(
+    kind: str, body, scene, dt_s: float, workers: int | None, solver_iterations: int
+) -> MultiWindowExecutor:
     if kind == "inline" or workers == 0:
         return InlineExecutor(body, scene, dt_s, solver_iterations)
     if kind == "local":

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .executor import MultiWindowExecutor
 from .optimize import (
     Cancelled,
     OptimizeConfig,
@@ -120,7 +121,7 @@ class _Batcher:
     segment order) and each turn runs on that segment's own saved generator state: every segment
     draws exactly what it would draw alone, whatever the thread scheduling."""
 
-    def __init__(self, executor, segments: list):
+    def __init__(self, executor: MultiWindowExecutor, segments: list):
         self.ex = executor
         self.cv = threading.Condition()
         self.order = sorted(segments)
@@ -224,7 +225,7 @@ class _Batcher:
 
 
 class _SegmentExecutor:
-    """What one segment's optimize_windows sees: the executor protocol, served by the batcher."""
+    """What one segment's optimize_windows sees: the Executor protocol, served by the batcher."""
 
     def __init__(self, batcher: _Batcher, seg: int, n_workers: int):
         self.b, self.seg, self.n_workers = batcher, seg, n_workers
@@ -239,13 +240,16 @@ class _SegmentExecutor:
     def detail(self, x):
         return self.b.submit(self.seg, ("detail", (self.seg, self.version), self.ctx, np.asarray(x)))
 
+    def residuals(self, X):
+        raise ValueError("parallel segments batch CMA-ES generations together; the residuals are not batched")
+
     def close(self) -> None:
         pass
 
 
 def optimize_segment_windows(
     prob: PhysicsProblem,
-    executor,
+    executor: MultiWindowExecutor,
     cfg: OptimizeConfig,
     windows: list,
     segs: list,
@@ -439,7 +443,7 @@ class SegmentRun:
 
 def optimize_segments(
     prob: PhysicsProblem,
-    executor,
+    executor: MultiWindowExecutor,
     cfg: OptimizeConfig,
     n_segments: int,
     *,

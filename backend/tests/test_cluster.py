@@ -14,7 +14,7 @@ import pytest
 import ray  # noqa: E402  (cluster extra; a missing install must fail, not skip)
 
 from physmotion.cluster import RayExecutor  # noqa: E402
-from physmotion.executor import LocalExecutor, WorkerError  # noqa: E402
+from physmotion.executor import LocalExecutor, MultiWindowExecutor, WorkerError  # noqa: E402
 from physmotion.optimize import config_for_budget, substeps_for  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -86,6 +86,7 @@ def test_local_ray_equals_the_local_pool(problem, monkeypatch):
     assert not ray.is_initialized()
     ex = RayExecutor(prob.body, None, dt, n_workers=2)
     assert ex._started_ray and ray.available_resources().get("CPU", 0) >= 0
+    assert isinstance(ex, MultiWindowExecutor)  # the protocol the optimizer and parallel segments use
     _same(ref, _run(prob, cfg, executor=ex))
     assert not ray.is_initialized()  # the Ray it started is shut down on close
 
