@@ -49,6 +49,7 @@ def run(tmp_path_factory):
     return report, out
 
 
+@pytest.mark.slow
 def test_the_three_tables_have_every_clip_budget_and_trajectory(run):
     report, out = run
     ctl = report["controller"]["rows"]
@@ -80,6 +81,7 @@ def test_the_three_tables_have_every_clip_budget_and_trajectory(run):
     assert json.loads((out / "budget.json").read_text())["optimizer"]["rows"]["walk"]["8×5"]["evaluations"] == 41
 
 
+@pytest.mark.slow
 def test_more_generations_never_end_with_a_higher_loss(run):
     """Same seed, same window, same popsize: the longer run samples what the shorter one did, then more."""
     report, _ = run

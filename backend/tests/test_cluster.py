@@ -20,6 +20,8 @@ from physmotion.optimize import config_for_budget, substeps_for  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 from test_optimize import TINY, _run, standing_problem  # noqa: E402
 
+pytestmark = pytest.mark.slow  # a local Ray and a Ray cluster of separate processes
+
 # The commands docker-compose.yml runs (test_compose.py checks they are the same strings).
 HEAD_CMD = (
     "ray start --head --node-ip-address={ip} --port={port} --num-cpus={cpus} "

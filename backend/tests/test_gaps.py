@@ -63,6 +63,7 @@ def test_a_15_frame_gap_is_reconstructed_through_and_marked(bridged):
     assert np.linalg.norm(np.diff(root[10:29], axis=0), axis=-1).max() < 0.1  # no jump: m per frame, walking
 
 
+@pytest.mark.slow
 def test_the_gap_has_no_image_weight_and_interpolated_references(walk):
     doc = _blank(copy.deepcopy(walk[0]), GAP)
     rec = Reconstruction(doc)

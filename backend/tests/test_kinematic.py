@@ -340,6 +340,7 @@ def test_normal_equations_match_a_dense_jacobian(term):
     assert np.abs(system.solve(damping, -g) - want).max() < 1e-4 * np.abs(want).max()
 
 
+@pytest.mark.slow
 def test_the_temporal_term_smooths_60_fps_as_it_smooths_30_fps():
     """The temporal term's per-frame sigmas are scaled to the frame rate: the same walk (1.3 s, default noise)
     at 60 fps is as smooth as at 30 (unscaled: velocity error 0.27 m/s against 0.17, jitter 2.0x the truth's)."""

@@ -96,6 +96,7 @@ def test_cma_lowers_the_loss_of_a_perturbed_window():
     assert res[0].evaluations == 1 + 20 * 8
 
 
+@pytest.mark.slow
 def test_the_start_velocity_is_searched_where_only_it_can_fix_the_motion():
     """In flight no joint target changes the COM's path: only the start velocity can. The body starts at
     rest while the kinematic track flies at 1 m/s; with the start velocity searched CMA-ES finds it."""
@@ -162,6 +163,7 @@ def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state
 
 
 @pytest.mark.parametrize("controller", ["aia", "track"])
+@pytest.mark.slow
 def test_same_seed_same_result_and_workers_do_not_change_it(controller):
     prob = standing_problem(T=12)
     cfg = config_for_budget("fast", controller=controller, **TINY)
@@ -247,6 +249,7 @@ def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
     assert np.allclose(h2.state.base_pos, initial_state(prob, 5).base_pos)
 
 
+@pytest.mark.slow
 def test_a_window_lost_after_a_chained_start_is_optimized_again_from_the_kinematic_state_at_its_start():
     """reanchor_retry: the jump moves from where the lost window ended to where it began (the body was
     still close there), the window before hands over again, and a replay of the stored controls runs
@@ -515,6 +518,7 @@ def test_the_residual_vector_sums_to_the_loss():
     assert np.allclose([r @ r for r in ev.residuals(X)], ev.evaluate(X), rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_levenberg_marquardt_lowers_a_perturbed_window_more_than_cma_es_at_the_same_budget():
     """The spline offsets start 0.15 rad off: with the same 161 rollouts one Gauss-Newton step beats CMA-ES."""
     prob = standing_problem(T=9)
@@ -529,6 +533,7 @@ def test_levenberg_marquardt_lowers_a_perturbed_window_more_than_cma_es_at_the_s
     assert lm.record.loss < 0.8 * cma_run.record.loss  # one Jacobian step (84 parameters, 161 rollouts)
 
 
+@pytest.mark.slow
 def test_levenberg_marquardt_gives_the_same_result_with_one_or_two_workers():
     prob = standing_problem(T=12)
     cfg = config_for_budget("fast", optimizer="lm", **{**TINY, "iterations": 30})

@@ -60,6 +60,7 @@ def test_replay_of_stored_controls_reproduces_the_track_and_edits_change_it(run)
     assert not np.allclose(slippery[-1].record.base_pos, windows[-1].record.base_pos, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_cli_reconstruct_writes_a_result_and_refuses_bad_input(clip, tmp_path):
     det, _ = clip
     src = tmp_path / "det.json"

@@ -169,6 +169,7 @@ def pool_run(rec, cfg):
         return optimize_segments(rec.prob, ex, cfg, 2)
 
 
+@pytest.mark.slow
 def test_same_seed_same_segments(rec, cfg, inline_run, pool_run):
     with InlineExecutor(rec.body, rec.scene, rec.dt_s(cfg)) as ex:
         _same(inline_run, optimize_segments(rec.prob, ex, cfg, 2))
@@ -180,6 +181,7 @@ def test_same_seed_same_segments(rec, cfg, inline_run, pool_run):
     assert np.allclose(a, b, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_ray_equals_the_local_pool(rec, cfg, pool_run, monkeypatch):
     import ray
 

@@ -289,6 +289,7 @@ def test_a_long_gap_with_no_person_is_accepted_at_upload(client, detections):
     assert r.status_code == 201, r.get_data(as_text=True)[:300]
 
 
+@pytest.mark.slow
 def test_a_frame_of_750000_keypoints_is_refused_at_once(client, app, detections):
     doc = copy.deepcopy(detections)
     doc["frames"][5]["keypoints"] = [[1.0, 2.0, 0.5]] * 750_000

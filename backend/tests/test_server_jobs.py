@@ -173,6 +173,7 @@ def test_reoptimizing_a_range_keeps_the_windows_outside_it(client, project):
         sdb.get_db().execute("UPDATE projects SET physics_job=? WHERE id=?", (jid, pid))
 
 
+@pytest.mark.slow
 def test_cancel_then_resume_a_physics_job(client, app):
     pid = client.post("/api/projects", json={"detections": clip(14)}).json["id"]
     v = client.get(f"/api/projects/{pid}/settings").json["version"]

@@ -13,6 +13,8 @@ import pytest
 import requests  # noqa: E402  (test extra; a missing install must fail, not skip)
 from server_fixtures import API_HEADERS, ServerProcess, clip, parse_sse, write_instance_config  # noqa: E402
 
+pytestmark = pytest.mark.slow  # each test runs (and kills) a server process and physics jobs
+
 SETTINGS = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 8, "seed": 3}
 
 

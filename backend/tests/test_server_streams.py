@@ -11,6 +11,8 @@ import pytest
 import requests
 from server_fixtures import API_HEADERS, ServerProcess, clip, open_streams, write_instance_config
 
+pytestmark = pytest.mark.slow  # each test starts a gunicorn server process
+
 SETTINGS = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 3}
 
 
