@@ -90,8 +90,9 @@ def test_more_generations_never_end_with_a_higher_loss(run):
         assert long[: len(short)] == pytest.approx(
             short, rel=1e-12
         )  # the same samples (to rounding: numpy sums differ in the last bit with memory alignment)
-        assert long[-1] <= short[-1]
-        assert all(b <= a for a, b in zip(long, long[1:]))
+        slack = 1e-12 * abs(short[-1])  # the same rounding as above: equal losses may differ in the last bit
+        assert long[-1] <= short[-1] + slack
+        assert all(b <= a + slack for a, b in zip(long, long[1:]))
         assert runs["8×5"]["loss"] == pytest.approx(long[-1], rel=1e-12)  # the replayed best: the same to rounding
 
 
