@@ -30,7 +30,7 @@ ABLATION_VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
 """Kinematic variants of the paper's table 2 (+S, +SO, ...) and ours with the contact term (+SO+GTC),
 passed as KinematicConfig(variant=...)."""
 
-# What issue 2 asks the benchmark to show (checked in the summary).
+# The synthetic suites' targets (physics against kinematic; checked in the summary).
 TARGETS = {
     "foot_skate_reduction_pct": 75.0,  # physics vs kinematic, at least
     "vel_err_reduction_pct": 30.0,  # at least

@@ -107,25 +107,16 @@ class OptimizeConfig:
     kinematic COM, or the pelvis `reanchor_root_deg` off, the body has lost track (fallen, spun
     away) and no later window can bring it back; the next window then starts again from the
     kinematic state instead. Each re-anchoring is a state jump that the result reports (frame,
-    COM and pelvis errors); the motion between two of them is physically consistent. Measured on
-    the first 40 frames of the six training clips at `fast` (MPJPE-G of the physics track):
-    session 3, off 264 mm, 0.25 m / 60 deg 167 mm, 0.15 m / 30 deg 127 mm; session 5 (contact
-    term in the kinematic stage, 3-frame crossfade), seeds 0 / 1: 0.15 m / 30 deg 106 / 137 mm
-    (5 / 4 of 18 handovers re-anchored), 0.08 m / 15 deg 88 / 109 mm (6 / 7; velocity error,
-    skate and jitter lower too), 0.05 m / 10 deg 78 mm (11, seed 0), every window (independent
-    windows) 74 mm (16). Fewer jumps against a body that stays on the video: 0.08 m / 15 deg."""
+    COM and pelvis errors); the motion between two of them is physically consistent. The bound's
+    measured trade-off (fewer jumps against a body that stays on the video): docs/design/engine.md,
+    "Re-anchoring"."""
     reanchor_root_deg: float = 15.0
     """Pelvis orientation error that counts as lost track (with reanchor_com_m > 0)."""
     reanchor_retry: bool = True
     """When a window that started from its predecessor's simulated end state (within the bound above) ends
     lost, optimize it once more from the kinematic state at its own first frame, and keep that if it then
-    ends within the bound: the state jump falls where the body was still close to its track (0.8-6.0 cm
-    on the mini bench) rather than where it had already drifted away (8-20 cm). Mini bench (first 40
-    frames, six clips, `fast`), seeds 0-3, MPJPE-G / velocity error / foot skate: off 58.0 / 84.5 / 68.5 /
-    69.7 mm (70.2), 0.492 / 0.521 / 0.496 / 0.543 m/s (0.513), 5.4 / 7.9 / 8.0 / 7.5 % (7.2), 14
-    re-anchorings; on 51.5 / 85.3 / 64.3 / 63.4 (66.1), 0.455 / 0.486 / 0.458 / 0.503 (0.476; lower on every
-    seed), 6.5 / 6.4 / 7.2 / 5.0 (6.3), 16 re-anchorings, each a smaller jump; 15 windows of 96 optimized
-    twice (docs/design/engine.md, "Re-anchoring")."""
+    ends within the bound: the state jump falls where the body was still close to its track rather than where
+    it had already drifted away (figures: docs/design/engine.md, "Re-anchoring")."""
     reanchor_blend_s: float = 0.1
     """Crossfade a re-anchoring over this long (3 frames at 30 fps; at most the overlap - 1 frames; 0: a
     one-frame jump): the frames after the jump, which the lost window also simulated, show its pose fading
@@ -137,17 +128,12 @@ class OptimizeConfig:
     """Search the root's start velocity too (m/s, rad/s: the initial CMA-ES step of its 3 linear and 3
     angular components; () or 0: off) in every window that starts from the kinematic state (the first,
     and the one after a re-anchoring). That state's velocity is a finite difference of the kinematic
-    track, a guess (at frame 0 the pelvis's is 0.25-0.8 m/s off the truth's); the velocity is part of
-    the unknown initial state, not a force: the motion from it on is simulated. Mini bench (first 40
-    frames, six clips, `fast`), mean of seeds 0-3, MPJPE-G / velocity error / skate / re-anchorings:
-    off 79.0 mm / 0.655 m/s / 10.7 % / 19; 0.3 78.4 / 0.594 / 12.1 / 13; 0.15 74.4 / 0.580 / 9.5 / 11;
-    0.08 73.7 / 0.564 / 9.9 / 10 (velocity lower than off on every seed); the same 6 parameters with
-    no effect (1e-6) 0.67 m/s and 4-6 re-anchorings a seed, like off: the gain is the velocity's."""
+    track, a guess; the velocity is part of the unknown initial state, not a force: the motion from it on
+    is simulated (figures: docs/design/engine.md, "The start velocity is searched")."""
     start_velocity_pivot: bool = True
     """Where the start frame has a planted foot, realize the searched start velocity as a rotation of the
-    whole body about the planted sole points (a free root velocity would slide the foot). Mini bench at
-    sigma 0.3, seeds 0-3: pivot 78.4 mm / 0.594 m/s / 12.1 % / 13 re-anchorings, free 79.0 / 0.598 / 11.9 /
-    15: no measurable difference; kept for the reason given."""
+    whole body about the planted sole points (a free root velocity would slide the foot; measured no
+    different on the mini bench, kept for that reason)."""
     independent_windows: bool = False
     """The paper's protocol for its Human3.6M table (§4): every window starts from the kinematic
     track at its first frame (not from the previous window's end), and the windows are joined by
@@ -195,12 +181,7 @@ class OptimizeConfig:
         )
 
 
-# `default` was 20 x 80 until session 11. Mini bench (first 40 frames of the six training clips),
-# seeds 0-3, MPJPE-G / velocity error / skate / jitter: 20 x 80 45.2 / 77.2 / 58.6 / 55.4 mm (59.1),
-# 0.391 / 0.412 / 0.428 / 0.407 m/s (0.410), 2.9 / 4.0 / 8.0 / 3.0 % (4.5), 1.00 / 1.00 / 0.99 / 0.98;
-# 24 x 120 (1.8x the rollouts) 40.3 / 74.7 / 54.1 / 48.1 (54.3), 0.388 / 0.393 / 0.395 / 0.388 (0.391),
-# 3.4 / 7.0 / 2.4 / 2.3 (3.8), 0.96 / 0.97 / 0.95 / 0.95: MPJPE-G, velocity and jitter lower on every
-# seed, skate mixed (docs/design/engine.md, "CMA-ES budgets").
+# The budgets' measured trade-offs: docs/design/engine.md, "CMA-ES budgets".
 BUDGETS = {
     "fast": dict(popsize=12, iterations=30),
     "default": dict(popsize=24, iterations=120),
