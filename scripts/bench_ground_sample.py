@@ -2,7 +2,7 @@
 """Ground-plane estimate on the bundled real video against its lab calibration.
 
 The sample (backend/data/samples/pose2sim_single_person_cam01.mp4) comes with the lab's Qualisys
-calibration (pose2sim_calib.qca.txt, same package and licence), read by physmotion.triangulate
+calibration (pose2sim_calib.qca.txt, same package and licence), read by physmotion.bench.triangulate
 (read_qualisys: its conventions are in that module's docstring); the world's z is up, so the floor
 normal in cam01's OpenCV coordinates (x right, y down, z forward) is R (0, 0, 1) = (r13, -r23, -r33).
 Check printed below: the man stands in frame 0, and the line from his ankles to his shoulders
@@ -29,7 +29,7 @@ SAMPLES = ROOT / "backend" / "data" / "samples"
 
 
 def calibrated_floor_normal(path: Path, camera: str = "cam01") -> np.ndarray:
-    from physmotion.triangulate import CalibrationError, floor_normal_cam, read_qualisys
+    from physmotion.bench.triangulate import CalibrationError, floor_normal_cam, read_qualisys
 
     try:
         cams = read_qualisys(path)
@@ -56,8 +56,8 @@ def main() -> int:
     ap.add_argument("--priors", default="0,10,50", help="ground_roll_prior values to compare")
     ap.add_argument("--synthetic", type=int, metavar="N", help="the benchmark clips' first N frames instead")
     args = ap.parse_args()
-    from physmotion.kinematic import KinematicConfig, fit_kinematic
-    from physmotion.skeleton import load_skeleton
+    from physmotion.body.skeleton import load_skeleton
+    from physmotion.kinematic.fit import KinematicConfig, fit_kinematic
 
     if args.synthetic:
         return synthetic(args.synthetic, [float(x) for x in args.priors.split(",")])
@@ -100,8 +100,8 @@ def main() -> int:
 
 
 def synthetic(frames: int, priors: list) -> int:
-    from physmotion.kinematic import KinematicConfig, fit_kinematic
-    from physmotion.synth import TRAIN_CLIPS, make_clip
+    from physmotion.bench.synth import TRAIN_CLIPS, make_clip
+    from physmotion.kinematic.fit import KinematicConfig, fit_kinematic
 
     clips = [make_clip(name, max_frames=frames) for name in TRAIN_CLIPS]
     for prior in priors:

@@ -20,8 +20,8 @@ KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct")
 
 def fit_one(clip: str, seed: int, frames: int | None) -> dict:
     """Fit one clip here (whatever `physmotion` this interpreter imports); its timings and scores."""
-    from physmotion.bench import _as_track, make_clip, score_track
-    from physmotion.kinematic import fit_kinematic
+    from physmotion.bench.suite import _as_track, make_clip, score_track
+    from physmotion.kinematic.fit import fit_kinematic
 
     det, gt = make_clip(clip, seed=seed, noise="default", max_frames=frames)
     t0 = time.perf_counter()

@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from physmotion.kinematic import KinematicConfig, fit_kinematic
-from physmotion.metrics import planted_motion, score_track
-from physmotion.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.metrics import planted_motion, score_track
+from physmotion.bench.synth import TRAIN_CLIPS, make_clip
+from physmotion.kinematic.fit import KinematicConfig, fit_kinematic
 
 
 def ankle_motion_mm(joints_cam: np.ndarray, names: list, truth: dict) -> float:

@@ -23,11 +23,11 @@ import sys
 import numpy as np
 
 import kinematic_cache
-from physmotion.bench import run_clip
-from physmotion.kinematic import KinematicConfig
-from physmotion.optimize import config_for_budget
+from physmotion.bench.suite import run_clip
+from physmotion.bench.synth import TRAIN_CLIPS
+from physmotion.kinematic.fit import KinematicConfig
+from physmotion.physics.optimize import config_for_budget
 from physmotion.reconstruct import reconstruct
-from physmotion.synth import TRAIN_CLIPS
 
 KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct", "jitter_ratio", "float_pct")
 

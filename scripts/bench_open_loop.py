@@ -22,11 +22,11 @@ import sys
 import numpy as np
 
 import kinematic_cache
-from physmotion.bench_budget import open_loop, open_loop_config
-from physmotion.optimize import _state_com, initial_state, tracking_error, window_context
-from physmotion.rollout import measure_rollout_overhead
-from physmotion.rotation import matrix_to_rotvec, quat_angle, quat_to_matrix
-from physmotion.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.budget import open_loop, open_loop_config
+from physmotion.bench.synth import TRAIN_CLIPS, make_clip
+from physmotion.body.rotation import matrix_to_rotvec, quat_angle, quat_to_matrix
+from physmotion.physics.optimize import _state_com, initial_state, tracking_error, window_context
+from physmotion.physics.rollout import measure_rollout_overhead
 
 AT = (4, 10, 20, 30)
 

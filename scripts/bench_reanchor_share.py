@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physmotion import metrics
+from physmotion.bench import metrics
 from saved_bench import saved_clips
 
 KEYS = ("mpjpe_g_mm", "vel_err_m_s", "foot_skate_pct")

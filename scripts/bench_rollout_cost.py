@@ -21,9 +21,9 @@ import time
 import numpy as np
 
 import kinematic_cache
-from physmotion.optimize import config_for_budget, control_base, initial_state, window_context
-from physmotion.rollout import Evaluator, measure_rollout_overhead
-from physmotion.synth import make_clip
+from physmotion.bench.synth import make_clip
+from physmotion.physics.optimize import config_for_budget, control_base, initial_state, window_context
+from physmotion.physics.rollout import Evaluator, measure_rollout_overhead
 
 
 def main() -> int:

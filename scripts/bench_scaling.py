@@ -54,14 +54,14 @@ class Timed:
 
 
 def run_one(kind, n, prob, cfg, dt):
-    from physmotion.executor import LocalExecutor
-    from physmotion.optimize import optimize_windows
+    from physmotion.physics.executors.local import LocalExecutor
+    from physmotion.physics.optimize import optimize_windows
 
     t0 = time.perf_counter()
     if kind == "local":
         ex = LocalExecutor(prob.body, None, dt, n_workers=n)
     else:
-        from physmotion.cluster import RayExecutor
+        from physmotion.physics.executors.cluster import RayExecutor
 
         ex = RayExecutor(prob.body, None, dt, n_workers=n)
     t_start = time.perf_counter() - t0
@@ -94,8 +94,8 @@ def main(argv=None) -> int:
     import ray
     from test_optimize import standing_problem
 
-    from physmotion import cluster
-    from physmotion.optimize import config_for_budget, substeps_for
+    from physmotion.physics.executors import cluster
+    from physmotion.physics.optimize import config_for_budget, substeps_for
 
     prob = standing_problem(T=a.frames)
     cfg = config_for_budget("fast", iterations=a.iterations, popsize=a.popsize)

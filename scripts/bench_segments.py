@@ -62,12 +62,12 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="interleaved repeats; the fastest of each is shown")
     a = ap.parse_args(argv)
 
-    from physmotion.executor import LocalExecutor
-    from physmotion.metrics import score_track
-    from physmotion.optimize import config_for_budget, initial_state, optimize_windows
+    from physmotion.bench.metrics import score_track
+    from physmotion.bench.synth import make_clip
+    from physmotion.physics.executors.local import LocalExecutor
+    from physmotion.physics.optimize import config_for_budget, initial_state, optimize_windows
+    from physmotion.physics.segments import optimize_segments
     from physmotion.reconstruct import Reconstruction
-    from physmotion.segments import optimize_segments
-    from physmotion.synth import make_clip
 
     det, gt = make_clip(a.clip, max_frames=a.frames or None)
     t0 = time.perf_counter()

@@ -20,10 +20,10 @@ import sys
 import numpy as np
 
 import kinematic_cache
-from physmotion.metrics import foot_skate, planted_and_slid
-from physmotion.optimize import config_for_budget
-from physmotion.rotation import quat_to_matrix, rotvec_to_matrix
-from physmotion.synth import make_clip
+from physmotion.bench.metrics import foot_skate, planted_and_slid
+from physmotion.bench.synth import make_clip
+from physmotion.body.rotation import quat_to_matrix, rotvec_to_matrix
+from physmotion.physics.optimize import config_for_budget
 
 
 def main() -> int:

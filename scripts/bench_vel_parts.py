@@ -24,7 +24,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from bench_vel_where import _joints as joints_against_truth
-from physmotion.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.synth import TRAIN_CLIPS, make_clip
 
 
 def _vel(d: np.ndarray, fps: float) -> np.ndarray:

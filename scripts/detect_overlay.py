@@ -19,9 +19,9 @@ import sys
 import cv2
 import numpy as np
 
-from physmotion.schema import read_json
-from physmotion.skeleton import load_skeleton
-from physmotion.video import Video
+from physmotion.body.skeleton import load_skeleton
+from physmotion.io.schema import read_json
+from physmotion.video.decode import Video
 
 BONES = [
     ("l_shoulder", "r_shoulder"),

@@ -27,11 +27,11 @@ import sys
 import numpy as np
 
 import kinematic_cache
-from physmotion import metrics
-from physmotion.optimize import config_for_budget
-from physmotion.rotation import matrix_to_rotvec, rotvec_to_matrix
-from physmotion.skeleton import load_skeleton
-from physmotion.synth import make_clip
+from physmotion.bench import metrics
+from physmotion.bench.synth import make_clip
+from physmotion.body.rotation import matrix_to_rotvec, rotvec_to_matrix
+from physmotion.body.skeleton import load_skeleton
+from physmotion.physics.optimize import config_for_budget
 
 
 def _common(result: dict, gt: dict):

@@ -8,7 +8,7 @@ import pickle
 from dataclasses import asdict
 from pathlib import Path
 
-from physmotion.kinematic import KinematicConfig
+from physmotion.kinematic.fit import KinematicConfig
 from physmotion.reconstruct import Reconstruction
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import requests
 
-from physmotion.synth import make_clip
+from physmotion.bench.synth import make_clip
 
 
 def free_port() -> int:

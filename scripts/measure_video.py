@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from physmotion.video import Video, scaled_size
+from physmotion.video.decode import Video, scaled_size
 
 
 def rss_mb() -> float:
@@ -34,7 +34,7 @@ def peak_mb() -> float:
 
 
 def speed(videos: list[str], sides: list[int]) -> None:
-    from physmotion.detect import detect_video
+    from physmotion.video.detect import detect_video
 
     for path in videos:
         v = Video(path)

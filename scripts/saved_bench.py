@@ -5,7 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-from physmotion.synth import make_clip
+from physmotion.bench.synth import make_clip
 
 
 def saved_clips(folder: Path):

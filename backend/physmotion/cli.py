@@ -10,11 +10,14 @@ from . import __version__
 
 # name -> (module, help). Each module defines add_args(parser) and main(args) -> int.
 COMMANDS = {
-    "detect": ("physmotion.detect", "detect 2d/3d landmarks in a video -> detections.json"),
-    "import": ("physmotion.importers", "convert keypoints from other detectors -> detections.json"),
+    "detect": ("physmotion.video.detect", "detect 2d/3d landmarks in a video -> detections.json"),
+    "import": ("physmotion.io.importers", "convert keypoints from other detectors -> detections.json"),
     "reconstruct": ("physmotion.reconstruct", "video or detections -> physically simulated motion (result.json)"),
-    "bench": ("physmotion.bench", "benchmark: synthetic (motion capture) or real (calibrated multi-view footage)"),
-    "export": ("physmotion.export", "result.json -> BVH, GLB, CSV or JSON of the motion"),
+    "bench": (
+        "physmotion.bench.suite",
+        "benchmark: synthetic (motion capture) or real (calibrated multi-view footage)",
+    ),
+    "export": ("physmotion.io.export", "result.json -> BVH, GLB, CSV or JSON of the motion"),
     "serve": ("physmotion.server", "the HTTP service and the studio (binds 127.0.0.1 by default)"),
 }
 

@@ -21,12 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import schema
-from .body import build_body
-from .executor import InlineExecutor, LocalExecutor, MultiWindowExecutor, WorkerError, default_workers
-from .kinematic import KinematicConfig, fit_kinematic
-from .observations import load_detections
-from .optimize import (
+from .body.model import build_body
+from .io import schema
+from .io.observations import load_detections
+from .io.result import coverage, physics_arrays, self_metrics, track_dict, window_summary
+from .io.schema import to_plain, write_json_atomic
+from .kinematic.fit import KinematicConfig, fit_kinematic
+from .physics.executors.local import InlineExecutor, LocalExecutor, MultiWindowExecutor, WorkerError, default_workers
+from .physics.optimize import (
     BUDGETS,
     CONTROLLERS,
     OptimizeConfig,
@@ -40,10 +42,8 @@ from .optimize import (
     substeps_for,
     window_context,
 )
-from .result import coverage, physics_arrays, self_metrics, track_dict, window_summary
-from .rollout import measure_rollout_overhead
-from .schema import to_plain, write_json_atomic
-from .sim import SimulationDiverged, resolve_scene
+from .physics.rollout import measure_rollout_overhead
+from .physics.sim import SimulationDiverged, resolve_scene
 
 
 def make_executor(
@@ -54,7 +54,7 @@ def make_executor(
     if kind == "local":
         return LocalExecutor(body, scene, dt_s, workers or default_workers(), solver_iterations)
     if kind == "ray":
-        from .cluster import RayExecutor  # optional install group `cluster`
+        from .physics.executors.cluster import RayExecutor  # optional install group `cluster`
 
         return RayExecutor(body, scene, dt_s, workers or default_workers(), solver_iterations)
     raise ValueError(f"unknown executor {kind!r}; expected local, ray or inline")
@@ -201,7 +201,7 @@ class Reconstruction:
         """CMA-ES over the windows (those overlapping `frames` if given; those after the window that
         handed over `after`, resuming); returns WindowResults, in video frames.
         segments > 1: the whole clip in that many parallel segments sharing `segment_overlap`
-        windows, joined and replayed continuously (physmotion.segments; the report goes into the
+        windows, joined and replayed continuously (physmotion.physics.segments; the report goes into the
         result's `segments`)."""
         t1 = time.time()
         if segments > 1 and (frames is not None or start_state is not None or warm is not None or after is not None):
@@ -232,7 +232,7 @@ class Reconstruction:
                     after=after,
                 )
             elif segments > 1:
-                from .segments import optimize_segments
+                from .physics.segments import optimize_segments
 
                 run = optimize_segments(
                     self.prob,
@@ -458,7 +458,7 @@ def reconstruct(
     trim=None,
 ) -> dict:
     """Detections (a physmotion.detections/1 dict or path) -> physmotion.result/1 dict.
-    segments > 1: parallel segments (physmotion.segments). trim: (first, last) frames to reconstruct."""
+    segments > 1: parallel segments (physmotion.physics.segments). trim: (first, last) frames to reconstruct."""
     rec = Reconstruction(
         detections,
         ground=ground,
@@ -626,7 +626,7 @@ def main(args) -> int:
         ground = _load_optional(args.ground, "ground")
         scene = _load_optional(args.scene, "scene")
         if src.suffix.lower() in VIDEO_SUFFIXES:
-            from .detect import detect_video  # optional install group `detect`
+            from .video.detect import detect_video  # optional install group `detect`
 
             print(f"detecting landmarks in {src} ...", file=sys.stderr)
             detections = detect_video(str(src), fx=args.fx)

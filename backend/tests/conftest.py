@@ -14,8 +14,8 @@ import copy
 import numpy as np
 import pytest
 
-from physmotion.rotation import rotvec_to_matrix
-from physmotion.skeleton import load_skeleton
+from physmotion.body.rotation import rotvec_to_matrix
+from physmotion.body.skeleton import load_skeleton
 
 
 def _camera_pose(height_m=1.5, pitch_deg=12.0, roll_deg=3.0, distance_m=4.0):

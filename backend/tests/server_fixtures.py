@@ -14,8 +14,8 @@ from pathlib import Path
 
 from flask.testing import FlaskClient
 
+from physmotion.bench.synth import make_clip
 from physmotion.server import create_app
-from physmotion.synth import make_clip
 
 TINY = {"budget": "fast", "window_frames": 8, "overlap_frames": 3, "popsize": 6, "iterations": 3}
 SAMPLE_VIDEO = Path(__file__).resolve().parents[1] / "data" / "samples" / "pose2sim_single_person_cam01.mp4"

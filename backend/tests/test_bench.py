@@ -7,10 +7,10 @@ import types
 import numpy as np
 import pytest
 
-from physmotion import bench
+from physmotion.bench import suite as bench
+from physmotion.bench.synth import make_clip
 from physmotion.cli import build_parser
-from physmotion.schema import validate
-from physmotion.synth import make_clip
+from physmotion.io.schema import validate
 
 
 def fake_reconstruct(detections, budget="fast", workers=None, ground=None, scene=None, seed=0, on_progress=None):
@@ -97,9 +97,9 @@ def test_ablation_calls_the_kinematic_stage_per_variant(monkeypatch, tmp_path):
         _, gt = make_clip("walk", noise="none", max_frames=len(det["frames"]))
         return {"joints_cam": gt["joints_cam"], "joints_world": gt["joints_world"], "joint_names": gt["joint_names"]}
 
-    fake = types.ModuleType("physmotion.kinematic")
+    fake = types.ModuleType("physmotion.kinematic.fit")
     fake.KinematicConfig, fake.fit_kinematic = KinematicConfig, fit_kinematic
-    monkeypatch.setitem(sys.modules, "physmotion.kinematic", fake)
+    monkeypatch.setitem(sys.modules, "physmotion.kinematic.fit", fake)
     ab = bench.run_ablation(["walk"], max_frames=4)
     assert seen == list(bench.ABLATION_VARIANTS)
     assert ab["variants"]["SO+GT"]["mean"]["mpjpe_g_mm"] == pytest.approx(0.0, abs=1e-9)
@@ -148,8 +148,8 @@ def test_several_seeds_give_means_over_seeds_and_their_spread(tmp_path):
 
 
 def test_optimize_settings_reach_the_reconstruction_and_the_report(tmp_path):
-    from physmotion.losses import LossWeights
-    from physmotion.optimize import BUDGETS
+    from physmotion.physics.losses import LossWeights
+    from physmotion.physics.optimize import BUDGETS
 
     seen = []
 

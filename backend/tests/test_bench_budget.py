@@ -1,4 +1,4 @@
-"""The physics stage's error budget (physmotion.bench_budget) on a tiny input: the three tables' structure,
+"""The physics stage's error budget (physmotion.bench.budget) on a tiny input: the three tables' structure,
 and properties that must hold whatever the engine's settings."""
 
 import json
@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from physmotion import bench_budget as bb
+from physmotion.bench import budget as bb
 
 
 def test_budgets_are_parsed_and_cut_to_the_rollout_cap():
@@ -104,7 +104,7 @@ def test_the_truth_pays_less_2d_error_than_a_perturbed_truth():
     assert truth["residual_mm"] < 15 and truth["points"] == len(prob.body.skeleton.result_joints)
     rng = np.random.default_rng(0)
     bp, bq, jq = truth["poses"]
-    from physmotion.rotation import quat_to_rotvec, rotvec_to_quat
+    from physmotion.body.rotation import quat_to_rotvec, rotvec_to_quat
 
     jq_off = rotvec_to_quat(quat_to_rotvec(jq) + rng.normal(0, 0.05, jq.shape[:-1] + (3,)))
     perturbed = (bp + np.array([0.02, 0.0, 0.0]), bq, jq_off)

@@ -7,11 +7,9 @@ import shutil
 import numpy as np
 import pytest
 
-from physmotion import bench
-from physmotion import bench_real as br
-from physmotion.cli import build_parser
-from physmotion.skeleton import load_skeleton
-from physmotion.triangulate import (
+from physmotion.bench import real as br
+from physmotion.bench import suite as bench
+from physmotion.bench.triangulate import (
     CalibrationError,
     _rotvec_matrix,
     distort,
@@ -25,6 +23,8 @@ from physmotion.triangulate import (
     triangulate_robust,
     undistort,
 )
+from physmotion.body.skeleton import load_skeleton
+from physmotion.cli import build_parser
 
 CALIB = br.SAMPLE_DIR / br.CALIBRATION
 

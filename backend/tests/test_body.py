@@ -4,9 +4,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from physmotion.body import build_body, capsule_inertia, capsule_volume
-from physmotion.rotation import quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
-from physmotion.sim import Sim
+from physmotion.body.model import build_body, capsule_inertia, capsule_volume
+from physmotion.body.rotation import quat_to_matrix, rotvec_to_matrix, rotvec_to_quat
+from physmotion.physics.sim import Sim
 
 
 def test_mass_totals_and_default_bmi():

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import ray  # noqa: E402  (cluster extra; a missing install must fail, not skip)
 
-from physmotion.cluster import RayExecutor  # noqa: E402
-from physmotion.executor import LocalExecutor, MultiWindowExecutor, WorkerError  # noqa: E402
-from physmotion.optimize import config_for_budget, substeps_for  # noqa: E402
+from physmotion.physics.executors.cluster import RayExecutor  # noqa: E402
+from physmotion.physics.executors.local import LocalExecutor, MultiWindowExecutor, WorkerError  # noqa: E402
+from physmotion.physics.optimize import config_for_budget, substeps_for  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_optimize import TINY, _run, standing_problem  # noqa: E402
@@ -189,8 +189,9 @@ def test_bounded_retries_give_a_clear_error(problem, cluster, monkeypatch):
 def test_a_reconstruction_through_the_cluster_with_a_killed_worker(cluster, monkeypatch):
     """The whole pipeline (detections -> result file) with `executor="ray"`, a worker process
     killed mid-batch: same windows as in-process, and the result validates."""
-    from physmotion import reconstruct, schema
-    from physmotion.synth import make_clip
+    from physmotion import reconstruct
+    from physmotion.bench.synth import make_clip
+    from physmotion.io import schema
 
     det, _ = make_clip("walk", max_frames=14)
     rec = reconstruct.Reconstruction(det)

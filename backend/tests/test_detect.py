@@ -11,10 +11,10 @@ import pytest
 from conftest_video import SAMPLE_VIDEO, write_video
 
 from physmotion import cli
-from physmotion.detect import DetectError, _rle, choose_subject, detect_video, rle_decode
-from physmotion.keypoints import IdentityRule, camera_prior, identity_switches, write_detections
-from physmotion.schema import SchemaError, read_json, validate
-from physmotion.video import Video
+from physmotion.io.keypoints import IdentityRule, camera_prior, identity_switches, write_detections
+from physmotion.io.schema import SchemaError, read_json, validate
+from physmotion.video.decode import Video
+from physmotion.video.detect import DetectError, _rle, choose_subject, detect_video, rle_decode
 
 # On frame 0 of the sample: the subject (bare-chested man) in the middle, a woman standing at the left.
 MAN_HIP_X = (300, 560)

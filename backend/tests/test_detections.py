@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from physmotion.observations import MAX_GAP_S, estimate_camera, find_pieces, load_detections, max_gap_frames
-from physmotion.schema import SchemaError
-from physmotion.skeleton import load_skeleton
+from physmotion.body.skeleton import load_skeleton
+from physmotion.io.observations import MAX_GAP_S, estimate_camera, find_pieces, load_detections, max_gap_frames
+from physmotion.io.schema import SchemaError
 
 
 def _blank(doc, frames):

@@ -1,4 +1,4 @@
-"""Every executor satisfies the protocol the optimizer is written against (physmotion.executor.Executor,
+"""Every executor satisfies the protocol the optimizer is written against (physmotion.physics.executors.local.Executor,
 and MultiWindowExecutor for parallel segments)."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import inspect
 
 import pytest
 
-from physmotion.body import build_body
-from physmotion.cluster import RayExecutor
-from physmotion.executor import Executor, InlineExecutor, LocalExecutor, MultiWindowExecutor
-from physmotion.segments import _SegmentExecutor
+from physmotion.body.model import build_body
+from physmotion.physics.executors.cluster import RayExecutor
+from physmotion.physics.executors.local import Executor, InlineExecutor, LocalExecutor, MultiWindowExecutor
+from physmotion.physics.segments import _SegmentExecutor
 
 CLASSES = [InlineExecutor, LocalExecutor, RayExecutor]
 
@@ -19,7 +19,7 @@ def _methods(proto) -> dict:
     return {
         name: value
         for klass in reversed(proto.__mro__)
-        if klass.__module__ == "physmotion.executor"
+        if klass.__module__ == "physmotion.physics.executors.local"
         for name, value in vars(klass).items()
         if callable(value) and not name.startswith("_")
     }

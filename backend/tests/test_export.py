@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from physmotion import export
+from physmotion.bench.synth import make_clip
 from physmotion.cli import main as cli_main
-from physmotion.optimize import config_for_budget
+from physmotion.io import export
+from physmotion.physics.optimize import config_for_budget
 from physmotion.reconstruct import reconstruct
-from physmotion.synth import make_clip
 
 TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=3)
 # result joints that sit at a link origin -> that link

@@ -8,13 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from physmotion import losses, schema
-from physmotion.export import bvh_text, export_bytes, glb_bytes, joints_csv
-from physmotion.kinematic import KinematicConfig, fit_kinematic
-from physmotion.observations import load_detections
-from physmotion.optimize import config_for_budget
+from physmotion.bench.synth import make_clip
+from physmotion.io import schema
+from physmotion.io.export import bvh_text, export_bytes, glb_bytes, joints_csv
+from physmotion.io.observations import load_detections
+from physmotion.kinematic.fit import KinematicConfig, fit_kinematic
+from physmotion.physics import losses
+from physmotion.physics.optimize import config_for_budget
 from physmotion.reconstruct import Reconstruction, reconstruct
-from physmotion.synth import make_clip
 
 TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=3)
 GAP = list(range(12, 27))  # 15 frames, 0.5 s at 30 fps

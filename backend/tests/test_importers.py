@@ -9,9 +9,9 @@ import pytest
 from conftest_video import write_video
 
 from physmotion import cli
-from physmotion.importers import KeypointImportError, Parsed, parse_input, to_document
-from physmotion.schema import read_json
-from physmotion.skeleton import load_skeleton
+from physmotion.body.skeleton import load_skeleton
+from physmotion.io.importers import KeypointImportError, Parsed, parse_input, to_document
+from physmotion.io.schema import read_json
 
 W, H, T = 640, 480, 6
 

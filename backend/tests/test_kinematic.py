@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from conftest import make_synthetic_clip
 
-from physmotion.kinematic import VARIANTS, KinematicConfig, KinematicTrack, fit_kinematic
-from physmotion.observations import load_detections
-from physmotion.schema import SchemaError
-from physmotion.skeleton import load_skeleton
+from physmotion.body.skeleton import load_skeleton
+from physmotion.io.observations import load_detections
+from physmotion.io.schema import SchemaError
+from physmotion.kinematic.fit import VARIANTS, KinematicConfig, KinematicTrack, fit_kinematic
 
 
 def mpjpe_pa_mm(X: np.ndarray, Y: np.ndarray) -> float:
@@ -113,8 +113,8 @@ def test_every_variant_runs(synthetic_clip, variant):
 def test_contact_term_holds_planted_feet():
     """+C on the benchmark's mocap walk: where the truth has a heel planted, the track's ankle moves
     less from frame to frame than without the contact term, and the pose is no worse."""
-    from physmotion.metrics import mpjpe, planted_motion
-    from physmotion.synth import make_clip
+    from physmotion.bench.metrics import mpjpe, planted_motion
+    from physmotion.bench.synth import make_clip
 
     det, truth = make_clip("walk", max_frames=24)
     gn = list(truth["joint_names"])
@@ -204,7 +204,7 @@ def test_frames_without_3d_landmarks(synthetic_clip):
 def test_level_camera_prior_fixes_a_rolling_ground():
     """The first 40 frames of the benchmark cartwheel: the body turns over and the lowest points
     lie near a line, so the plane is free to roll; the level-camera prior pins that (docs/design/kinematic.md)."""
-    from physmotion.synth import make_clip
+    from physmotion.bench.synth import make_clip
 
     det, truth = make_clip("cartwheel", max_frames=40)
     errors = {}
@@ -235,7 +235,7 @@ def _acceleration_mm(track: KinematicTrack) -> np.ndarray:
 
 
 def test_chunk_spans_cover_the_clip():
-    from physmotion.kinematic import _chunk_spans
+    from physmotion.kinematic.fit import _chunk_spans
 
     assert _chunk_spans(40, 40, 6) == [(0, 40)]
     for T, chunk, overlap in [(40, 16, 6), (400, 150, 30), (3000, 150, 30), (151, 150, 30)]:
@@ -259,7 +259,7 @@ def test_chunked_track_matches_one_problem(chunked_fits):
 
 
 def test_chunked_track_has_no_seam(chunked_fits):
-    from physmotion.kinematic import _chunk_spans
+    from physmotion.kinematic.fit import _chunk_spans
 
     whole, chunked, _ = chunked_fits
     T = chunked.n_frames
@@ -306,7 +306,7 @@ def test_normal_equations_match_a_dense_jacobian(term):
     of scipy's plain finite-difference Jacobian of the whole residual vector, for every kind of term."""
     from scipy.optimize._numdiff import approx_derivative
 
-    from physmotion import kinematic as K
+    from physmotion.kinematic import fit as K
 
     doc, _ = make_synthetic_clip(T=7)
     det = load_detections(doc)
@@ -344,9 +344,9 @@ def test_normal_equations_match_a_dense_jacobian(term):
 def test_the_temporal_term_smooths_60_fps_as_it_smooths_30_fps():
     """The temporal term's per-frame sigmas are scaled to the frame rate: the same walk (1.3 s, default noise)
     at 60 fps is as smooth as at 30 (unscaled: velocity error 0.27 m/s against 0.17, jitter 2.0x the truth's)."""
-    from physmotion.metrics import score_track
+    from physmotion.bench.metrics import score_track
+    from physmotion.bench.synth import make_clip
     from physmotion.reconstruct import reconstruct
-    from physmotion.synth import make_clip
 
     scores = {}
     for fps in (30.0, 60.0):

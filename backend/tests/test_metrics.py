@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from physmotion import metrics as M
-from physmotion.rotation import rotvec_to_matrix
+from physmotion.bench import metrics as M
+from physmotion.body.rotation import rotvec_to_matrix
 
 CAM = {"fx": 1000.0, "fy": 1000.0, "cx": 640.0, "cy": 360.0}
 FPS = 30.0
@@ -180,7 +180,7 @@ def test_score_track_on_a_subset_of_frames_and_errors():
 def test_planted_motion_counts_only_the_truths_planted_frames():
     """The result point's motion is returned for the frame pairs where the truth point is planted
     (low and still), and only there."""
-    from physmotion.metrics import planted_motion
+    from physmotion.bench.metrics import planted_motion
 
     gt = np.zeros((5, 3))
     gt[3:, 1] = 0.3  # the truth lifts its foot after frame 2: pairs (0,1), (1,2) planted

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from physmotion import mocap
-from physmotion.skeleton import load_skeleton
+from physmotion.bench import mocap
+from physmotion.body.skeleton import load_skeleton
 
 
 def test_slerp_endpoints_and_midpoint():

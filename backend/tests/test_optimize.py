@@ -6,10 +6,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from physmotion.body import build_body
-from physmotion.executor import InlineExecutor, LocalExecutor
-from physmotion.losses import project
-from physmotion.optimize import (
+from physmotion.body.model import build_body
+from physmotion.body.rotation import rotvec_to_matrix
+from physmotion.physics.executors.local import InlineExecutor, LocalExecutor
+from physmotion.physics.losses import project
+from physmotion.physics.optimize import (
     Cancelled,
     PhysicsProblem,
     config_for_budget,
@@ -20,8 +21,7 @@ from physmotion.optimize import (
     substeps_for,
     window_context,
 )
-from physmotion.rotation import rotvec_to_matrix
-from physmotion.sim import Sim
+from physmotion.physics.sim import Sim
 
 
 def test_spline_basis_is_a_partition_of_unity_and_reproduces_lines():
@@ -116,7 +116,7 @@ def test_the_start_velocity_is_searched_where_only_it_can_fix_the_motion():
 def test_a_planted_start_turns_the_velocity_change_into_a_rotation_about_the_foot():
     """Standing on both feet, the searched start velocity is a rigid rotation about the planted sole points:
     the pivot does not move, and the COM gets the asked change less its part along the pivot-COM line."""
-    from physmotion.optimize import window_context
+    from physmotion.physics.optimize import window_context
 
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
@@ -146,7 +146,7 @@ def test_a_planted_start_turns_the_velocity_change_into_a_rotation_about_the_foo
 
 def test_stored_controls_fit_a_window_that_now_starts_from_another_kind_of_state():
     """A replay after an edit may re-anchor elsewhere: its windows gain or lose the 6 start-velocity values."""
-    from physmotion.optimize import window_context
+    from physmotion.physics.optimize import window_context
 
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
@@ -202,7 +202,7 @@ def test_initial_state_snaps_a_nearly_grounded_pose_onto_the_floor():
 
 
 def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
-    from physmotion.optimize import Handover
+    from physmotion.physics.optimize import Handover
 
     prob = standing_problem(T=20)
     cfg = config_for_budget("fast", **TINY)
@@ -221,7 +221,7 @@ def test_resuming_after_a_finished_window_gives_the_uninterrupted_result():
 
 
 def test_a_body_flung_away_is_a_clear_error_not_a_result():
-    from physmotion.sim import SimulationDiverged
+    from physmotion.physics.sim import SimulationDiverged
 
     prob = standing_problem(T=9)
     cfg = config_for_budget("fast", **TINY)
@@ -236,7 +236,7 @@ def test_reanchoring_starts_a_lost_body_again_from_the_kinematic_state():
     kinematic track for the next window, and the jump is reported; one still on track is left alone."""
     from dataclasses import replace
 
-    from physmotion.optimize import Handover, _reanchor, _state_joints
+    from physmotion.physics.optimize import Handover, _reanchor, _state_joints
 
     prob = standing_problem(T=12)
     cfg = config_for_budget("fast", reanchor_com_m=0.3)
@@ -254,8 +254,8 @@ def test_a_window_lost_after_a_chained_start_is_optimized_again_from_the_kinemat
     """reanchor_retry: the jump moves from where the lost window ended to where it began (the body was
     still close there), the window before hands over again, and a replay of the stored controls runs
     the same way. The bound is set between the first two windows' errors of a run that never re-anchors."""
-    from physmotion.executor import InlineExecutor
-    from physmotion.optimize import replay_windows, tracking_error
+    from physmotion.physics.executors.local import InlineExecutor
+    from physmotion.physics.optimize import replay_windows, tracking_error
 
     prob = standing_problem(T=20)
     free = _run(prob, config_for_budget("fast", **TINY, reanchor_com_m=10.0))
@@ -291,8 +291,8 @@ def test_a_window_lost_after_a_chained_start_is_optimized_again_from_the_kinemat
 def test_crossfade_blends_from_the_lost_tail_into_the_restarted_window():
     """Frame j of n after a re-anchoring shows (1 - a) of the lost window and a of the new one,
     a = j / (n + 1): positions linear, rotations normalized (and sign-aligned) quaternions."""
-    from physmotion.optimize import crossfade
-    from physmotion.rollout import WindowRecord
+    from physmotion.physics.optimize import crossfade
+    from physmotion.physics.rollout import WindowRecord
 
     n, J = 3, 2
     tail = {
@@ -330,7 +330,7 @@ def test_independent_windows_start_each_window_from_the_kinematic_track():
 
 
 def test_planted_follows_the_benchmark_rule_on_the_kinematic_feet():
-    from physmotion.optimize import planted
+    from physmotion.physics.optimize import planted
 
     # one point: standing (low, still), then lifting, then swinging high
     y = np.array([0.01, 0.01, 0.01, 0.04, 0.12, 0.12])
@@ -342,7 +342,7 @@ def test_planted_follows_the_benchmark_rule_on_the_kinematic_feet():
 
 
 def test_feet_terms_measure_distance_and_sliding_of_planted_points():
-    from physmotion.losses import feet_terms
+    from physmotion.physics.losses import feet_terms
 
     ref = np.zeros((3, 2, 3))
     feet = ref.copy()
@@ -354,7 +354,7 @@ def test_feet_terms_measure_distance_and_sliding_of_planted_points():
 
 
 def test_joint_velocity_term_compares_frame_to_frame_motion_with_the_reference():
-    from physmotion.losses import joint_vel_term
+    from physmotion.physics.losses import joint_vel_term
 
     prev = np.zeros((2, 3))
     joints = np.zeros((3, 2, 3))
@@ -373,8 +373,8 @@ def test_the_joint_velocity_term_reaches_the_rollout_loss():
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)
     cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, joint_vel=1.0))
-    from physmotion.optimize import control_base, window_context
-    from physmotion.rollout import Evaluator
+    from physmotion.physics.optimize import control_base, window_context
+    from physmotion.physics.rollout import Evaluator
 
     prob.control_base = control_base(prob, cfg)
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
@@ -392,14 +392,14 @@ def test_the_joint_velocity_term_reaches_the_rollout_loss():
 
 
 def test_the_offset_term_scores_the_free_control_points_and_reaches_the_rollout_loss():
-    from physmotion.losses import offset_term
+    from physmotion.physics.losses import offset_term
 
     cp = np.array([[0.5, 0.5], [0.1, 0.0], [0.1, 0.2]])  # the first (fixed at the seam) does not count
     assert offset_term(cp) == pytest.approx((0.01 + 0.01 + 0.04) / 4)
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)
-    from physmotion.optimize import control_base, window_context
-    from physmotion.rollout import Evaluator
+    from physmotion.physics.optimize import control_base, window_context
+    from physmotion.physics.rollout import Evaluator
 
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, base.sim_hz))
     ev = Evaluator(prob.body, None, dt)
@@ -425,8 +425,8 @@ def test_the_feet_terms_reach_the_rollout_loss():
     prob = standing_problem(T=9)
     base = config_for_budget("fast", **TINY)
     cfg = config_for_budget("fast", **TINY, weights=replace(base.weights, feet=40.0, skate=10.0))
-    from physmotion.optimize import control_base, window_context
-    from physmotion.rollout import Evaluator
+    from physmotion.physics.optimize import control_base, window_context
+    from physmotion.physics.rollout import Evaluator
 
     prob.control_base = control_base(prob, cfg)
     dt = 1.0 / (prob.fps * substeps_for(prob.fps, cfg.sim_hz))
@@ -504,7 +504,7 @@ def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(fie
 
 def test_the_residual_vector_sums_to_the_loss():
     """Levenberg-Marquardt steps on residuals whose squares add up to the loss CMA-ES ranks by (every term on)."""
-    from physmotion.rollout import Evaluator
+    from physmotion.physics.rollout import Evaluator
 
     prob = standing_problem(T=9)
     w = {"skate": 2.0, "joints": 5.0, "terminal": 1.0, "offset": 3.0}

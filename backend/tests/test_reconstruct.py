@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from physmotion import schema
-from physmotion.optimize import config_for_budget
+from physmotion.bench.synth import make_clip
+from physmotion.io import schema
+from physmotion.physics.optimize import config_for_budget
 from physmotion.reconstruct import Reconstruction
-from physmotion.synth import make_clip
 
 TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=3)
 

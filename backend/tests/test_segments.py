@@ -1,4 +1,4 @@
-"""Parallel segments (physmotion.segments): the plan, segments=1 unchanged, S=2 joined and replayed
+"""Parallel segments (physmotion.physics.segments): the plan, segments=1 unchanged, S=2 joined and replayed
 into one continuous physics track with a seam report that validates, both segments' samples in
 one executor call, determinism across runs, the local pool and Ray."""
 
@@ -8,12 +8,12 @@ import threading
 import numpy as np
 import pytest
 
-from physmotion import schema
-from physmotion.executor import InlineExecutor, LocalExecutor
-from physmotion.optimize import Cancelled, config_for_budget, plan_windows, substeps_for
+from physmotion.bench.synth import make_clip
+from physmotion.io import schema
+from physmotion.physics.executors.local import InlineExecutor, LocalExecutor
+from physmotion.physics.optimize import Cancelled, config_for_budget, plan_windows, substeps_for
+from physmotion.physics.segments import control_positions, join_params, optimize_segments, plan_segments
 from physmotion.reconstruct import Reconstruction, add_args, print_summary
-from physmotion.segments import control_positions, join_params, optimize_segments, plan_segments
-from physmotion.synth import make_clip
 
 # 16 frames, windows of 6 frames sharing 2: 4 windows; S = 2 shares window 2 (frames 8-13, kept 9-12)
 TINY = dict(window_frames=6, overlap_frames=2, popsize=6, iterations=3)
@@ -185,7 +185,7 @@ def test_same_seed_same_segments(rec, cfg, inline_run, pool_run):
 def test_ray_equals_the_local_pool(rec, cfg, pool_run, monkeypatch):
     import ray
 
-    from physmotion.cluster import RayExecutor
+    from physmotion.physics.executors.cluster import RayExecutor
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     assert not ray.is_initialized()

@@ -371,7 +371,7 @@ def test_create_from_the_built_in_sample(client):
 def test_physics_job_lists_its_window_plan_and_result_summary_leaves_out_arrays(client, pid):
     from server_fixtures import TINY
 
-    from physmotion.optimize import plan_windows
+    from physmotion.physics.optimize import plan_windows
     from physmotion.server import pipeline
 
     r = client.post(f"/api/projects/{pid}/jobs", json={"kind": "physics"})

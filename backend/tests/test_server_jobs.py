@@ -249,7 +249,7 @@ def test_the_kinematic_reconstruction_survives_a_restart_on_disk(app, project):
 
 
 def test_a_known_ground_reaches_the_kinematic_stage(client):
-    from physmotion.synth import make_clip
+    from physmotion.bench.synth import make_clip
 
     det, gt = make_clip("walk", max_frames=14)
     pid = client.post("/api/projects", json={"detections": det}).json["id"]

@@ -11,11 +11,11 @@ import re
 import jsonschema
 import pytest
 
-from physmotion import losses, optimize
-from physmotion.kinematic import KinematicConfig
-from physmotion.optimize import BUDGETS, CONTROLLERS, OptimizeConfig, config_for_budget, plan_windows
+from physmotion.io.schema import SchemaError, load_shared
+from physmotion.kinematic.fit import KinematicConfig
+from physmotion.physics import losses, optimize
+from physmotion.physics.optimize import BUDGETS, CONTROLLERS, OptimizeConfig, config_for_budget, plan_windows
 from physmotion.reconstruct import Reconstruction
-from physmotion.schema import SchemaError, load_shared
 from physmotion.server import pipeline
 
 SCHEMA = load_shared("schemas/settings.schema.json")

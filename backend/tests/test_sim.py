@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from physmotion.body import build_body
-from physmotion.sim import Sim, resolve_scene
+from physmotion.body.model import build_body
+from physmotion.physics.sim import Sim, resolve_scene
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_scene_defaults_are_a_hard_floor():
 def _hold_crouch_error(floor: float) -> np.ndarray:
     """Mean tracking error (deg) of each joint over the second half second of holding a slight
     crouch (knees 0.3 rad, head nodding) on the floor: the ankles carry the body, the neck the head."""
-    from physmotion.rotation import quat_angle, rotvec_to_quat
+    from physmotion.body.rotation import quat_angle, rotvec_to_quat
 
     b = build_body(height_m=1.75)
     b.inertia_floor_kgm2 = floor

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from physmotion import synth
-from physmotion.schema import validate
-from physmotion.skeleton import load_skeleton
+from physmotion.bench import synth
+from physmotion.body.skeleton import load_skeleton
+from physmotion.io.schema import validate
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from physmotion.body import build_body
-from physmotion.dynamics import Dynamics
-from physmotion.rotation import rotvec_to_quat
-from physmotion.sim import Sim, SimState
-from physmotion.tracking import Tracker, TrackingGains
+from physmotion.body.dynamics import Dynamics
+from physmotion.body.model import build_body
+from physmotion.body.rotation import rotvec_to_quat
+from physmotion.physics.sim import Sim, SimState
+from physmotion.physics.tracking import Tracker, TrackingGains
 
 
 @pytest.fixture(scope="module")
@@ -108,14 +108,14 @@ def test_a_joint_follows_a_moving_target(body):
 
 
 def test_unknown_controller_is_refused():
-    from physmotion.optimize import config_for_budget
+    from physmotion.physics.optimize import config_for_budget
 
     with pytest.raises(ValueError, match="controller 'stable'"):
         config_for_budget("fast", controller="stable")
 
 
 def test_tracking_gains_from_a_settings_dict():
-    from physmotion.optimize import config_for_budget
+    from physmotion.physics.optimize import config_for_budget
 
     cfg = config_for_budget("fast", controller="track", tracking={"kp_joint": 300.0, "fade_m": [0.02, 0.05]})
     assert cfg.tracking == TrackingGains(kp_joint=300.0, fade_m=(0.02, 0.05))

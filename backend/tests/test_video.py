@@ -1,4 +1,4 @@
-"""physmotion.video on small videos written here with PyAV, and on the in-repo sample."""
+"""physmotion.video.decode on small videos written here with PyAV, and on the in-repo sample."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from conftest_video import (
     write_zero_frames,
 )
 
-from physmotion.video import Video, VideoError, probe, scaled_size
+from physmotion.video.decode import Video, VideoError, probe, scaled_size
 
 
 @pytest.mark.parametrize(

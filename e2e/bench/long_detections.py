@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """A long detections file from real engine input: the synthetic benchmark's detections
-(physmotion.synth.make_clip: pybullet's motion capture seen by the virtual camera, with the
+(physmotion.bench.synth.make_clip: pybullet's motion capture seen by the virtual camera, with the
 default detector noise, a new noise seed each pass) of a training clip (default: spin, 133
 frames), played forward then backward so that the motion stays continuous, repeated until N frames.
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from physmotion.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.synth import TRAIN_CLIPS, make_clip
 
 
 def main() -> int:

@@ -10,7 +10,7 @@ import { api, putDoc, runJob, waitJob, ROOT, TEST_SETTINGS } from '../server.mjs
 
 const MAKE = `
 import json, sys
-from physmotion.synth import make_clip
+from physmotion.bench.synth import make_clip
 det, _ = make_clip("walk", max_frames=38)
 for t in list(range(5, 8)) + list(range(14, 24)):
     for kp in det["frames"][t]["keypoints"]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from flask import Blueprint, Response, current_app, jsonify, request, send_file
 
-from ..losses import project
+from ..physics.losses import project
 from . import storage
 from .errors import APIError
 from .projects import get_project
@@ -152,7 +152,7 @@ def png_bytes(img: np.ndarray) -> bytes:
 @bp.get("/frames/<int(signed=True):i>/image.png")
 def frame_image(pid: str, i: int):
     """One video frame as PNG, the longer side at most ?max_side= pixels (default 1280)."""
-    from ..video import Video, VideoError, scaled_size
+    from ..video.decode import Video, VideoError, scaled_size
 
     project = get_project(pid)
     if not project["video_file"]:

@@ -11,8 +11,8 @@ import jsonschema
 import numpy as np
 from flask import Blueprint, current_app, jsonify, request
 
-from .. import schema
-from ..losses import LossWeights
+from ..io import schema
+from ..physics.losses import LossWeights
 from . import data, db, pipeline, storage
 from .errors import APIError, json_body
 from .jobs import replay_track

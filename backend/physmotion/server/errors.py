@@ -8,7 +8,7 @@ import json
 from flask import Flask, current_app, jsonify, request
 from werkzeug.exceptions import HTTPException
 
-from .. import schema
+from ..io import schema
 
 
 class APIError(Exception):

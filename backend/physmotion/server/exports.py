@@ -1,10 +1,10 @@
-"""Export a project's motion: BVH, GLB, CSV or JSON of joint positions (physmotion.export)."""
+"""Export a project's motion: BVH, GLB, CSV or JSON of joint positions (physmotion.io.export)."""
 
 from __future__ import annotations
 
 from flask import Blueprint, Response, request
 
-from .. import export
+from ..io import export
 from .data import load_result
 from .errors import APIError
 

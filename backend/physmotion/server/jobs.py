@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 from flask import Flask
 
-from ..optimize import Cancelled
-from ..result import track_dict
+from ..io.result import track_dict
+from ..physics.optimize import Cancelled
 from . import db, pipeline, storage
 
 log = logging.getLogger("physmotion.server.jobs")
@@ -235,7 +235,7 @@ class JobRunner:
         return p
 
     def _detect(self, conn, job: dict, cancel: threading.Event) -> dict:
-        from ..detect import detect_video  # optional install group `detect`
+        from ..video.detect import detect_video  # optional install group `detect`
 
         pid = job["project_id"]
         row = conn.execute("SELECT video_file FROM projects WHERE id=?", (pid,)).fetchone()

@@ -52,7 +52,7 @@ def job_json(job: dict) -> dict:
 def _plan(pid: str, job: dict) -> list[dict] | None:
     """The job's windows (start, end, keep_end) as the engine plans them, for the studio's timeline
     (per piece of the video: long gaps with no person, and the trim, leave frames out)."""
-    from ..observations import MAX_GAP_S, doc_pieces, observed_frames
+    from ..io.observations import MAX_GAP_S, doc_pieces, observed_frames
     from ..reconstruct import plan_pieces
 
     path = storage.project_dir(pid) / "detections.json"

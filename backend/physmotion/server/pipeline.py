@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kinematic import KinematicConfig
-from ..optimize import (
+from ..body.rotation import quat_to_matrix
+from ..io.schema import SchemaError, load_shared, to_plain
+from ..kinematic.fit import KinematicConfig
+from ..physics.optimize import (
     FPS_RANGE,
     Handover,
     OptimizeConfig,
@@ -28,11 +30,9 @@ from ..optimize import (
     config_for_budget,
     optimize_windows,
 )
+from ..physics.rollout import WindowRecord
+from ..physics.sim import SimState
 from ..reconstruct import Reconstruction, make_executor
-from ..rollout import WindowRecord
-from ..rotation import quat_to_matrix
-from ..schema import SchemaError, load_shared, to_plain
-from ..sim import SimState
 from . import storage
 
 # The settings document's fields are the properties of shared/schemas/settings.schema.json, routed so:

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 
 from flask import Blueprint, current_app, jsonify, request
 
-from .. import schema
-from ..observations import load_detections
-from ..skeleton import load_skeleton
+from ..body.skeleton import load_skeleton
+from ..io import schema
+from ..io.observations import load_detections
 from . import db, storage
 from .errors import APIError, json_body, mib, not_found, parse_json, too_large
 
@@ -99,7 +99,7 @@ def _utf8(s: str) -> bool:
 
 def _save_video(pid: str, upload) -> tuple[str, dict]:
     """Store the upload under a generated name; check by content that it is a video we can decode."""
-    from ..video import VideoError, probe  # optional install group `video`/`detect`
+    from ..video.decode import VideoError, probe  # optional install group `video`/`detect`
 
     head = upload.stream.read(16)
     ext = sniff_video(head)
@@ -169,7 +169,7 @@ def _read_detections(upload) -> dict:
 
 
 def _check_detections(doc) -> dict:
-    """The engine's own checks (physmotion.observations: schema, layout, keypoint counts, scores in
+    """The engine's own checks (physmotion.io.observations: schema, layout, keypoint counts, scores in
     [0, 1], a person in some frame, gaps), after cheap size checks so that a huge frame costs nothing."""
     if not isinstance(doc, dict):
         raise APIError(422, "invalid", "detections must be a JSON object (physmotion.detections/1)", "detections")

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from flask import current_app
 
-from ..schema import write_atomic, write_json_atomic
+from ..io.schema import write_atomic, write_json_atomic
 from .errors import APIError, not_found
 
 ID_RE = re.compile(r"^[0-9a-f]{32}$")

@@ -1,4 +1,4 @@
-"""Rollouts on Ray actors: the executor protocol of `physmotion.executor`, for a cluster.
+"""Rollouts on Ray actors: the executor protocol of `physmotion.physics.executors.local`, for a cluster.
 
 Each actor holds one warm `rollout.Evaluator` (its own physics client), exactly like a worker of
 the local pool; a window's context is put in the object store once and sent to every actor, then
@@ -25,9 +25,9 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 import ray  # noqa: E402  (optional install group `cluster`)
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError, WorkerCrashedError  # noqa: E402
 
-from .body import Body  # noqa: E402
-from .executor import MultiEvaluator, WorkerError, split_groups  # noqa: E402
-from .rollout import Evaluator, WindowContext  # noqa: E402
+from ...body.model import Body  # noqa: E402
+from ..rollout import Evaluator, WindowContext  # noqa: E402
+from .local import MultiEvaluator, WorkerError, split_groups  # noqa: E402
 
 try:  # newer Ray: an actor that is temporarily unreachable
     from ray.exceptions import ActorUnavailableError as _Unavailable  # noqa: E402
@@ -100,7 +100,7 @@ class RayExecutor:
         max_retries: int = 3,
         start_timeout_s: float = 120.0,
     ):
-        from .executor import default_workers
+        from .local import default_workers
 
         self.max_retries = max_retries
         self.start_timeout_s = start_timeout_s

@@ -6,7 +6,7 @@ walkway and a woman walking past, with the lab's Qualisys calibration (triangula
 
 Protocol, for each held-out camera and each person (a *case*, named "cam01:man"; up to 8):
 
-1. Detections: the project's detector (physmotion.detect, MediaPipe Pose 0.10.21) on every view,
+1. Detections: the project's detector (physmotion.video.detect, MediaPipe Pose 0.10.21) on every view,
    one locked subject per person and view (`SUBJECTS`: a pixel on the person in frame 0). They
    are cached as physmotion.detections/1 files in the sample's detections/ folder, so the bench
    and its tests do not need mediapipe; `--redetect` makes them again.
@@ -68,9 +68,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, bench
+from .. import __version__
+from ..body.skeleton import load_skeleton
+from . import suite as bench
 from .metrics import METRIC_KEYS, score_track
-from .skeleton import load_skeleton
 from .triangulate import (
     CalibrationError,
     Camera,
@@ -85,7 +86,7 @@ from .triangulate import (
     triangulate_robust,
 )
 
-SAMPLE_DIR = Path(__file__).resolve().parents[1] / "data" / "samples" / "pose2sim_multiperson"
+SAMPLE_DIR = Path(__file__).resolve().parents[2] / "data" / "samples" / "pose2sim_multiperson"
 CALIBRATION = "Calib.qca.txt"
 VIEWS = ("cam01", "cam02", "cam03", "cam04")
 PERSONS = ("man", "woman")
@@ -198,8 +199,8 @@ def detections_path(sample_dir: Path, view: str, person: str) -> Path:
 
 def redetect(sample_dir: Path = SAMPLE_DIR, views=VIEWS, persons=PERSONS, on_log=None) -> list[Path]:
     """Run the detector on every view for every person (subject `SUBJECTS`) and write the cache."""
-    from .detect import detect_video  # optional install group `detect`
-    from .keypoints import write_detections
+    from ..io.keypoints import write_detections
+    from ..video.detect import detect_video  # optional install group `detect`
 
     out = []
     for person in persons:
@@ -224,7 +225,7 @@ def redetect(sample_dir: Path = SAMPLE_DIR, views=VIEWS, persons=PERSONS, on_log
 
 def load_cached(sample_dir: Path, person: str, views=VIEWS) -> dict:
     """{view: detections dict} of one person from the cache; RealBenchError naming a missing file and the fix."""
-    from .schema import SchemaError, read_json
+    from ..io.schema import SchemaError, read_json
 
     docs = {}
     for view in views:

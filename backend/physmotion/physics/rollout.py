@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..body.model import Body
+from ..body.rotation import quat_mul, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from . import losses
-from .body import Body
-from .rotation import quat_mul, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from .sim import Sim, SimState
 from .tracking import Tracker
 
@@ -77,7 +77,7 @@ class WindowContext:
     start_base_com: np.ndarray | None = None  # (3,) COM of the start state's root link (pybullet's base frame)
     controller: str = "aia"
     """"aia": Bullet's POSITION_CONTROL motors driven to the targets (the paper's); "track": the tracking
-    controller (physmotion.tracking) following the targets with their velocities and accelerations."""
+    controller (physmotion.physics.tracking) following the targets with their velocities and accelerations."""
     track: dict | None = None
     """controller "track": the kinematic reference at each step ("q" (N, nq), "v" and "a" (N, nv)), the offsets'
     B-spline basis at each step with its first and second time derivatives ("basis" (3, N, C), per second), the

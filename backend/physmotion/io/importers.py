@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..body.skeleton import load_skeleton
 from .keypoints import (
     TrackReference,
     anchor,
@@ -41,7 +42,6 @@ from .keypoints import (
     write_detections,
 )
 from .schema import SchemaError
-from .skeleton import load_skeleton
 
 LAYOUT_BY_COUNT = {17: "coco17", 26: "halpe26", 33: "mediapipe33", 25: "body25"}
 # COCO-WholeBody (133 keypoints: RTMW, DWPose, RTMPose-wholebody) -> Halpe-26: the 17 body
@@ -428,7 +428,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def _size_and_rate(args) -> tuple[int, int, float]:
     width, height, fps = args.width, args.height, args.fps
     if args.video:
-        from .video import probe  # PyAV only when a video is named
+        from ..video.decode import probe  # PyAV only when a video is named
 
         info = probe(args.video)
         width, height, fps = width or info.width, height or info.height, fps or info.fps

@@ -46,11 +46,11 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from .metrics import planted_between
-from .observations import MAX_GAP_S, Detections, estimate_camera, load_detections
-from .rotation import matrix_to_rotvec, rotvec_to_matrix
-from .schema import SchemaError
-from .skeleton import Skeleton, load_skeleton
+from ..bench.metrics import planted_between
+from ..body.rotation import matrix_to_rotvec, rotvec_to_matrix
+from ..body.skeleton import Skeleton, load_skeleton
+from ..io.observations import MAX_GAP_S, Detections, estimate_camera, load_detections
+from ..io.schema import SchemaError
 
 VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
 

@@ -1,7 +1,7 @@
 """Error budget of the physics stage: on exact input, how much of the physics track's error is the
 controller's, the optimizer's and the objective's (docs/design/error-budget.md).
 
-    .venv/bin/python -m physmotion.bench_budget [--clips walk,run,...] [--frames 40]
+    .venv/bin/python -m physmotion.bench.budget [--clips walk,run,...] [--frames 40]
         [--budgets fast,default,paper,paper4x] [--max-rollouts 7200] [--big-clips dance_a]
         [--optimize JSON] [--seed 0] [--workers N] [--out DIR]
 
@@ -39,9 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .executor import InlineExecutor
-from .metrics import score_track
-from .optimize import (
+from ..body.rotation import matrix_to_quat, quat_angle, quat_to_matrix, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
+from ..io.result import track_dict
+from ..io.schema import to_plain, write_atomic
+from ..physics.executors.local import InlineExecutor
+from ..physics.optimize import (
     BUDGETS,
     OptimizeConfig,
     PhysicsProblem,
@@ -52,12 +54,10 @@ from .optimize import (
     tracking_error,
     window_context,
 )
-from .reconstruct import Reconstruction
-from .result import track_dict
-from .rollout import Evaluator, WindowRecord
-from .rotation import matrix_to_quat, quat_angle, quat_to_matrix, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
-from .schema import to_plain, write_atomic
-from .sim import SimState
+from ..physics.rollout import Evaluator, WindowRecord
+from ..physics.sim import SimState
+from ..reconstruct import Reconstruction
+from .metrics import score_track
 from .synth import TRAIN_CLIPS, clip_names, make_clip
 
 AT_S = (0.1, 0.33, 0.67, 1.0)
@@ -69,18 +69,18 @@ BIG_ROLLOUTS = BUDGETS["default"]["popsize"] * BUDGETS["default"]["iterations"]
 """Budgets with more rollouts per window than `default` run only on --big-clips."""
 METRICS = ("mpjpe_g_mm", "vel_err_m_s")
 ENGINE = (
-    "body",
-    "sim",
-    "rollout",
-    "optimize",
-    "losses",
-    "executor",
+    "body/model",
+    "physics/sim",
+    "physics/rollout",
+    "physics/optimize",
+    "physics/losses",
+    "physics/executors/local",
     "reconstruct",
-    "kinematic",
-    "synth",
-    "mocap",
-    "metrics",
-    "result",
+    "kinematic/fit",
+    "bench/synth",
+    "bench/mocap",
+    "bench/metrics",
+    "io/result",
 )
 """The modules whose state the figures depend on (the report names those that differ from the commit)."""
 
@@ -174,8 +174,8 @@ def parse_optimize(text: str | None) -> dict:
         config_for_budget("default", **json.loads(text))
     except TypeError as e:  # dataclasses.replace names the unknown field
         raise ValueError(
-            f"--optimize: {e}; the fields are those of physmotion.optimize.OptimizeConfig "
-            "(weights: of physmotion.losses.LossWeights)"
+            f"--optimize: {e}; the fields are those of physmotion.physics.optimize.OptimizeConfig "
+            "(weights: of physmotion.physics.losses.LossWeights)"
         ) from None
     return over
 
@@ -415,7 +415,7 @@ def _code_state() -> dict:
     state)."""
     import subprocess
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     try:
         head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
@@ -818,7 +818,7 @@ def _json_safe(x):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m physmotion.bench_budget", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m physmotion.bench.budget", description=__doc__.splitlines()[0])
     ap.add_argument("--clips", default=",".join(TRAIN_CLIPS), help="comma-separated clips, or train / heldout / all")
     ap.add_argument("--frames", type=int, default=40, help="first N frames of each clip (part 1 runs over all of them)")
     ap.add_argument(

@@ -381,7 +381,7 @@ def load_motion(name: str, fps: float = CLIP_FPS) -> MocapMotion:
     Cached (the arrays are read-only). Point order: shared/skeleton.json's point_names, keeping
     only those the humanoid defines (all of them).
     """
-    from .skeleton import load_skeleton
+    from ..body.skeleton import load_skeleton
 
     pose = resample_clip(load_clip_frames(name), fps)
     T = len(pose["root_pos"])

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .schema import load_shared
+from ..io.schema import load_shared
 
 
 def _terms_matrix(terms, shape_names) -> np.ndarray:

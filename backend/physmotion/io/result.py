@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .body import Body
-from .losses import project
-from .rotation import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_matrix
+from ..body.model import Body
+from ..body.rotation import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_matrix
+from ..physics.losses import project
 
 FOOT_LOW_M = 0.05
 FOOT_STILL_M = 0.02

@@ -21,12 +21,10 @@ import numpy as np
 from scipy.interpolate import BSpline
 from scipy.signal import savgol_filter
 
-from . import losses
-from .body import Body
-from .dynamics import Dynamics
-from .metrics import planted_between
-from .rollout import WindowContext, WindowRecord
-from .rotation import (
+from ..bench.metrics import planted_between
+from ..body.dynamics import Dynamics
+from ..body.model import Body
+from ..body.rotation import (
     matrix_to_quat,
     matrix_to_rotvec,
     quat_angle,
@@ -35,11 +33,13 @@ from .rotation import (
     rotvec_to_matrix,
     rotvec_to_quat,
 )
+from . import losses
+from .rollout import WindowContext, WindowRecord
 from .sim import SimState, SimulationDiverged
 from .tracking import TrackingGains, frame_reference, step_reference
 
 if TYPE_CHECKING:
-    from .executor import Executor
+    from .executors.local import Executor
 
 
 class Cancelled(Exception):
@@ -141,7 +141,7 @@ class OptimizeConfig:
     windows chain through their simulated end states, re-anchoring only where the body is lost."""
     controller: str = "aia"
     """How the joints are driven. "aia": Bullet's POSITION_CONTROL motors servo to the targets (the paper's;
-    they ignore target velocities). "track": physmotion.tracking, torques from the targets, their velocities and
+    they ignore target velocities). "track": physmotion.physics.tracking, torques from the targets, their velocities and
     accelerations, with the contact forces planned so that the centre of mass follows (the pelvis is still
     moved by contact forces only)."""
     tracking: TrackingGains = field(default_factory=TrackingGains)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..body.skeleton import load_skeleton
 from .schema import check_finite, validate, write_json_atomic
-from .skeleton import load_skeleton
 
 SCHEMA = "physmotion.detections/1"
 

@@ -1,7 +1,7 @@
 """`physmotion bench`: the benchmark suites (DESIGN.md, "How we measure").
 
 `--suite iid` (the default) and `--suite detector` are synthetic (this module); `--suite real` is the
-Pose2Sim footage (bench_real.py). For each synthetic clip: synth.make_clip -> reconstruct ->
+Pose2Sim footage (real.py). For each synthetic clip: synth.make_clip -> reconstruct ->
 metrics.score_track for the kinematic and the physics track -> DIR/bench.json and DIR/bench.md.
 A failing clip is recorded with its error and the others go on. ``--ablation`` adds the kinematic
 stage's ablation (paper table 2).
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .metrics import METRIC_KEYS, score_track
 from .synth import NOISE_PRESETS, TRAIN_CLIPS, clip_names, make_clip
 
@@ -58,7 +58,7 @@ METRIC_LABELS = {
 
 SUITES = {"iid": "default", "detector": "detector", "real": None}
 """suite -> its noise preset: `iid` and `detector` are synthetic (synth.NOISE_PRESETS), `real` is the
-Pose2Sim footage (bench_real.py)."""
+Pose2Sim footage (real.py)."""
 
 
 def add_args(parser) -> None:
@@ -154,7 +154,7 @@ def main(args) -> int:
         print(f"error: {e}")
         return 2
     if suite == "real":
-        from . import bench_real
+        from . import real as bench_real
 
         return bench_real.main(args)
     try:
@@ -199,7 +199,7 @@ def main(args) -> int:
 
 
 def _default_reconstruct():
-    from .reconstruct import reconstruct
+    from ..reconstruct import reconstruct
 
     return reconstruct
 
@@ -221,19 +221,19 @@ def parse_overrides(text: str | None, budget: str) -> dict:
 
 def check_overrides(overrides: dict, budget: str) -> None:
     """ValueError unless `overrides` are OptimizeConfig fields (and weights LossWeights fields) other than the seed."""
-    from .optimize import config_for_budget
+    from ..physics.optimize import config_for_budget
 
     if "seed" in overrides:
         raise ValueError("the optimizer's seed is --seed (run_bench's seed)")
     try:
         config_for_budget(budget, **overrides)
     except TypeError as e:  # dataclasses.replace names the unknown field
-        raise ValueError(f"{e}; the fields are those of physmotion.optimize.OptimizeConfig") from None
+        raise ValueError(f"{e}; the fields are those of physmotion.physics.optimize.OptimizeConfig") from None
 
 
 def _with_settings(fn, overrides: dict):
     """A reconstruction function whose physics runs the budget preset with `overrides` (OptimizeConfig fields)."""
-    from .optimize import config_for_budget
+    from ..physics.optimize import config_for_budget
 
     def run(det, budget, workers, ground, seed):
         return fn(
@@ -654,7 +654,7 @@ def render_markdown(report: dict) -> str:
         "with scale; 2d px against the true projections; velocity error in camera coordinates; skate = % of planted "
         "ground-truth foot frames where the result slides > 2 cm; float / pen. = % of frames whose lowest point is "
         "> 5 cm above / below the ground truth's; pen. cm = mean depth below the track's own ground; jitter = mean "
-        "joint acceleration ÷ the ground truth's. See physmotion/metrics.py.",
+        "joint acceleration ÷ the ground truth's. See physmotion/bench/metrics.py.",
         "",
     ]
     return "\n".join(lines)
@@ -681,7 +681,7 @@ def _as_track(out) -> dict:
     Accepts a dict, or an object (a KinematicTrack) whose joints_cam / joints_world are arrays or
     methods returning (T, J, 3); joint names default to the skeleton's result_joints.
     """
-    from .skeleton import load_skeleton
+    from ..body.skeleton import load_skeleton
 
     def get(obj, k):
         v = obj.get(k) if isinstance(obj, dict) else getattr(obj, k, None)
@@ -713,15 +713,15 @@ def run_ablation(
 ) -> dict:
     """Kinematic-only scores of each variant (S, SO, SO+G, SO+T, SO+GT: the paper's +S ...; SO+GTC: ours) on each clip.
 
-    Calls physmotion.kinematic.fit_kinematic(detections dict, KinematicConfig(variant=v)) and
+    Calls physmotion.kinematic.fit.fit_kinematic(detections dict, KinematicConfig(variant=v)) and
     scores its track like the benchmark's; a failing clip is listed under "failed".
     Returns {"variants": {v: {"clips": {clip: metrics}, "mean": {...}, "failed": {clip: error}}}}
     or {"error": ...} when the kinematic stage cannot be imported.
     """
     try:
-        from .kinematic import KinematicConfig, fit_kinematic
+        from ..kinematic.fit import KinematicConfig, fit_kinematic
     except ImportError as e:
-        return {"error": f"physmotion.kinematic is not available ({e})"}
+        return {"error": f"physmotion.kinematic.fit is not available ({e})"}
     data = {name: make_clip(name, seed=seed, layout=layout, noise=noise, max_frames=max_frames) for name in clips}
     res = {}
     for v in variants:

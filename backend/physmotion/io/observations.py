@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..body.skeleton import load_skeleton
 from .keypoints import camera_prior
 from .schema import SchemaError, check_finite, validate
-from .skeleton import load_skeleton
 
 MAX_GAP_S = 1.0
 MIN_PIECE_FRAMES = 2

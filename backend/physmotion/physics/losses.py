@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotation import quat_angle, quat_to_rotvec
+from ..body.rotation import quat_angle, quat_to_rotvec
 
 
 @dataclass
@@ -222,7 +222,7 @@ def pose_residual(
     root_quat, root_quat_ref, joint_quat, joint_quat_ref, weight: float, root_weight: float
 ) -> np.ndarray:
     """(2): arccos |<q, q_ref>| is half the relative rotation angle, the norm of half its rotation vector."""
-    from .rotation import quat_conj, quat_mul
+    from ..body.rotation import quat_conj, quat_mul
 
     F = len(root_quat)
     root = quat_to_rotvec(quat_mul(quat_conj(root_quat_ref), root_quat)) / 2

@@ -44,7 +44,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .executor import MultiWindowExecutor
+from ..body.rotation import quat_angle, rotvec_to_matrix
+from ..io.result import physics_arrays, self_metrics, track_dict
+from .executors.local import MultiWindowExecutor
 from .optimize import (
     Cancelled,
     OptimizeConfig,
@@ -58,8 +60,6 @@ from .optimize import (
     spline_basis,
     substeps_for,
 )
-from .result import physics_arrays, self_metrics, track_dict
-from .rotation import quat_angle, rotvec_to_matrix
 
 
 @dataclass

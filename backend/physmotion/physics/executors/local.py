@@ -4,10 +4,10 @@
 - `LocalExecutor`: N warm worker processes (default: one per core). Each builds its physics world
   once; a window's context is broadcast once, then each CMA-ES generation is split into N equal
   chunks. Results do not depend on N (every rollout restores the same saved state).
-- `RayExecutor` (physmotion.cluster): the same protocol on Ray actors.
+- `RayExecutor` (physmotion.physics.executors.cluster): the same protocol on Ray actors.
 
 The protocol is `Executor` (one window at a time: what optimize_windows uses) and `MultiWindowExecutor`
-(several windows in one batch: parallel segments, physmotion.segments); all three satisfy both.
+(several windows in one batch: parallel segments, physmotion.physics.segments); all three satisfy both.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .body import Body
-from .rollout import Evaluator, WindowContext, WindowRecord
+from ...body.model import Body
+from ..rollout import Evaluator, WindowContext, WindowRecord
 
 
 @runtime_checkable

@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..body.skeleton import load_skeleton
 from .mocap import CLIP_FPS, MocapMotion, available_clips, load_motion
-from .skeleton import load_skeleton
 
 TRAIN_CLIPS = ("walk", "run", "jump", "dance_a", "cartwheel", "spin")
 """Clips we tune on (and a pose prior may be fitted to)."""
@@ -177,7 +177,7 @@ def to_camera(p_world: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
 
 def _facing(motion: MocapMotion) -> np.ndarray:
     """(2,) unit horizontal (x, z) facing direction at frame 0 (the humanoid's +x axis)."""
-    from .rotation import quat_to_matrix
+    from ..body.rotation import quat_to_matrix
 
     fwd = quat_to_matrix(motion.root_quat[0])[:, 0]
     h = np.array([fwd[0], fwd[2]])

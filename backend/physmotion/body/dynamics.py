@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .body import Body
+from .model import Body
 
 
 def _depth_first(parents: np.ndarray) -> list[int]:

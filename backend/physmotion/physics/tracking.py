@@ -13,7 +13,7 @@ Every physics step it plans, from the body's state, accelerations close to a PD 
    torques, with each joint's motor asked for the planned velocity at a fraction of its force limit (Bullet
    solves that implicitly with the contacts, which damps what explicit torques leave to ring).
 The pelvis is never pushed: it moves only by the contact forces Bullet computes. Dynamics from pinocchio
-(physmotion.dynamics), simulation from pybullet (physmotion.sim).
+(physmotion.body.dynamics), simulation from pybullet (physmotion.physics.sim).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import nnls
 
-from .dynamics import Dynamics
+from ..body.dynamics import Dynamics
 from .sim import Sim
 
 

@@ -32,7 +32,7 @@ import numpy as np
 os.environ.setdefault("GLOG_minloglevel", "2")  # mediapipe's C++ logging: warnings and errors only
 import mediapipe as mp  # noqa: E402  (optional install group `detect`)
 
-from .keypoints import (  # noqa: E402
+from ..io.keypoints import (  # noqa: E402
     IdentityRule,
     TrackReference,
     anchor,
@@ -43,7 +43,7 @@ from .keypoints import (  # noqa: E402
     new_document,
     write_detections,
 )
-from .video import Video, VideoError, scaled_size  # noqa: E402
+from .decode import Video, VideoError, scaled_size  # noqa: E402
 
 LAYOUT = "mediapipe33"
 N_LANDMARKS = 33

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from .body import Body
-from .rotation import quat_mul, quat_to_matrix, rotvec_to_quat
+from ..body.model import Body
+from ..body.rotation import quat_mul, quat_to_matrix, rotvec_to_quat
 
 SCENE_DEFAULTS = {
     "ground": {

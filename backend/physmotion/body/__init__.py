@@ -1,0 +1,1 @@
+"""The articulated body: skeleton, rotations, capsules and masses, rigid-body dynamics."""

@@ -1,0 +1,1 @@
+"""The kinematic stage: camera, shape, pose, ground plane."""

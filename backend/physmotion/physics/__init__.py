@@ -1,0 +1,1 @@
+"""The physics stage: simulation, rollouts, objective, trajectory optimization, tracking controller."""

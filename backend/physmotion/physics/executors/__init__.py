@@ -1,0 +1,1 @@
+"""Where rollouts run: inline, local worker processes, Ray actors."""

@@ -1,0 +1,1 @@
+"""Video: decoding with PyAV and the landmark detector."""
