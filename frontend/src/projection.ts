@@ -1,4 +1,4 @@
-// Pinhole projection (the same as backend/physmotion/losses.py `project`) and the mapping from
+// Pinhole projection (the same as backend/physmotion/physics/losses.py `project`) and the mapping from
 // video pixels to the overlay canvas (object-fit: contain, i.e. letterboxing).
 
 export interface Intrinsics { fx: number; fy: number; cx: number; cy: number }

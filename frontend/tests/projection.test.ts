@@ -1,7 +1,7 @@
 import { describe, expect, it } from 'vitest';
 import { projectCam, projectMany, letterbox, videoToCanvas, invertRigid, transformPoint } from '../src/projection';
 
-// Values computed with backend/physmotion/losses.py `project` (identity extrinsics):
+// Values computed with backend/physmotion/physics/losses.py `project` (identity extrinsics):
 //   project(np.array([[0.1,-0.2,2.0],[0.5,0.3,4.0],[0.0,0.0,0.0]]), np.eye(4), cam)
 //   cam = {fx: 1000, fy: 1100, cx: 640, cy: 360}  ->  [[690, 250], [765, 442.5], [640, 360]]
 const cam = { fx: 1000, fy: 1100, cx: 640, cy: 360 };

@@ -141,7 +141,7 @@ export interface ReconstructionResult {
     trim?: [number, number] | null;
   };
   /**
-   * present when the clip was optimized in parallel segments (physmotion.segments): their frame ranges and, per seam, the state jump between the later segment's own optimized state and the continuous replay of the joined controls (the physics track)
+   * present when the clip was optimized in parallel segments (physmotion.physics.segments): their frame ranges and, per seam, the state jump between the later segment's own optimized state and the continuous replay of the joined controls (the physics track)
    */
   segments?: {
     count: number;
