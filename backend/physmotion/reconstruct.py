@@ -557,6 +557,14 @@ def add_args(p):
         "torques from the targets, their velocities and accelerations, with planned contact forces",
     )
     p.add_argument(
+        "--root-assist",
+        type=float,
+        default=None,
+        metavar="BW",
+        help="bound of the root assist, in body weights: a residual force on the pelvis towards the kinematic "
+        "track's, reported per window (0: off, the paper's pure physics)",
+    )
+    p.add_argument(
         "--independent-windows",
         action="store_true",
         help="the paper's protocol for its Human3.6M table: every window starts from the kinematic track "
@@ -641,6 +649,8 @@ def main(args) -> int:
             reanchor["independent_windows"] = True
         if args.controller:
             reanchor["controller"] = args.controller
+        if args.root_assist is not None:
+            reanchor["root_assist"] = args.root_assist
         kcfg = KinematicConfig(max_gap_s=args.max_gap) if args.max_gap is not None else None
         result = reconstruct(
             detections,

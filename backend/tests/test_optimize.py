@@ -495,6 +495,9 @@ def test_a_frame_rate_outside_5_to_240_fps_is_refused(fps):
         ("tracking", {"motor_force": 2.0}, "tracking.motor_force"),
         ("tracking", {"fade_m": [0.05, 0.01]}, "tracking.fade_m"),
         ("tracking", {"friction": 0.0}, "tracking.friction"),
+        ("root_assist", -0.1, "root_assist"),
+        ("root_assist", float("nan"), "root_assist"),
+        ("root_assist", 3.0, "root_assist"),
     ],
 )
 def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(field, value, match):
@@ -507,8 +510,8 @@ def test_the_residual_vector_sums_to_the_loss():
     from physmotion.physics.rollout import Evaluator
 
     prob = standing_problem(T=9)
-    w = {"skate": 2.0, "joints": 5.0, "terminal": 1.0, "offset": 3.0}
-    cfg = config_for_budget("fast", **TINY, weights=w)
+    w = {"skate": 2.0, "joints": 5.0, "terminal": 1.0, "offset": 3.0, "assist": 4.0}
+    cfg = config_for_budget("fast", **TINY, weights=w, root_assist=0.2)
     ctx = window_context(
         prob, cfg.at_fps(prob.fps), 0, 0, 8, initial_state(prob, 0), np.stack([prob.joints[0]] * 2), True
     )
@@ -546,3 +549,32 @@ def test_levenberg_marquardt_gives_the_same_result_with_one_or_two_workers():
 def test_unknown_optimizer_is_refused():
     with pytest.raises(ValueError, match="optimizer 'adam'"):
         config_for_budget("fast", optimizer="adam")
+
+
+def test_the_root_assist_keeps_a_pushed_body_on_its_track_and_the_result_reports_it():
+    """The standing problem with the start state pushed (0.8 m/s sideways): open loop the body leaves its track;
+    with the root assist it ends closer, and the window summary gives the force it used (body weights)."""
+    from dataclasses import replace as dc_replace
+
+    from physmotion.io.result import window_summary
+
+    prob = standing_problem(T=12)
+    start = initial_state(prob, 0)
+    pushed = dc_replace(start, base_lin_vel=start.base_lin_vel + np.array([0.8, 0.0, 0.0]))
+    err = {}
+    for bound, w in ((0.0, 0.0), (0.3, 0.0)):
+        cfg = config_for_budget(
+            "fast", **TINY, start_velocity_sigma=(), reanchor_com_m=0, root_assist=bound, weights={"assist": w}
+        )
+        res = _run(prob, cfg, start_state=pushed)
+        last = res[-1]
+        s = last.record.states[-1]
+        err[(bound, w)] = float(np.linalg.norm(s.base_pos - prob.root_pos[last.end - 1]))
+        summary = window_summary(last)
+        if bound:
+            ra = summary["root_assist"]
+            assert 0 < ra["mean_bw"] <= ra["max_bw"] <= bound * 3**0.5 + 1e-6  # the bound is per axis
+            assert last.record.terms["assist"] == pytest.approx(float(np.mean(last.record.assist_bw**2)))
+        else:
+            assert summary["root_assist"] is None
+    assert err[(0.3, 0.0)] < 0.5 * err[(0.0, 0.0)]

@@ -155,3 +155,49 @@ def test_add_base_velocity_moves_the_whole_body_with_it(body):
     pos, _, _ = _hold_rest(sim, 20)
     assert np.allclose(pos[-1] - before.base_pos, [0.1, 0.0, -0.04], atol=2e-3)  # 20 steps of 0.01 s
     sim.close()
+
+
+def _assist(sim, steps, bound_bw, offset=(0.0, 0.0, 0.0)):
+    """A root-assist reference holding the rest pose's pelvis where it starts (+ offset), bound in body weights."""
+    import pybullet as pb
+
+    com, quat = pb.getBasePositionAndOrientation(sim.uid, physicsClientId=sim.cid)
+    weight = sim.body.link_mass_kg.sum() * 9.81
+    return {
+        "com": np.tile(np.add(com, offset), (steps, 1)),
+        "quat": np.tile(quat, (steps, 1)),
+        "max_force": bound_bw * weight,
+        "weight_n": weight,
+    }
+
+
+def test_the_root_assist_holds_the_pelvis_within_its_bound_and_reports_its_force(body):
+    """No ground: an assist bounded above the body's weight holds the pelvis where its reference is (and moves it
+    10 cm sideways with it), reporting about a body weight; one bounded at half a body weight cannot, reports its
+    bound, and the body falls, slower than freely. Switched off, the world simulates as one that never had it."""
+    steps, tq = 120, np.tile([0, 0, 0, 1.0], (120, body.skeleton.n_joints, 1))
+    out = {}
+    for bound in (1.5, 0.5, 0.0):
+        sim = Sim(body, {"ground": {"height_m": -50.0}}, dt_s=0.01)
+        sim.set_state(sim.rest_state())
+        start = sim.read_pose()[0]
+        a = _assist(sim, steps, bound, (0.1, 0.0, 0.0)) if bound else None
+        pos, _, _ = sim.rollout(tq, 1, 0.5, a)
+        out[bound] = (pos[-1] - start, sim.assist_force_n / (body.link_mass_kg.sum() * 9.81))
+        sim.close()
+    (held, f_held), (sagged, f_sag), (free, _) = out[1.5], out[0.5], out[0.0]
+    assert abs(held[0] - 0.1) < 0.01 and abs(held[1]) < 0.02
+    assert 0.9 < f_held[-10:].mean() < 1.1  # it carries the body's weight
+    assert np.allclose(f_sag[-10:], 0.5, atol=0.01)  # at its bound
+    assert free[1] < sagged[1] < -0.5 * 9.81 * 1.2**2 * 0.3  # falls, slower than freely
+    # after an assisted rollout, an unassisted one is the same as in a world that never had the assist
+    sim, other = Sim(body, dt_s=0.01), Sim(body, dt_s=0.01)
+    for s in (sim, other):
+        s.set_state(s.rest_state())
+    sid = sim.save()
+    sim.rollout(tq, 1, 0.5, _assist(sim, steps, 1.0))
+    sim.restore(sid)
+    a, b = sim.rollout(tq, 1, 0.5), other.rollout(tq, 1, 0.5)
+    assert np.allclose(a[0], b[0], atol=1e-9) and np.allclose(a[2], b[2], atol=1e-9)
+    sim.close()
+    other.close()

@@ -159,7 +159,17 @@ def window_summary(w) -> dict:
         "end_state": w.record.states[w.keep_end - w.start - 1].to_dict(),
         "reanchored": getattr(w.handover, "reanchored", None),
         "start_velocity": _start_velocity(w),
+        "root_assist": _root_assist(w),
     }
+
+
+def _root_assist(w) -> dict | None:
+    """The root assist's force over the window's kept frames, body weights (None: off)."""
+    a = getattr(w.record, "assist_bw", None)
+    if a is None:
+        return None
+    kept = np.asarray(a)[: max(1, w.keep_end - w.start)]
+    return {"mean_bw": round(float(kept.mean()), 4), "max_bw": round(float(kept.max()), 4)}
 
 
 def _start_velocity(w) -> dict | None:

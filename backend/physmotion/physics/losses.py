@@ -76,6 +76,9 @@ class LossWeights:
     (control effort). It would pull the offsets CMA-ES leaves in directions the loss does not care about back
     to zero. Mini bench at `default`, seeds 0/1: 10 gives 40.5 / 79.3 mm, 0.390 / 0.389 m/s, 3.2 / 3.5 %
     against 0's 40.3 / 74.7, 0.388 / 0.393, 3.4 / 7.0."""
+    assist: float = 0.0
+    """(+) the root assist's force (OptimizeConfig.root_assist), mean square over the frames, per body weight^2:
+    what leaning on a force no muscle makes costs the search."""
 
 
 @dataclass
@@ -191,6 +194,7 @@ def total(terms: dict, w: LossWeights) -> float:
         + w.skate * terms.get("skate", 0.0)
         + w.joints * terms.get("joints", 0.0)
         + w.joint_vel * terms.get("joint_vel", 0.0)
+        + w.assist * terms.get("assist", 0.0)
         + w.terminal * terms.get("terminal", 0.0)
         + w.offset * terms.get("offset", 0.0)
     )

@@ -146,6 +146,13 @@ class OptimizeConfig:
     moved by contact forces only)."""
     tracking: TrackingGains = field(default_factory=TrackingGains)
     """Gains and weights of the "track" controller."""
+    root_assist: float = 0.0
+    """Bound of the root assist, in body weights (0: off, the paper's: the pelvis moves by contact forces only).
+    The assist is a residual force on the pelvis (residual force control, Yuan & Kitani 2020): each step it pulls
+    the pelvis towards the kinematic track's, as hard as this bound allows on each axis (the same number in N m
+    bounds its torque's). It keeps the body on its track where the motors alone lose it (a fall, then a
+    re-anchoring's jump), at the price of a force no muscle makes; the result reports it per window
+    (docs/design/engine.md, "Root assist")."""
     optimizer: str = "cma"
     """How a window's controls are searched. "cma": CMA-ES (the paper's), popsize x iterations rollouts.
     "lm": Levenberg-Marquardt on the loss written as residuals (losses.py), its Jacobian by finite differences
@@ -240,6 +247,8 @@ def check_config(cfg: OptimizeConfig) -> None:
         raise ValueError(f"overlap_s {cfg.overlap_s} must be shorter than window_s {cfg.window_s}")
     if cfg.solver_iterations < 1:
         raise ValueError(f"solver_iterations {cfg.solver_iterations}: Bullet needs at least 1")
+    if not (np.isfinite(cfg.root_assist) and 0 <= cfg.root_assist <= 2):
+        raise ValueError(f"root_assist {cfg.root_assist}: a bound in body weights, 0 (off) to 2")
     check_gains(cfg.tracking)
 
 
@@ -494,7 +503,22 @@ def window_context(
         start_velocity_scale=_start_velocity_scale(cfg) if kinematic_start or cfg.independent_windows else None,
         controller=cfg.controller,
         track=_track_context(prob, cfg, start, n, sub, dof_joint, dof_axis) if cfg.controller == "track" else None,
+        assist=_assist_context(prob, cfg, start, n, sub) if cfg.root_assist > 0 else None,
     )
+
+
+def _assist_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: int, sub: int) -> dict:
+    """The root assist's reference at the end of each of the window's n steps (the kinematic pelvis' centre of
+    mass, pybullet's base position, and its orientation, interpolated between frames) and its bound in N."""
+    t = np.clip(start + np.arange(1, n + 1) / sub, 0, prob.T - 1)
+    i0 = np.minimum(np.floor(t).astype(int), max(prob.T - 2, 0))
+    i1 = np.minimum(i0 + 1, prob.T - 1)
+    a = (t - i0)[:, None]
+    quat = quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a)
+    pos = (1 - a) * prob.root_pos[i0] + a * prob.root_pos[i1]
+    com = pos + np.einsum("nij,j->ni", quat_to_matrix(quat), prob.body.link_com[0])
+    weight = float(prob.body.link_mass_kg.sum()) * 9.81  # a body weight at standard gravity
+    return {"com": com, "quat": quat, "max_force": cfg.root_assist * weight, "weight_n": weight}
 
 
 def _track_context(

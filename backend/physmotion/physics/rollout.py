@@ -78,6 +78,8 @@ class WindowContext:
     controller: str = "aia"
     """"aia": Bullet's POSITION_CONTROL motors driven to the targets (the paper's); "track": the tracking
     controller (physmotion.physics.tracking) following the targets with their velocities and accelerations."""
+    assist: dict | None = None
+    """The root assist's per-step reference and bound (optimize._assist_context); None: off."""
     track: dict | None = None
     """controller "track": the kinematic reference at each step ("q" (N, nq), "v" and "a" (N, nv)), the offsets'
     B-spline basis at each step with its first and second time derivatives ("basis" (3, N, C), per second), the
@@ -153,6 +155,7 @@ class WindowRecord:
     contacts: list  # F lists of contact dicts
     terms: dict
     loss: float
+    assist_bw: np.ndarray | None = None  # (F,) mean root-assist force over each frame, in body weights
 
 
 class Evaluator:
@@ -168,6 +171,7 @@ class Evaluator:
         self.prior = None
         self.tracker: Tracker | None = None
         self.diverged = False  # the last tracked rollout blew up
+        self.assist_bw: np.ndarray | None = None  # the last rollout's root assist per frame, body weights
 
     def set_context(self, ctx: WindowContext) -> None:
         if self.state_id is not None:
@@ -181,9 +185,10 @@ class Evaluator:
 
     def _simulate(self, params: np.ndarray, on_frame=None):
         self.diverged = False
-        if self.ctx.controller == "track":
-            return self._simulate_tracked(params, on_frame)
-        return self._simulate_aia(params, on_frame)
+        out = (self._simulate_tracked if self.ctx.controller == "track" else self._simulate_aia)(params, on_frame)
+        a = self.ctx.assist
+        self.assist_bw = None if a is None else self.sim.assist_force_n / a["weight_n"]
+        return out
 
     def _tracker(self, gains) -> Tracker:
         if self.tracker is None or self.tracker.g != gains:
@@ -205,12 +210,20 @@ class Evaluator:
         if dv is not None:
             sim.add_base_velocity(*dv)
         tracker.start()
+        assist = ctx.assist
+        sim.assist_force_n = np.zeros(F)
+        if assist is None:
+            sim.assist_off()
         f = 0
         try:
             for f in range(F):
                 for k in range(f * sub, (f + 1) * sub):
                     tracker.control(Q[k], V[k], A[k])
+                    if assist is not None:
+                        sim.assist_step(assist, k)
                     sim.step()
+                    if assist is not None:
+                        sim.assist_force_n[f] += sim.assist_applied() / sub
                 bp[f], bq[f], jq[f] = sim.read_pose()
                 if not np.all(np.isfinite(bp[f])) or np.linalg.norm(bp[f] - ctx.com_ref[f]) > 3.0:
                     raise FloatingPointError
@@ -255,21 +268,23 @@ class Evaluator:
             sim.add_base_velocity(*dv)
         kp, kd = ctx.balance
         if not (kp or kd) and on_frame is None:
-            return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain)
+            return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain, ctx.assist)
         rv = ctx.target_rotvecs(params)
         sub = ctx.substeps
         F = rv.shape[0] // sub
         bp, bq, jq = np.empty((F, 3)), np.empty((F, 4)), np.empty((F, rv.shape[1], 4))
         lean = np.zeros(2)  # (forward, lateral) radians
         com_prev = ctx.com_prev
+        assist = np.zeros(F)
         for f in range(F):
             seg = rv[f * sub : (f + 1) * sub]
             if lean.any():
                 seg = seg.copy()
                 seg[:, self.ankles, 0] -= lean[0]
                 seg[:, self.ankles, 2] += lean[1]
-            p_, q_, j_ = sim.rollout(rotvec_to_quat(seg), sub, ctx.gain)
+            p_, q_, j_ = sim.rollout(rotvec_to_quat(seg), sub, ctx.gain, ctx.assist, f * sub)
             bp[f], bq[f], jq[f] = p_[0], q_[0], j_[0]
+            assist[f] = sim.assist_force_n[0]
             if on_frame is not None:
                 on_frame(f)
             if kp or kd:
@@ -280,6 +295,7 @@ class Evaluator:
                 R = quat_to_matrix(bq[f])
                 fwd, lat = _horizontal(R[:, 2]), _horizontal(R[:, 0])
                 lean = np.clip([kp * e @ fwd + kd * de @ fwd, kp * e @ lat + kd * de @ lat], -0.3, 0.3)
+        sim.assist_force_n = assist
         return bp, bq, jq
 
     def _com(self, base_pos, base_quat, joint_quat) -> np.ndarray:
@@ -308,6 +324,8 @@ class Evaluator:
             t["joints"] = losses.joints_term(joints[2:], ctx.joints_ref)
         if w.joint_vel:
             t["joint_vel"] = losses.joint_vel_term(joints[2:], joints[1], ctx.joints_vel_ref, ctx.fps)
+        if self.assist_bw is not None:
+            t["assist"] = float(np.mean(self.assist_bw**2))
         if w.terminal:
             t["terminal"] = losses.terminal_term(
                 com, ctx.com_ref, ctx.com_prev, ctx.com_vel_ref, base_quat, ctx.root_quat_ref, ctx.fps
@@ -358,6 +376,8 @@ class Evaluator:
                     )
                 )[None]
             )
+        if w.assist and self.assist_bw is not None:
+            out.append(np.sqrt(w.assist / F) * self.assist_bw)
         if w.offset:
             out.append(
                 losses.squared_residual(
@@ -397,7 +417,7 @@ class Evaluator:
 
         bp, bq, jq = self._simulate(np.asarray(params), on_frame=on_frame)
         loss, terms = self._loss(params, bp, bq, jq)
-        return WindowRecord(bp, bq, jq, states, contacts, terms, loss)
+        return WindowRecord(bp, bq, jq, states, contacts, terms, loss, self.assist_bw)
 
     def close(self):
         self.sim.close()

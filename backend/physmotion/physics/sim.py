@@ -185,6 +185,7 @@ class Sim:
         self.n_joints = len(self.joints)
         self._identity = np.tile([0, 0, 0, 1.0], (sk.n_joints, 1))
         self.base_com = self.body.link_com[0].copy()
+        self._assist = None  # the root assist's constraint, made on first use (see assist_step)
 
     def _disable_rest_overlaps(self):
         """Non-adjacent capsules that already touch in the rest pose (thigh and abdomen, upper arm
@@ -305,9 +306,11 @@ class Sim:
         jq[self.active] = [j[0] for j in js]
         return np.array(com) - quat_to_matrix(q) @ self.base_com, q, jq
 
-    def rollout(self, targets: np.ndarray, substeps: int, gain: float):
+    def rollout(self, targets: np.ndarray, substeps: int, gain: float, assist: dict | None = None, first: int = 0):
         """Run len(targets) steps with per-step joint targets (N, J, 4); record the pose after every
-        `substeps` steps. Returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4), F = N // substeps."""
+        `substeps` steps. Returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4), F = N // substeps.
+        assist: the root assist (`assist_step`) with its per-step reference, indexed from step `first`; the mean
+        force it applied over each recorded frame is left in `assist_force_n` (F,)."""
         n = targets.shape[0]
         F = n // substeps
         base_pos = np.empty((F, 3))
@@ -317,14 +320,51 @@ class Sim:
         c, uid, joints, forces = self.cid, self.uid, self.joints, self.forces
         gains = [gain] * self.n_joints
         setm, stepf, mode = pb.setJointMotorControlMultiDofArray, pb.stepSimulation, pb.POSITION_CONTROL
+        self.assist_force_n = np.zeros(F)
+        if assist is None:
+            self.assist_off()
         f = 0
         for k in range(n):
             setm(uid, joints, mode, targetPositions=tl[k], positionGains=gains, forces=forces, physicsClientId=c)
+            if assist is not None:
+                self.assist_step(assist, first + k)
             stepf(physicsClientId=c)
+            if assist is not None:
+                self.assist_force_n[f] += self.assist_applied() / substeps
             if (k + 1) % substeps == 0:
                 base_pos[f], base_quat[f], joint_quat[f] = self.read_pose()
                 f += 1
         return base_pos, base_quat, joint_quat
+
+    # --- the root assist: a bounded pull of the pelvis towards the kinematic track ------------
+    def assist_step(self, assist: dict, k: int) -> None:
+        """Before step k: move the assist's world frame to the reference pelvis (its centre of mass "com" (N, 3)
+        and orientation "quat" (N, 4)) with its force bound "max_force" (N on each axis, and N m about each). The assist
+        is a fixed constraint from the pelvis to that frame: Bullet's solver applies, implicitly and within the
+        bound, what would bring the pelvis there in one step (an explicit PD on the light pelvis link is unstable
+        at the gains that move the whole body)."""
+        if self._assist is None:
+            self._assist = pb.createConstraint(
+                self.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=self.cid
+            )
+        pb.changeConstraint(
+            self._assist,
+            assist["com"][k].tolist(),
+            jointChildFrameOrientation=assist["quat"][k].tolist(),
+            maxForce=assist["max_force"],
+            physicsClientId=self.cid,
+        )
+
+    def assist_applied(self) -> float:
+        """Magnitude of the force (N) the assist applied in the last step."""
+        f = pb.getConstraintState(self._assist, physicsClientId=self.cid)
+        return float(np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2))
+
+    def assist_off(self) -> None:
+        """Remove the assist's constraint (a world without it simulates as one that never had it)."""
+        if self._assist is not None:
+            pb.removeConstraint(self._assist, physicsClientId=self.cid)
+            self._assist = None
 
     # --- torque control (the tracking controller) ---------------------------------------
     def read_raw(self):

@@ -79,6 +79,13 @@ export interface ReconstructionResult {
     evaluations?: number;
     wall_s?: number;
     /**
+     * the root assist (settings root_assist > 0): the mean and largest force it applied to the pelvis over the window's kept frames, in body weights; null: off
+     */
+    root_assist?: {
+      mean_bw: number;
+      max_bw: number;
+    } | null;
+    /**
      * a window that started from the kinematic state (the first, or after a re-anchoring): what was added to its finite-difference root velocity, world frame (found with its controls)
      */
     start_velocity?: {

@@ -13,6 +13,10 @@ export interface OptimizationSettings {
    */
   controller?: 'aia' | 'track';
   /**
+   * bound of the root assist on each axis, in body weights: a residual force (and torque, the same number in N m) pulling the pelvis towards the kinematic track's; 0: off, the paper's (the pelvis moves by contact forces only)
+   */
+  root_assist?: number;
+  /**
    * length of one optimization window, seconds (the frames field, when given, wins)
    */
   window_s?: number;
@@ -92,7 +96,7 @@ export interface OptimizationSettings {
    */
   max_gap_s?: number;
   /**
-   * loss weights by term (physmotion.physics.losses.LossWeights: com, com_vel, pose, root, reproj, prior, tv, limit, feet, skate, joints, joint_vel, terminal, offset); 0 switches a term off
+   * loss weights by term (physmotion.physics.losses.LossWeights: com, com_vel, pose, root, reproj, prior, tv, limit, feet, skate, joints, joint_vel, terminal, offset, assist); 0 switches a term off
    */
   weights?: {
     [k: string]: number;
