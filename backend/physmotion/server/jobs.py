@@ -23,9 +23,14 @@ from ..physics.optimize import Cancelled
 from . import db, pipeline, storage
 
 log = logging.getLogger("physmotion.server.jobs")
+# The job kinds, states and event types, as shared/schemas/events.schema.json lists them for the
+# clients (tests/test_server_events.py checks that they agree, and that the events emitted match it).
 KINDS = ("detect", "kinematic", "physics")
-TERMINAL = ("done", "failed", "cancelled", "interrupted")
+STATES = ("queued", "running", "done", "failed", "cancelled", "interrupted")
+ACTIVE = ("queued", "running")  # not ended
+TERMINAL = ("done", "failed", "cancelled", "interrupted")  # ended: the final event is the job's last
 RESUMABLE = ("interrupted", "failed", "cancelled")
+EVENTS = ("queued", "started", "progress", "window", "done", "failed", "cancelled", "interrupted")
 
 
 class JobRunner:

@@ -10,7 +10,7 @@ from flask import Blueprint, Response, current_app, jsonify
 
 from . import data, db, pipeline, storage
 from .errors import APIError, json_body, not_found
-from .jobs import KINDS, RESUMABLE, window_event
+from .jobs import ACTIVE, KINDS, RESUMABLE, window_event
 from .projects import get_project
 
 bp = Blueprint("jobs", __name__, url_prefix="/api/projects/<pid>/jobs")
@@ -168,7 +168,7 @@ def get(pid: str, jid: str):
 @bp.post("/<jid>/cancel")
 def cancel(pid: str, jid: str):
     job = get_job(pid, jid)
-    if job["state"] not in ("queued", "running") or not runner().cancel(db.get_db(), job):
+    if job["state"] not in ACTIVE or not runner().cancel(db.get_db(), job):
         state = get_job(pid, jid)["state"]
         raise APIError(409, "not_active", f"job {jid} is {state}; only queued or running jobs can be cancelled")
     resp = jsonify(job_json(get_job(pid, jid)))
