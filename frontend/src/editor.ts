@@ -5,6 +5,7 @@
 import { h, errorBox, isTyping } from './dom';
 import { request, errorText, ApiError, postJson } from './api';
 import type { Studio } from './state';
+import { isActive } from './jobs';
 import type { View3D } from './view3d';
 import type { RunController } from './run';
 import type { Scene } from './generated/scene';
@@ -406,9 +407,8 @@ export class SceneEditor {
   }
 
   private updateButtons() {
-    const active = this.s.jobs.some((j) => j.state === 'queued' || j.state === 'running') || this.s.job?.state === 'running' || this.s.job?.state === 'queued';
-    const physics = this.s.jobs.some((j) => j.kind === 'physics' && (j.state === 'queued' || j.state === 'running'))
-      || this.s.job?.state === 'running' || this.s.job?.state === 'queued';
+    const active = this.s.jobs.some((j) => isActive(j.state)) || isActive(this.s.job?.state);
+    const physics = this.s.jobs.some((j) => j.kind === 'physics' && isActive(j.state)) || isActive(this.s.job?.state);
     // a run replaces what a replay showed: its note goes
     if (physics && this.replayNote) { this.replayNote = false; this.actionNote.textContent = ''; }
     this.replayBtn.disabled = !this.s.project?.physics_job || physics || this.replaying;

@@ -1,6 +1,7 @@
 // The result's metrics for both tracks side by side (rows = metric names).
 import { h } from './dom';
 import type { Studio } from './state';
+import { isActive } from './jobs';
 
 const LABELS: Record<string, [string, string]> = {
   foot_skate_pct: ['foot skate', '%'], float_pct: ['float', '%'], penetration_cm: ['penetration', 'cm'],
@@ -35,7 +36,7 @@ export class MetricsPanel {
   private stale = false;
 
   private running() {
-    return this.s.jobs.some((j) => j.kind === 'physics' && (j.state === 'queued' || j.state === 'running'));
+    return this.s.jobs.some((j) => j.kind === 'physics' && isActive(j.state));
   }
 
   private showStale() {

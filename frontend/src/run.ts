@@ -5,6 +5,8 @@ import { h, errorBox } from './dom';
 import { getJson, postJson, request, errorText, ApiError } from './api';
 import { StreamClient, type StreamStatus } from './sse';
 import type { Job, Studio } from './state';
+import { isActive, isResumable, isTerminal, type JobEventData } from './jobs';
+import type { FinishedWindow, JobEvent, JobKind } from './generated/events';
 import { TrackData, fillWindow, loadTrack } from './tracks';
 import { windowStates, etaText, observedFromDetections, unobservedRuns } from './timeline-math';
 import { LINK_NAMES, RESULT_JOINTS } from './skeleton';
@@ -50,7 +52,7 @@ export class RunController {
     s.jobs = jobs;
     for (const j of jobs) {
       this.jobs.set(j.id, j);
-      if (['done', 'failed', 'cancelled', 'interrupted'].includes(j.state)) this.terminalAtLoad.add(j.id);
+      if (isTerminal(j.state)) this.terminalAtLoad.add(j.id);
     }
     const p = s.project;
     await this.loadSettings().catch(() => undefined);
@@ -60,9 +62,9 @@ export class RunController {
     const phys = jobs.filter((j) => j.kind === 'physics').pop() ?? null;
     if (phys) {
       this.setJob(phys);
-      if (phys.state === 'running' || phys.state === 'queued' || (phys.state !== 'done' && !p.physics_job)) await this.loadFinishedWindows(phys);
+      if (isActive(phys.state) || (phys.state !== 'done' && !p.physics_job)) await this.loadFinishedWindows(phys);
       else if (phys.state !== 'done') { // stopped beside an earlier result: mark its finished windows, show the result
-        const { windows } = await getJson<{ windows: any[] }>(`/api/projects/${s.projectId}/jobs/${phys.id}/windows`);
+        const { windows } = await getJson<{ windows: FinishedWindow[] }>(`/api/projects/${s.projectId}/jobs/${phys.id}/windows`);
         windows.forEach((w) => this.doneWindows.add(w.window));
       } else if (phys.plan) phys.plan.forEach((w) => this.doneWindows.add(w.window));
       this.updateWindows();
@@ -173,12 +175,12 @@ export class RunController {
   }
 
   private async loadFinishedWindows(job: Job) {
-    const { windows } = await getJson<{ windows: any[] }>(`/api/projects/${this.s.projectId}/jobs/${job.id}/windows`);
+    const { windows } = await getJson<{ windows: FinishedWindow[] }>(`/api/projects/${this.s.projectId}/jobs/${job.id}/windows`);
     await Promise.all(windows.map((w) => this.onWindow(job.id, w)));
   }
 
   // --- jobs ----------------------------------------------------------------------------------------
-  private async start(body: { kind: string; frames?: [number, number] }): Promise<Job> {
+  private async start(body: { kind: JobKind; frames?: [number, number] }): Promise<Job> {
     let job = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs`, body);
     const seen = this.jobs.get(job.id);
     if (seen) { // its events came before this answer: they are newer than the answer's state
@@ -197,12 +199,12 @@ export class RunController {
     try {
       if (!s.project.has_detections) {
         this.pendingPhysics = { frames };
-        const active = [...this.jobs.values()].find((j) => j.kind === 'detect' && (j.state === 'queued' || j.state === 'running'));
+        const active = [...this.jobs.values()].find((j) => j.kind === 'detect' && isActive(j.state));
         if (!active) await this.start({ kind: 'detect' });
         this.updateProgress();
         return;
       }
-      const kinActive = [...this.jobs.values()].some((j) => j.kind === 'kinematic' && (j.state === 'queued' || j.state === 'running'));
+      const kinActive = [...this.jobs.values()].some((j) => j.kind === 'kinematic' && isActive(j.state));
       if ((!s.project.has_kinematic || this.kinematicStale) && !kinActive) { await this.start({ kind: 'kinematic' }); this.kinematicStale = false; }
       await this.start(frames ? { kind: 'physics', frames } : { kind: 'physics' });
     } catch (e) {
@@ -211,7 +213,7 @@ export class RunController {
   }
 
   async cancel() {
-    const active = [...this.jobs.values()].filter((j) => j.state === 'queued' || j.state === 'running');
+    const active = [...this.jobs.values()].filter((j) => isActive(j.state));
     this.pendingPhysics = null;
     for (const j of active) {
       try { await postJson(`/api/projects/${this.s.projectId}/jobs/${j.id}/cancel`); } catch (e) {
@@ -240,7 +242,7 @@ export class RunController {
     if (isNew) {
       this.doneWindows = new Set();
       this.filling = new Map();
-      const fresh = job.state === 'queued' || job.state === 'running';
+      const fresh = isActive(job.state);
       // a new whole-clip run fills a fresh physics track window by window; a range run, or a
       // stopped run beside an earlier result, fills the track that is there
       if ((fresh && !job.frames) || !s.tracks.physics) {
@@ -268,8 +270,8 @@ export class RunController {
 
   // --- the stream ----------------------------------------------------------------------------------
   private openStream() {
-    this.stream = new StreamClient(`/api/projects/${this.s.projectId}/events`.replace(/^/, basePrefix()), {
-      onEvent: (type, data, id) => this.onEvent(type, data, id),
+    this.stream = new StreamClient<JobEventData>(`/api/projects/${this.s.projectId}/events`.replace(/^/, basePrefix()), {
+      onEvent: (type, data, id) => this.onEvent({ id, event: type, data } as JobEvent),
       onStatus: (st: StreamStatus, e) => {
         this.conn.textContent = st === 'open' ? '' : st === 'reconnecting' ? 'reconnecting…' : st === 'connecting' ? 'connecting…' : '';
         this.conn.title = e ? `event stream: ${e.message}` : 'event stream';
@@ -277,25 +279,27 @@ export class RunController {
     }).start();
   }
 
-  private onEvent(type: string, d: any, _id: number) {
+  private onEvent(ev: JobEvent) {
     if (this.disposed) return;
-    const jid: string = d.job_id;
+    const d = ev.data, type = ev.event;
+    const jid = d.job_id;
     if (!jid || this.terminalAtLoad.has(jid)) return; // history of jobs already loaded
+    const kind = 'kind' in d ? d.kind : undefined, state = 'state' in d ? d.state : undefined;
     let job = this.jobs.get(jid);
-    if (!job) { job = { id: jid, kind: d.kind ?? '?', state: 'queued' }; this.jobs.set(jid, job); this.refreshJob(jid); }
-    if (d.kind && job.kind === '?') job.kind = d.kind;
-    if (d.state) job.state = d.state;
-    if (type === 'progress') {
-      job.progress = d;
+    if (!job) { job = { id: jid, kind: kind ?? '?', state: 'queued' }; this.jobs.set(jid, job); this.refreshJob(jid); }
+    if (kind && job.kind === '?') job.kind = kind;
+    if (state) job.state = state;
+    if (ev.event === 'progress') {
+      job.progress = ev.data;
       if (job.kind === 'physics' && this.s.job?.id === jid) this.updateWindows();
-    } else if (type === 'window') {
-      this.onWindow(jid, d);
-    } else if (type === 'done') {
+    } else if (ev.event === 'window') {
+      this.onWindow(jid, ev.data);
+    } else if (ev.event === 'done') {
       this.onDone(job);
-    } else if (type === 'failed') {
-      this.err.show(`The ${job.kind} job failed: ${d.error ?? 'unknown error'}`);
+    } else if (ev.event === 'failed') {
+      this.err.show(`The ${job.kind} job failed: ${ev.data.error ?? 'unknown error'}`);
       this.pendingPhysics = null;
-    } else if (type === 'cancelled') {
+    } else if (ev.event === 'cancelled') {
       this.pendingPhysics = null;
     }
     if ((type === 'cancelled' || type === 'failed' || type === 'interrupted') && job.kind === 'physics' && this.s.job?.id === jid) {
@@ -318,7 +322,7 @@ export class RunController {
     } catch { /* shown by the next event */ }
   }
 
-  private onWindow(jid: string, w: any) {
+  private onWindow(jid: string, w: FinishedWindow) {
     const s = this.s;
     if (s.job?.id !== jid) return;
     if (this.doneWindows.has(w.window) && !s.job.frames) return;
@@ -372,10 +376,10 @@ export class RunController {
   }
 
   private updateProgress() {
-    const active = [...this.jobs.values()].filter((j) => j.state === 'queued' || j.state === 'running');
+    const active = [...this.jobs.values()].filter((j) => isActive(j.state));
     this.cancelBtn.disabled = active.length === 0;
     const sj = this.s.job;
-    this.resumeBtn.hidden = !(sj && ['interrupted', 'cancelled', 'failed'].includes(sj.state) && active.length === 0);
+    this.resumeBtn.hidden = !(sj && isResumable(sj.state) && active.length === 0);
     this.reconstructBtn.disabled = active.length > 0;
     this.reconstructBtn.textContent = this.s.project?.physics_job ? 'Reconstruct again' : 'Reconstruct';
     const run = active.find((j) => j.state === 'running') ?? active[0];

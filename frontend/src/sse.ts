@@ -94,21 +94,22 @@ export const fetchTransport: Transport = (url, lastEventId, h) => {
 
 export type StreamStatus = 'connecting' | 'open' | 'reconnecting' | 'closed';
 
-export interface StreamOptions {
+/** D: what the events' data are (JSON.parse'd, or the plain text of a non-JSON event; not checked) */
+export interface StreamOptions<D = unknown> {
   transport?: Transport;
   /** id of the last event already handled (resume after it) */
   lastEventId?: number;
-  onEvent(type: string, data: any, id: number): void;
+  onEvent(type: string, data: D, id: number): void;
   onStatus?(s: StreamStatus, error: Error | null): void;
   /** stop for good after this event (e.g. a job's final event) */
-  isFinal?(type: string, data: any): boolean;
+  isFinal?(type: string, data: D): boolean;
   /** reconnect delay in ms for attempt n (0-based) */
   backoff?(attempt: number, serverRetry: number | null): number;
   setTimeout?: (f: () => void, ms: number) => unknown;
   clearTimeout?: (h: unknown) => void;
 }
 
-export class StreamClient {
+export class StreamClient<D = unknown> {
   lastId: number;
   status: StreamStatus = 'closed';
   reconnects = 0;
@@ -119,7 +120,7 @@ export class StreamClient {
   private serverRetry: number | null = null;
   private readonly transport: Transport;
 
-  constructor(private readonly url: string, private readonly opts: StreamOptions) {
+  constructor(private readonly url: string, private readonly opts: StreamOptions<D>) {
     this.lastId = opts.lastEventId ?? 0;
     this.transport = opts.transport ?? fetchTransport;
   }
@@ -164,10 +165,10 @@ export class StreamClient {
           if (id <= this.lastId) return; // already delivered: never twice
           this.lastId = id;
         }
-        let data: any = m.data;
+        let data: unknown = m.data;
         try { data = JSON.parse(m.data); } catch { /* plain text event */ }
-        this.opts.onEvent(m.event, data, id);
-        if (this.opts.isFinal?.(m.event, data)) this.stop();
+        this.opts.onEvent(m.event, data as D, id);
+        if (this.opts.isFinal?.(m.event, data as D)) this.stop();
       },
       onClose: (err) => {
         if (this.conn !== conn) return;

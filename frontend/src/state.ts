@@ -5,6 +5,7 @@ import type { TrackData, TrackName } from './tracks';
 import type { GapSpan, LoopRange, Span, WindowInfo } from './timeline-math';
 import type { Scene } from './generated/scene';
 import type { BodySize } from './generated/body';
+import type { JobKind, JobProgress, JobState } from './generated/events';
 
 export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
   | 'job' | 'browser' | 'playing' | 'layout' | 'coverage';
@@ -17,7 +18,8 @@ export interface Coverage { gaps: GapSpan[]; pieces: Span[] | null; trim: [numbe
 export interface BodyLink { name: string; parent: string | null; offset: number[]; mass_kg?: number; com?: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
 export interface BodyDescription { height_m: number; mass_kg: number; links: BodyLink[] }
 
-export interface Job { id: string; kind: string; state: string; progress?: any; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; error?: string | null }
+/** A job as GET /api/projects/{id}/jobs/{job} answers (kind '?': known from an event before its answer). */
+export interface Job { id: string; kind: JobKind | '?'; state: JobState; progress?: JobProgress | null; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; error?: string | null }
 
 export class Studio {
   projectId = '';

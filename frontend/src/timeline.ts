@@ -5,6 +5,7 @@
 // to loop" makes the loop range the frames to reconstruct.
 import { h, isTyping } from './dom';
 import type { Studio } from './state';
+import { isActive } from './jobs';
 import { clampFrame, formatTime, frameAtX, nextFrame, setLoop, frameTime, spanBand, outsideTrim, gapText } from './timeline-math';
 
 const svg = (d: string) => `<svg width="14" height="14" viewBox="0 0 14 14" aria-hidden="true"><path fill="currentColor" d="${d}"/></svg>`;
@@ -125,7 +126,7 @@ export class Timeline {
 
   private updateTrim() {
     const s = this.s, t = s.coverage.trim;
-    const busy = s.jobs.some((j) => j.state === 'queued' || j.state === 'running');
+    const busy = s.jobs.some((j) => isActive(j.state));
     this.trimText.textContent = t ? `trim ${t[0]}–${t[1]}` : '';
     this.clearTrimBtn.hidden = !t;
     this.clearTrimBtn.disabled = busy;

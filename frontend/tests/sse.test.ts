@@ -51,7 +51,7 @@ describe('StreamClient', () => {
     const { t, seen } = fakeTransport(log, [5, 3, 7]);
     const got: number[] = [];
     await new Promise<void>((resolve) => {
-      new StreamClient('/x', {
+      new StreamClient<{ n: number }>('/x', {
         transport: t,
         backoff: () => 0,
         onEvent: (type, data, id) => { expect(type).not.toBe('dup'); got.push(id); expect(data.n).toBe(id); },
@@ -101,7 +101,7 @@ describe('StreamClient', () => {
     const port = (server.address() as AddressInfo).port;
     const got: number[] = [];
     await new Promise<void>((resolve) => {
-      new StreamClient(`http://127.0.0.1:${port}/events`, {
+      new StreamClient<{ i: number }>(`http://127.0.0.1:${port}/events`, {
         transport: fetchTransport, backoff: () => 5,
         onEvent: (_t, d) => got.push(d.i), isFinal: (t) => t === 'done',
         onStatus: (s) => { if (s === 'closed') resolve(); },
