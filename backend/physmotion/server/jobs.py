@@ -366,7 +366,7 @@ class JobRunner:
         return {int(k): np.asarray(v, dtype=float) for k, v in storage.read_json(path).items()}
 
 
-def window_event(pid: str, jid: str, doc: dict, n_windows: int) -> dict:
+def window_event(pid: str, jid: str, doc: dict, n_windows: int | None) -> dict:
     """The `window` event: where to fetch that window's kept frames as binary float arrays."""
     base = f"/api/projects/{pid}/jobs/{jid}/windows/{doc['start']}"
     n = len(doc["frames"])

@@ -132,7 +132,10 @@ export interface FinishedWindow {
    * its index in the plan
    */
   window: number;
-  n_windows: number;
+  /**
+   * windows in the plan (in a listing, null while the job has sent no progress)
+   */
+  n_windows: number | null;
   /**
    * first frame (the state it starts from)
    */
