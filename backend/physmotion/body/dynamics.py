@@ -22,7 +22,7 @@ from .model import Body
 
 def _depth_first(parents: np.ndarray) -> list[int]:
     """Link indices in depth-first order: pinocchio's CRBA needs every subtree to be contiguous."""
-    children = {i: [] for i in range(len(parents))}
+    children: dict[int, list[int]] = {i: [] for i in range(len(parents))}
     for c in range(1, len(parents)):
         children[int(parents[c])].append(c)
     order, stack = [], [0]
@@ -41,7 +41,7 @@ def build_model(body: Body, gravity_mps2: float = 9.81) -> pin.Model:
     off = body.offsets
     model = pin.Model()
     model.gravity.linear = np.array([0.0, -gravity_mps2, 0.0])
-    where = {}  # link -> (pinocchio joint id, the link frame's placement in that joint's frame)
+    where: dict = {}  # link -> (pinocchio joint id, the link frame's placement in that joint's frame)
     for i in _depth_first(sk.parents):
         inertia = pin.Inertia(
             float(body.link_mass_kg[i]), body.link_com[i].copy(), np.diag(np.diag(body.simulated_inertia(i)))

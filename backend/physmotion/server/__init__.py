@@ -51,7 +51,7 @@ def create_app(test_config: dict | None = None) -> Flask:
     app.config.from_pyfile("config.py", silent=True)
     app.config.from_mapping(test_config)
     Path(app.config["DATA_DIR"]).mkdir(parents=True, exist_ok=True)
-    app.json.sort_keys = False
+    app.json.sort_keys = False  # type: ignore[attr-defined]  # flask's DefaultJSONProvider has it
 
     from . import data, db, documents, errors, exports, guard, jobs, jobs_api, openapi, projects, storage, stream
 

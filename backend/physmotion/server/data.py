@@ -37,7 +37,8 @@ class FileCache:
     """Parsed JSON files by (path, mtime), the few most recent; arrays converted once."""
 
     def __init__(self, size: int = 8):
-        self.size, self.lock, self.items = size, threading.Lock(), OrderedDict()
+        self.size, self.lock = size, threading.Lock()
+        self.items: OrderedDict = OrderedDict()
 
     def get(self, path: Path) -> dict:
         key = (str(path), path.stat().st_mtime_ns)

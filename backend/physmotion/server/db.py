@@ -129,7 +129,7 @@ def add_event(conn: sqlite3.Connection, project_id: str, job_id: str | None, typ
         "INSERT INTO events (project_id, job_id, type, data, created) VALUES (?,?,?,?,?)",
         (project_id, job_id, type_, json.dumps(data), now()),
     )
-    return int(cur.lastrowid)
+    return int(cur.lastrowid)  # type: ignore[arg-type]  # set after an INSERT
 
 
 def transition(

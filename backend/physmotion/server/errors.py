@@ -170,7 +170,8 @@ def init_app(app: Flask) -> None:
             return error_response(
                 405,
                 "method_not_allowed",
-                f"{request.method} is not allowed on {request.path}; allowed: {', '.join(e.valid_methods or [])}",
+                f"{request.method} is not allowed on {request.path}; allowed: "
+                f"{', '.join(getattr(e, 'valid_methods', None) or [])}",
             )
         return error_response(e.code or 500, _http_code(e), e.description or e.name)
 

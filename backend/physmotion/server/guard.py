@@ -26,6 +26,7 @@ import socket
 from urllib.parse import urlencode, urlsplit
 
 from flask import Flask, Response, current_app, jsonify, redirect, request
+from werkzeug.wrappers import Response as WerkzeugResponse
 
 COOKIE = "physmotion_token"
 HEADER = "X-Requested-With"
@@ -139,7 +140,7 @@ def _unauthorized() -> Response:
     return resp
 
 
-def _cookie_from_link(token: str) -> Response | None:
+def _cookie_from_link(token: str) -> WerkzeugResponse | None:
     """GET /<studio path>?token=T: set the studio's cookie and answer the same address without the token."""
     given = request.args.get("token")
     if given is None or request.method != "GET" or request.path.startswith("/api/"):
@@ -152,7 +153,7 @@ def _cookie_from_link(token: str) -> Response | None:
     return resp
 
 
-def check() -> Response | None:
+def check() -> WerkzeugResponse | None:
     """The before_request hook: None lets the request through."""
     cfg = current_app.extensions["physmotion.guard"]
     raw_host = request.headers.get("Host", "")

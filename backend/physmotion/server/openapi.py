@@ -148,7 +148,7 @@ SECURITY = {
 
 
 def _params(path: str) -> list[dict]:
-    out = []
+    out: list[dict] = []
     for name in re.findall(r"{(\w+)}", path):
         typ = {"type": "integer"} if name in ("start", "i") else {"type": "string"}
         if name in ("pid", "jid"):
@@ -160,7 +160,7 @@ def _params(path: str) -> list[dict]:
 def document() -> dict:
     paths: dict = {}
     for method, path, summary, req, status, media in OPERATIONS:
-        op = {
+        op: dict = {
             "summary": summary,
             "parameters": _params(path),
             "responses": {

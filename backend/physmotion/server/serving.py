@@ -51,7 +51,7 @@ def on_starting(server) -> None:
     data = os.environ.get("PHYSMOTION_DATA") or "physmotion-data"
     print(f"physmotion serving on {bind} (data {os.path.abspath(data)})", flush=True)
     if generated:
-        print("  no PHYSMOTION_TOKEN was given for this bind; this run's access token is " + token, flush=True)
+        print(f"  no PHYSMOTION_TOKEN was given for this bind; this run's access token is {token}", flush=True)
     for link in guard.studio_links(bind, token):
         print(f"  open {link}", flush=True)
 

@@ -16,6 +16,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 
 from flask import Blueprint, Response, current_app, request
 
@@ -39,7 +40,8 @@ class StreamSlots:
 
     def __init__(self, per_client: int, total: int):
         self.per_client, self.total = per_client, total
-        self.lock, self.open = threading.Lock(), Counter()
+        self.lock = threading.Lock()
+        self.open: Counter[str] = Counter()
 
     def acquire(self, client: str):
         """A release function, or APIError when this client or the server has no stream left."""
@@ -60,7 +62,7 @@ class StreamSlots:
                     "STREAM_MAX_OPEN allows; try again in a minute",
                 )
             self.open[client] += 1
-        done = []
+        done: list[bool] = []
 
         def release() -> None:
             with self.lock:
@@ -87,7 +89,7 @@ class StreamSpec:
     keepalive_s: float
     max_s: float
     db_path: str
-    release: callable = field(repr=False, default=lambda: None)
+    release: Callable[[], None] = field(repr=False, default=lambda: None)
 
 
 def slots() -> StreamSlots:

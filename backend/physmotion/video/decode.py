@@ -113,7 +113,7 @@ def _video_stream(container, path: str):
 
 def _packet_pts(container, stream, path: str) -> list[int]:
     """Presentation timestamps of all video packets (demux only, no decoding), sorted."""
-    pts = []
+    pts: list[int] = []
     try:
         for packet in container.demux(stream):
             if packet.size == 0:
