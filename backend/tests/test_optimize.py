@@ -498,6 +498,7 @@ def test_a_frame_rate_outside_5_to_240_fps_is_refused(fps):
         ("root_assist", -0.1, "root_assist"),
         ("root_assist", float("nan"), "root_assist"),
         ("root_assist", 3.0, "root_assist"),
+        ("root_assist_hz", 0.0, "root_assist_hz"),
     ],
 )
 def test_settings_the_optimizer_cannot_run_with_are_refused_naming_the_field(field, value, match):

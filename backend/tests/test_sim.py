@@ -165,7 +165,10 @@ def _assist(sim, steps, bound_bw, offset=(0.0, 0.0, 0.0)):
     weight = sim.body.link_mass_kg.sum() * 9.81
     return {
         "com": np.tile(np.add(com, offset), (steps, 1)),
+        "vel": np.zeros((steps, 3)),
         "quat": np.tile(quat, (steps, 1)),
+        "omega": np.zeros((steps, 3)),
+        "rate": 2 * np.pi * 3.0,
         "max_force": bound_bw * weight,
         "weight_n": weight,
     }
@@ -201,3 +204,22 @@ def test_the_root_assist_holds_the_pelvis_within_its_bound_and_reports_its_force
     assert np.allclose(a[0], b[0], atol=1e-9) and np.allclose(a[2], b[2], atol=1e-9)
     sim.close()
     other.close()
+
+
+def test_the_root_assist_follows_a_moving_reference_at_its_speed(body):
+    """No gravity, no ground: a reference moving at 0.5 m/s. The assist gives the pelvis that velocity (it asks for
+    the reference's velocity, not just its place) and keeps it within a centimetre of it."""
+    sim = Sim(body, {"ground": {"height_m": -50.0}, "gravity_mps2": 0.0}, dt_s=0.01)
+    sim.set_state(sim.rest_state())
+    steps = 100
+    a = _assist(sim, steps, 1.0)
+    a["vel"][:] = [0.5, 0.0, 0.0]
+    a["com"] = a["com"] + np.outer((np.arange(steps) + 1) * 0.01, a["vel"][0])
+    pos, _, _ = sim.rollout(np.tile([0, 0, 0, 1.0], (steps, body.skeleton.n_joints, 1)), 1, 0.5, a)
+    import pybullet as pb
+
+    com, _ = pb.getBasePositionAndOrientation(sim.uid, physicsClientId=sim.cid)
+    v, _ = pb.getBaseVelocity(sim.uid, physicsClientId=sim.cid)
+    assert abs(v[0] - 0.5) < 0.02
+    assert np.linalg.norm(np.subtract(com, a["com"][-1])) < 0.01
+    sim.close()

@@ -28,8 +28,11 @@ from ..body.rotation import (
     matrix_to_quat,
     matrix_to_rotvec,
     quat_angle,
+    quat_conj,
+    quat_mul,
     quat_nlerp,
     quat_to_matrix,
+    quat_to_rotvec,
     rotvec_to_matrix,
     rotvec_to_quat,
 )
@@ -146,6 +149,9 @@ class OptimizeConfig:
     moved by contact forces only)."""
     tracking: TrackingGains = field(default_factory=TrackingGains)
     """Gains and weights of the "track" controller."""
+    root_assist_hz: float = 3.0
+    """How fast the root assist pulls the pelvis back to its track (1/(2 pi) of the rate of a first-order pull,
+    on top of the track's own velocity): slow enough to leave the video's frame noise out."""
     root_assist: float = 0.0
     """Bound of the root assist, in body weights (0: off, the paper's: the pelvis moves by contact forces only).
     The assist is a residual force on the pelvis (residual force control, Yuan & Kitani 2020): each step it pulls
@@ -249,6 +255,8 @@ def check_config(cfg: OptimizeConfig) -> None:
         raise ValueError(f"solver_iterations {cfg.solver_iterations}: Bullet needs at least 1")
     if not (np.isfinite(cfg.root_assist) and 0 <= cfg.root_assist <= 2):
         raise ValueError(f"root_assist {cfg.root_assist}: a bound in body weights, 0 (off) to 2")
+    if not (np.isfinite(cfg.root_assist_hz) and 0 < cfg.root_assist_hz <= 30):
+        raise ValueError(f"root_assist_hz {cfg.root_assist_hz}: a pull rate in Hz, above 0 and at most 30")
     check_gains(cfg.tracking)
 
 
@@ -509,16 +517,39 @@ def window_context(
 
 def _assist_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: int, sub: int) -> dict:
     """The root assist's reference at the end of each of the window's n steps (the kinematic pelvis' centre of
-    mass, pybullet's base position, and its orientation, interpolated between frames) and its bound in N."""
+    mass, pybullet's base position, its orientation, and their velocities over +-1/15 s, interpolated between
+    frames), its pull rate and its bound in N (see Sim.assist_step)."""
     t = np.clip(start + np.arange(1, n + 1) / sub, 0, prob.T - 1)
     i0 = np.minimum(np.floor(t).astype(int), max(prob.T - 2, 0))
     i1 = np.minimum(i0 + 1, prob.T - 1)
     a = (t - i0)[:, None]
-    quat = quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a)
-    pos = (1 - a) * prob.root_pos[i0] + a * prob.root_pos[i1]
-    com = pos + np.einsum("nij,j->ni", quat_to_matrix(quat), prob.body.link_com[0])
+    pel = prob.root_pos + np.einsum("tij,j->ti", prob.root_R, prob.body.link_com[0])
+    vel, omega = _root_rates(prob, pel)
     weight = float(prob.body.link_mass_kg.sum()) * 9.81  # a body weight at standard gravity
-    return {"com": com, "quat": quat, "max_force": cfg.root_assist * weight, "weight_n": weight}
+    return {
+        "com": (1 - a) * pel[i0] + a * pel[i1],
+        "vel": (1 - a) * vel[i0] + a * vel[i1],
+        "quat": quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a),
+        "omega": (1 - a) * omega[i0] + a * omega[i1],
+        "rate": 2 * np.pi * cfg.root_assist_hz,
+        "max_force": cfg.root_assist * weight,
+        "weight_n": weight,
+    }
+
+
+def _root_rates(prob: PhysicsProblem, pel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3) velocity of the kinematic pelvis' centre of mass and (T, 3) its angular velocity (world), central
+    differences over +-1/15 s (as the start state's, so that a 60 fps track's frame noise does not double them)."""
+    T = prob.T
+    if T < 2:
+        return np.zeros((T, 3)), np.zeros((T, 3))
+    h = max(1, int(round(prob.fps / 15)))
+    f = np.arange(T)
+    lo, hi = np.maximum(f - h, 0), np.minimum(f + h, T - 1)
+    span = ((hi - lo) / prob.fps)[:, None]
+    dq = quat_mul(prob.root_quat[hi], quat_conj(prob.root_quat[lo]))
+    dq = np.where(dq[:, 3:] < 0, -dq, dq)
+    return (pel[hi] - pel[lo]) / span, quat_to_rotvec(dq) / span
 
 
 def _track_context(

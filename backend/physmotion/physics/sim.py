@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as pb
 
 from ..body.model import Body
-from ..body.rotation import quat_mul, quat_to_matrix, rotvec_to_quat
+from ..body.rotation import quat_conj, quat_mul, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 
 SCENE_DEFAULTS = {
     "ground": {
@@ -338,21 +338,31 @@ class Sim:
 
     # --- the root assist: a bounded pull of the pelvis towards the kinematic track ------------
     def assist_step(self, assist: dict, k: int) -> None:
-        """Before step k: move the assist's world frame to the reference pelvis (its centre of mass "com" (N, 3)
-        and orientation "quat" (N, 4)) with its force bound "max_force" (N on each axis, and N m about each). The assist
-        is a fixed constraint from the pelvis to that frame: Bullet's solver applies, implicitly and within the
-        bound, what would bring the pelvis there in one step (an explicit PD on the light pelvis link is unstable
-        at the gains that move the whole body)."""
+        """Before step k: the root assist asks for the reference pelvis' velocity plus a pull towards its pose
+        (pelvis centre of mass "com" (N, 3), velocity "vel" (N, 3), orientation "quat" (N, 4), angular velocity
+        "omega" (N, 3), pull rate "rate" 1/s) with its force bound "max_force" (N on each axis, N m about each).
+        It is a fixed constraint from the pelvis to a world frame: Bullet's solver gives the pelvis, within the
+        bound, the velocity that closes BULLET_ERP of the frame's offset in a step, so the frame is put where that
+        velocity is the one asked for. Implicit: an explicit PD on the light pelvis link is unstable at the
+        gains that move the whole body."""
+        c = self.cid
         if self._assist is None:
             self._assist = pb.createConstraint(
-                self.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=self.cid
+                self.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c
             )
+        com, q = pb.getBasePositionAndOrientation(self.uid, physicsClientId=c)
+        com, q = np.array(com), np.array(q)
+        dt, rate = self.dt_s, assist["rate"]
+        pos = com + (assist["vel"][k] + rate * (assist["com"][k] - com)) * (dt / BULLET_ERP)
+        dq = quat_mul(assist["quat"][k], quat_conj(q))
+        err = quat_to_rotvec(dq if dq[3] >= 0 else -dq)
+        turn = rotvec_to_quat((assist["omega"][k] + rate * err) * (dt / BULLET_ERP))
         pb.changeConstraint(
             self._assist,
-            assist["com"][k].tolist(),
-            jointChildFrameOrientation=assist["quat"][k].tolist(),
+            pos.tolist(),
+            jointChildFrameOrientation=quat_mul(turn, q).tolist(),
             maxForce=assist["max_force"],
-            physicsClientId=self.cid,
+            physicsClientId=c,
         )
 
     def assist_applied(self) -> float:

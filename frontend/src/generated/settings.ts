@@ -17,6 +17,10 @@ export interface OptimizationSettings {
    */
   root_assist?: number;
   /**
+   * how fast the root assist pulls the pelvis back to its track, on top of the track's own velocity (1/(2 pi) of a first-order pull's rate, Hz)
+   */
+  root_assist_hz?: number;
+  /**
    * length of one optimization window, seconds (the frames field, when given, wins)
    */
   window_s?: number;
