@@ -163,15 +163,17 @@ def _assist(sim, steps, bound_bw, offset=(0.0, 0.0, 0.0)):
 
     com, quat = pb.getBasePositionAndOrientation(sim.uid, physicsClientId=sim.cid)
     weight = sim.body.link_mass_kg.sum() * 9.81
-    return {
+    ref = {
         "com": np.tile(np.add(com, offset), (steps, 1)),
         "vel": np.zeros((steps, 3)),
         "quat": np.tile(quat, (steps, 1)),
         "omega": np.zeros((steps, 3)),
-        "rate": 2 * np.pi * 3.0,
-        "max_force": bound_bw * weight,
-        "weight_n": weight,
     }
+    return _with_lists({**ref, "rate": 2 * np.pi * 3.0, "max_force": bound_bw * weight, "weight_n": weight})
+
+
+def _with_lists(a):
+    return {**a, **{f"{k}_l": a[k].tolist() for k in ("com", "vel", "quat", "omega")}}
 
 
 def test_the_root_assist_holds_the_pelvis_within_its_bound_and_reports_its_force(body):
@@ -215,6 +217,7 @@ def test_the_root_assist_follows_a_moving_reference_at_its_speed(body):
     a = _assist(sim, steps, 1.0)
     a["vel"][:] = [0.5, 0.0, 0.0]
     a["com"] = a["com"] + np.outer((np.arange(steps) + 1) * 0.01, a["vel"][0])
+    a = _with_lists(a)
     pos, _, _ = sim.rollout(np.tile([0, 0, 0, 1.0], (steps, body.skeleton.n_joints, 1)), 1, 0.5, a)
     import pybullet as pb
 

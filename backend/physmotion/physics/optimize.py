@@ -526,15 +526,15 @@ def _assist_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: in
     pel = prob.root_pos + np.einsum("tij,j->ti", prob.root_R, prob.body.link_com[0])
     vel, omega = _root_rates(prob, pel)
     weight = float(prob.body.link_mass_kg.sum()) * 9.81  # a body weight at standard gravity
-    return {
+    ref = {
         "com": (1 - a) * pel[i0] + a * pel[i1],
         "vel": (1 - a) * vel[i0] + a * vel[i1],
         "quat": quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a),
         "omega": (1 - a) * omega[i0] + a * omega[i1],
-        "rate": 2 * np.pi * cfg.root_assist_hz,
-        "max_force": cfg.root_assist * weight,
-        "weight_n": weight,
     }
+    lists = {f"{k}_l": v.tolist() for k, v in ref.items()}  # what the per-step code reads (plain floats)
+    rate = 2 * np.pi * cfg.root_assist_hz
+    return {**ref, **lists, "rate": rate, "max_force": cfg.root_assist * weight, "weight_n": weight}
 
 
 def _root_rates(prob: PhysicsProblem, pel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,6 +9,7 @@ Quaternions here: x, y, z, w (pybullet's order).
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ import numpy as np
 import pybullet as pb
 
 from ..body.model import Body
-from ..body.rotation import quat_conj, quat_mul, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
+from ..body.rotation import quat_mul, quat_to_matrix, rotvec_to_quat
 
 SCENE_DEFAULTS = {
     "ground": {
@@ -351,18 +352,9 @@ class Sim:
                 self.uid, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c
             )
         com, q = pb.getBasePositionAndOrientation(self.uid, physicsClientId=c)
-        com, q = np.array(com), np.array(q)
-        dt, rate = self.dt_s, assist["rate"]
-        pos = com + (assist["vel"][k] + rate * (assist["com"][k] - com)) * (dt / BULLET_ERP)
-        dq = quat_mul(assist["quat"][k], quat_conj(q))
-        err = quat_to_rotvec(dq if dq[3] >= 0 else -dq)
-        turn = rotvec_to_quat((assist["omega"][k] + rate * err) * (dt / BULLET_ERP))
+        pos, quat = _assist_frame(assist, k, com, q, self.dt_s / BULLET_ERP)
         pb.changeConstraint(
-            self._assist,
-            pos.tolist(),
-            jointChildFrameOrientation=quat_mul(turn, q).tolist(),
-            maxForce=assist["max_force"],
-            physicsClientId=c,
+            self._assist, pos, jointChildFrameOrientation=quat, maxForce=assist["max_force"], physicsClientId=c
         )
 
     def assist_applied(self) -> float:
@@ -466,3 +458,31 @@ class Sim:
             self.close()
         except Exception:
             pass
+
+
+def _assist_frame(a: dict, k: int, com, q, s: float) -> tuple[list, list]:
+    """Where Sim.assist_step puts the assist's frame (position, quaternion x y z w) for step k, from the pelvis'
+    centre of mass `com` and orientation `q` now; s = step / ERP. Plain floats: this runs every physics step,
+    and numpy's per-call cost on 3-vectors was a third of a step (156 against 9 us)."""
+    rate, rc, rv, rq, rw = a["rate"], a["com_l"][k], a["vel_l"][k], a["quat_l"][k], a["omega_l"][k]
+    pos = [com[i] + (rv[i] + rate * (rc[i] - com[i])) * s for i in range(3)]
+    x, y, z, w = _qmul(rq, (-q[0], -q[1], -q[2], q[3]))  # the rotation from now to the reference
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    n = math.sqrt(x * x + y * y + z * z)
+    f = 2 * math.atan2(n, w) / n if n > 1e-12 else 2.0
+    t = [(rw[i] + rate * e * f) * s for i, e in enumerate((x, y, z))]
+    th = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+    h = math.sin(th / 2) / th if th > 1e-12 else 0.5
+    return pos, list(_qmul((t[0] * h, t[1] * h, t[2] * h, math.cos(th / 2)), q))
+
+
+def _qmul(a, b) -> tuple:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
