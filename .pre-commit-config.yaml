@@ -7,15 +7,15 @@ repos:
       - id: ruff
         name: ruff (lint)
         language: system
-        entry: bash -c 'cd backend && ../.venv/bin/ruff check --quiet . ../scripts'
+        entry: bash -c 'cd backend && ../.venv/bin/ruff check --quiet .'
         pass_filenames: false
-        files: ^(backend|scripts)/
+        files: ^backend/
       - id: ruff-format
         name: ruff (format check)
         language: system
-        entry: bash -c 'cd backend && ../.venv/bin/ruff format --check --quiet . ../scripts'
+        entry: bash -c 'cd backend && ../.venv/bin/ruff format --check --quiet .'
         pass_filenames: false
-        files: ^(backend|scripts)/
+        files: ^backend/
       - id: mypy
         name: mypy (type check)
         language: system

@@ -1,7 +1,7 @@
 """Calibrated views: the lab's Qualisys calibration, projection with lens distortion, robust triangulation.
 
 Used by the real-video benchmark (real.py) to build pseudo ground truth from several
-synchronised views, and by scripts/bench_ground_sample.py for the true floor of the sample video.
+synchronised views, and by physmotion.bench.tools.ground_sample for the true floor of the sample video.
 
 Calibration (`read_qualisys`, the `Calib.qca.txt` that Qualisys writes and Pose2Sim reads):
 focal lengths and principal points are stored in 1/64 pixel, the principal point relative to the

@@ -84,7 +84,7 @@ class Body:
     (kg m^2); link_inertia keeps the anthropometric values. Why: Bullet's iterative solver does not
     converge across a light link between heavy ones (the neck, 0.7 kg and 0.0008 kg m^2, between chest
     and head; the foot, 0.0005-0.0014, between shin and ground; the hand). Open loop over the first
-    10 frames with 10 solver iterations (scripts/bench_open_loop.py --body), mean joint error against
+    10 frames with 10 solver iterations (physmotion.bench.tools.open_loop --body), mean joint error against
     the targets walk / jump / spin 1.2 / 1.0 / 1.4 deg without, 0.5 / 0.5 / 0.6 with the floor; the
     loaded ankle 4-5 deg off without, no joint above 1.7 with it. On the mini bench (two seeds) the
     physics MPJPE-G drops 88 -> 77 and 109 -> 96 mm, jitter 1.46 -> 1.37 and 1.48 -> 1.32. It plays the

@@ -1,10 +1,9 @@
-#!/usr/bin/env python3
 """Load test of the service: CLIENTS concurrent clients read event streams, frames and track
 arrays while a physics job runs, beside IDLE open event streams that nobody reads; bounded in
 time; prints p50/p95/max latency per kind (and of GET /api/health, sampled four times a second)
 and the error count (exit status 1 when there were errors).
 
-    .venv/bin/python scripts/load_test.py [--clients 20] [--idle-streams 200] [--seconds 20]
+    .venv/bin/python -m physmotion.bench.tools.load_test [--clients 20] [--idle-streams 200] [--seconds 20]
                                           [--url http://127.0.0.1:8000 [--token T]] [--gunicorn]
 
 Without --url it starts its own server (python -m physmotion.server, or with --gunicorn gunicorn
@@ -50,7 +49,7 @@ def start_server(data_dir: Path, workers: int, gunicorn: bool, streams: int) -> 
     }
     env.pop("PHYSMOTION_TOKEN", None)
     if gunicorn:
-        conf = Path(__file__).resolve().parents[1] / "deploy" / "gunicorn.conf.py"
+        conf = Path(__file__).resolve().parents[4] / "deploy" / "gunicorn.conf.py"
         cmd = [str(Path(sys.executable).with_name("gunicorn")), "-c", str(conf), "physmotion.server.asgi:create_asgi()"]
     else:
         cmd = [sys.executable, "-m", "physmotion.server", "--port", str(port), "--data", str(data_dir)]

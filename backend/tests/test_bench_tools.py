@@ -1,25 +1,12 @@
-"""The engine scripts' own arithmetic (scripts/ is not a package: loaded by path)."""
-
-import importlib.util
-import sys
-from pathlib import Path
+"""The measurement tools' own arithmetic (physmotion.bench.tools)."""
 
 import numpy as np
 
-SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
-
-
-def _load(name: str):
-    if str(SCRIPTS) not in sys.path:  # the scripts import each other, as they do when run from scripts/
-        sys.path.insert(0, str(SCRIPTS))
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from physmotion.bench.tools import vel_parts
 
 
 def test_vel_parts_splits_a_drift_from_a_wobble_and_by_axis():
-    parts = _load("bench_vel_parts").parts
+    parts = vel_parts.parts
     fps, T = 30.0, 40
     rng = np.random.default_rng(0)
     gt = np.cumsum(rng.normal(0, 0.01, (T, 3, 3)), axis=0)

@@ -1,7 +1,6 @@
-#!/usr/bin/env python
 """Where the physics track's foot skate comes from: every slide the benchmark counts, listed.
 
-    .venv/bin/python scripts/bench_skate.py walk ['{"independent_windows": true}'] [--frames 40]
+    .venv/bin/python -m physmotion.bench.tools.skate walk ['{"independent_windows": true}'] [--frames 40]
         [--budget fast] [--seed 0] [--scene '{"ground": {"spinning_friction": 0.05}}'] [--cache DIR]
 
 Reconstructs the first N frames of one benchmark clip (OptimizeConfig overrides as JSON) and, for
@@ -19,9 +18,9 @@ import sys
 
 import numpy as np
 
-import kinematic_cache
 from physmotion.bench.metrics import foot_skate, planted_and_slid
 from physmotion.bench.synth import make_clip
+from physmotion.bench.tools import kinematic_cache
 from physmotion.body.rotation import quat_to_matrix, rotvec_to_matrix
 from physmotion.physics.optimize import config_for_budget
 

@@ -1,7 +1,7 @@
 """Kinematic stage alone on the benchmark clips: wall time of each stage and the track's scores.
 
-    .venv/bin/python scripts/bench_kinematic.py [--clips walk,run] [--seed 0] [--frames N]
-    .venv/bin/python scripts/bench_kinematic.py --against /tmp/old/backend
+    .venv/bin/python -m physmotion.bench.tools.kinematic [--clips walk,run] [--seed 0] [--frames N]
+    .venv/bin/python -m physmotion.bench.tools.kinematic --against /tmp/old/backend
 
 --against runs a second checkout's back end (its `backend/` folder, e.g. a `git worktree` of an
 older commit) on the same clips, interleaved clip by clip with this one, each fit in its own
@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 KEYS = ("mpjpe_g_mm", "mpjpe_pa_mm", "vel_err_m_s", "foot_skate_pct")
 
@@ -42,6 +43,7 @@ def run_in(backend: str | None, clip: str, seed: int, frames: int | None) -> dic
     env = dict(os.environ)
     if backend:
         env["PYTHONPATH"] = os.path.abspath(backend)
+    # this file by path, not -m: the other checkout's physmotion (first on PYTHONPATH) may have no bench.tools
     cmd = [sys.executable, __file__, "--one", clip, "--seed", str(seed)] + (["--frames", str(frames)] if frames else [])
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -58,7 +60,7 @@ def main() -> int:
     if args.one:
         print(json.dumps(fit_one(args.one, args.seed, args.frames)))
         return 0
-    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "backend")
+    here = str(Path(__file__).resolve().parents[3])  # this checkout's backend/
     runs = {"this": here} | ({"against": args.against} if args.against else {})
     total = {k: 0.0 for k in runs}
     worst = 0.0

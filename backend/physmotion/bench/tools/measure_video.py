@@ -1,8 +1,7 @@
-#!/usr/bin/env python3
 """Measurements for docs/user/cli.md ("detect"): detection speed per video and detection size, decode memory.
 
-    nice -n 10 .venv/bin/python scripts/measure_video.py speed VIDEO [VIDEO ...] [--sides 0,1280,960,640]
-    nice -n 10 .venv/bin/python scripts/measure_video.py memory [--seconds 10] [--size 3840x2160]
+    nice -n 10 .venv/bin/python -m physmotion.bench.tools.measure_video speed VIDEO [VIDEO ...] [--sides 0,1280,960,640]
+    nice -n 10 .venv/bin/python -m physmotion.bench.tools.measure_video memory [--seconds 10] [--size 3840x2160]
 
 speed: frames per second of decoding alone and of `detect_video` (decode + resize + MediaPipe
 + tracking), per max_side (0: frames as they are). memory: writes a synthetic noisy 4k H.264 video,

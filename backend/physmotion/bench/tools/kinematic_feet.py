@@ -1,7 +1,6 @@
-#!/usr/bin/env python
 """The kinematic stage alone, per clip, with how much its planted feet move.
 
-    .venv/bin/python scripts/bench_kinematic_feet.py ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N]
+    .venv/bin/python -m physmotion.bench.tools.kinematic_feet ['{"variant": "SO+GT"}'] [--clips walk,run] [--frames N]
         [--noise detector] [--seed 0]
 
 Fits each benchmark clip's detections (KinematicConfig overrides as JSON; seed and noise preset as given)

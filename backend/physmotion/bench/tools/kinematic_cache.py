@@ -1,4 +1,4 @@
-"""Kinematic stage kept on disk between runs of the engine scripts (bench_mini, bench_open_loop):
+"""Kinematic stage kept on disk between runs of the engine scripts (mini, open_loop):
 a pickled `Reconstruction`, keyed by the detections, the ground file and the kinematic settings
 (all of them, defaults included: a changed default must not hand back a stale track)."""
 

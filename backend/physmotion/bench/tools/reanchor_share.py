@@ -1,9 +1,8 @@
-#!/usr/bin/env python
 """How much of a benchmark run's physics error sits at its re-anchorings: every clip scored twice,
 on all frames and with the frames around each re-anchoring left out.
 
     .venv/bin/physmotion bench --clips train --budget default --save-results --out DIR [--noise detector]
-    .venv/bin/python scripts/bench_reanchor_share.py DIR
+    .venv/bin/python -m physmotion.bench.tools.reanchor_share DIR
 
 DIR is a `physmotion bench --save-results` folder (bench.json and <clip>.result.json, or with
 `--seeds N` one seed<S>/ folder of them per seed); the ground truth is made again from the clip name
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from physmotion.bench import metrics
-from saved_bench import saved_clips
+from physmotion.bench.tools.saved_bench import saved_clips
 
 KEYS = ("mpjpe_g_mm", "vel_err_m_s", "foot_skate_pct")
 

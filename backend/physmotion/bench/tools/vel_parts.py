@@ -1,10 +1,10 @@
-#!/usr/bin/env python
 """What a run's velocity error is made of: camera axis (image plane or depth) and frequency (slow drift or fast wobble).
 
-    .venv/bin/python scripts/bench_mini.py '{}' --budget default --save DIR [--seed S] [--noise none --known-ground]
-    .venv/bin/python scripts/bench_vel_parts.py DIR [--seed S] [--noise none] [--frames 40]
+    .venv/bin/python -m physmotion.bench.tools.mini '{}' --budget default --save DIR [--seed S]
+        [--noise none --known-ground]
+    .venv/bin/python -m physmotion.bench.tools.vel_parts DIR [--seed S] [--noise none] [--frames 40]
 
-DIR holds <clip>.result.json files (bench_mini --save, or one seed's folder of `physmotion bench --save-results`);
+DIR holds <clip>.result.json files (mini --save, or one seed's folder of `physmotion bench --save-results`);
 the ground truth is made again from the clip name, seed, noise preset and frame count given (they must be the run's).
 Per clip and track (kinematic, physics) against the ground truth, the velocity error (metrics.velocity_error:
 mean over frame pairs and joints of |v - v_gt|, camera coordinates) and
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-from bench_vel_where import _joints as joints_against_truth
 from physmotion.bench.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.tools.vel_where import _joints as joints_against_truth
 
 
 def _vel(d: np.ndarray, fps: float) -> np.ndarray:

@@ -1,9 +1,8 @@
-#!/usr/bin/env python3
 """Parallel segments against one segment, side by side in one run: wall time, rollouts per second
 and the seam jumps, on a benchmark clip (synthetic detections of pybullet's motion capture).
 
-    .venv/bin/python scripts/bench_segments.py [--clip walk] [--frames 0] [--budget fast]
-                                               [--workers 2] [--segments 1 2] [--iterations N]
+    .venv/bin/python -m physmotion.bench.tools.segments [--clip walk] [--frames 0] [--budget fast]
+                                                        [--workers 2] [--segments 1 2] [--iterations N]
 
 One kinematic stage, then for each S the physics stage on the same local pool size: S = 1 is
 `optimize.optimize_windows` (what `physmotion reconstruct` runs), S > 1 is
@@ -20,9 +19,6 @@ import os
 import platform
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "backend"))
 
 
 class Timed:

@@ -1,7 +1,6 @@
-#!/usr/bin/env python
 """Open-loop tracking: how fast the simulated body leaves the kinematic track with no optimization.
 
-    .venv/bin/python scripts/bench_open_loop.py ['{"solver_iterations": 30}' ...] [--clips walk,run]
+    .venv/bin/python -m physmotion.bench.tools.open_loop ['{"solver_iterations": 30}' ...] [--clips walk,run]
         [--frames 40] [--noise none] [--known-ground] [--no-gravity] [--no-ground] [--cache DIR]
         [--body '{"inertia_floor_kgm2": 0}']
 
@@ -21,9 +20,9 @@ import sys
 
 import numpy as np
 
-import kinematic_cache
 from physmotion.bench.budget import open_loop, open_loop_config
 from physmotion.bench.synth import TRAIN_CLIPS, make_clip
+from physmotion.bench.tools import kinematic_cache
 from physmotion.body.rotation import matrix_to_rotvec, quat_angle, quat_to_matrix
 from physmotion.physics.optimize import _state_com, initial_state, tracking_error, window_context
 from physmotion.physics.rollout import measure_rollout_overhead

@@ -1,9 +1,8 @@
-#!/usr/bin/env python3
 """Scaling benchmark: rollouts per second of the local process pool and of Ray actors, against
 the number of workers, on the same machine and the same problem (a standing body waving an arm,
 the `fast` budget's windows). Prints a markdown table.
 
-    .venv/bin/python scripts/bench_scaling.py [--workers 1 2] [--frames 31] [--iterations 10] [--repeats 2]
+    .venv/bin/python -m physmotion.bench.tools.scaling [--workers 1 2] [--frames 31] [--iterations 10] [--repeats 2]
 
 Per configuration: one full physics stage (optimize_windows) over the clip; `rollouts/s` counts
 CMA-ES samples over the time spent inside `executor.evaluate` (one call = one batch = one
@@ -24,7 +23,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "backend" / "tests"))
+TESTS = Path(__file__).resolve().parents[3] / "tests"  # backend/tests: the problem is the tests' standing body
 
 
 class Timed:
@@ -92,6 +91,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     import ray
+
+    sys.path.insert(0, str(TESTS))
     from test_optimize import standing_problem
 
     from physmotion.physics.executors import cluster

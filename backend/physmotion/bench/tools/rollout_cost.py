@@ -1,7 +1,6 @@
-#!/usr/bin/env python
 """Cost of one scored rollout under several physics configurations, measured side by side.
 
-    .venv/bin/python scripts/bench_rollout_cost.py '{"weights": {"joint_vel": 0}}' '{}' [--clip walk]
+    .venv/bin/python -m physmotion.bench.tools.rollout_cost '{"weights": {"joint_vel": 0}}' '{}' [--clip walk]
         [--rounds 10] [--batch 20] [--cache DIR]
 
 The clip's first window (benchmark clip, seed 0, kinematic stage from --cache) is set up once per
@@ -20,8 +19,8 @@ import time
 
 import numpy as np
 
-import kinematic_cache
 from physmotion.bench.synth import make_clip
+from physmotion.bench.tools import kinematic_cache
 from physmotion.physics.optimize import config_for_budget, control_base, initial_state, window_context
 from physmotion.physics.rollout import Evaluator, measure_rollout_overhead
 

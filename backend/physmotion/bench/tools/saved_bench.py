@@ -1,5 +1,5 @@
 """The clips of a `physmotion bench --save-results` folder with their ground truth, for the scripts that
-score a run again (bench_reanchor_share.py, bench_vel_where.py)."""
+score a run again (reanchor_share, vel_where)."""
 
 import json
 import sys

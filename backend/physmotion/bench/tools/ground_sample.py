@@ -1,4 +1,3 @@
-#!/usr/bin/env python
 """Ground-plane estimate on the bundled real video against its lab calibration.
 
 The sample (backend/data/samples/pose2sim_single_person_cam01.mp4) comes with the lab's Qualisys
@@ -10,7 +9,7 @@ should be within a few degrees of that normal.
 
 Prints, for each level-camera prior weight, the estimated normal, its angle to the calibrated
 one, and both as roll / pitch. Usage (video extra installed for detection):
-    .venv/bin/python scripts/bench_ground_sample.py [--detections FILE] [--priors 0,10,50]
+    .venv/bin/python -m physmotion.bench.tools.ground_sample [--detections FILE] [--priors 0,10,50]
 `--synthetic N` instead scores the ground of the first N frames of the benchmark's training clips
 (a level virtual camera) against their true planes, per prior.
 """
@@ -24,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-SAMPLES = ROOT / "backend" / "data" / "samples"
+SAMPLES = Path(__file__).resolve().parents[3] / "data" / "samples"  # backend/data/samples
 
 
 def calibrated_floor_normal(path: Path, camera: str = "cam01") -> np.ndarray:

@@ -1,8 +1,7 @@
-#!/usr/bin/env python
 """Where a benchmark run's velocity error sits: by frame within the window, and pelvis or limbs.
 
     .venv/bin/physmotion bench --clips train --budget default --save-results --out DIR [--seeds N]
-    .venv/bin/python scripts/bench_vel_where.py DIR
+    .venv/bin/python -m physmotion.bench.tools.vel_where DIR
 
 DIR is a `physmotion bench --save-results` folder (one seed<S>/ folder per seed with `--seeds N`).
 Two tables, over every clip (and seed):
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from saved_bench import saved_clips
+from physmotion.bench.tools.saved_bench import saved_clips
 
 
 def _joints(result: dict, gt: dict) -> tuple[dict, np.ndarray, int]:

@@ -1,7 +1,6 @@
-#!/usr/bin/env python3
 """Draw a detections file's skeleton on a few frames of its video, side by side, into one PNG.
 
-    .venv/bin/python scripts/detect_overlay.py VIDEO DETECTIONS.json [MORE.json ...] -o overlay.png
+    .venv/bin/python -m physmotion.bench.tools.detect_overlay VIDEO DETECTIONS.json [MORE.json ...] -o overlay.png
         [--frames 0,30,60] [--width 360]
 
 One row per detections file (e.g. the plain detector above, the chosen subject below).

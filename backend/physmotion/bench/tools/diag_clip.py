@@ -1,9 +1,8 @@
-#!/usr/bin/env python
 """Where a physics track goes wrong, frame by frame: one benchmark clip reconstructed, then printed
 against the ground truth.
 
-    .venv/bin/python scripts/diag_clip.py walk ['{"weights": {"skate": 10}}'] [--budget fast] [--frames 40]
-        [--seed 0] [--cache DIR] [--body '{"inertia_floor_kgm2": 0}']
+    .venv/bin/python -m physmotion.bench.tools.diag_clip walk ['{"weights": {"skate": 10}}'] [--budget fast]
+        [--frames 40] [--seed 0] [--cache DIR] [--body '{"inertia_floor_kgm2": 0}']
 
 Prints, for the kinematic and the physics track:
 - the velocity error (m/s, camera coordinates, as the benchmark) of every frame pair, and the joints
@@ -26,9 +25,9 @@ import sys
 
 import numpy as np
 
-import kinematic_cache
 from physmotion.bench import metrics
 from physmotion.bench.synth import make_clip
+from physmotion.bench.tools import kinematic_cache
 from physmotion.body.rotation import matrix_to_rotvec, rotvec_to_matrix
 from physmotion.body.skeleton import load_skeleton
 from physmotion.physics.optimize import config_for_budget

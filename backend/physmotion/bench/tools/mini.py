@@ -1,8 +1,7 @@
-#!/usr/bin/env python
 """Mini benchmark for engine changes: the first N frames of the training clips, one physics
 configuration given as JSON overrides of `config_for_budget`, scored like `physmotion bench`.
 
-    .venv/bin/python scripts/bench_mini.py '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
+    .venv/bin/python -m physmotion.bench.tools.mini '{"weights": {"skate": 10}}' [--budget fast] [--frames 40]
         [--clips walk,run,...] [--seed 0] [--noise detector] [--kinematic '{"ground_roll_prior": 0}'] [--known-ground]
         [--cache DIR] [--body '{"inertia_floor_kgm2": 0}'] [--scene '{"ground": {"spinning_friction": 0.05}}']
         [--save DIR]
@@ -22,9 +21,9 @@ import sys
 
 import numpy as np
 
-import kinematic_cache
 from physmotion.bench.suite import run_clip
 from physmotion.bench.synth import TRAIN_CLIPS
+from physmotion.bench.tools import kinematic_cache
 from physmotion.kinematic.fit import KinematicConfig
 from physmotion.physics.optimize import config_for_budget
 from physmotion.reconstruct import reconstruct
