@@ -807,6 +807,7 @@ def optimize_windows(
     if after is not None:
         windows = [w for w in windows if w[0] > after.start]
     prev = _start(prob, windows, start_state, after)
+    search = _Search(prob, executor, cfg, warm, cancel)
     results = []
     t_start = time.time()
     evals_total = 0
@@ -832,32 +833,29 @@ def optimize_windows(
                 )
 
         where, restarted = f"window {k + 1} of {len(index)}", None
-        ctx, best_x, rec, history, evals, h = _attempt(
-            prob, executor, cfg, k, (s, e, keep), prev, warm, progress, cancel, where
-        )
+        a = _attempt(search, k, (s, e, keep), prev, progress, where)
+        evals = a.evaluations
         if (
-            h.reanchored is not None
+            a.handover.reanchored is not None
             and cfg.reanchor_retry
             and not _kinematic_start(prev)
             and not cfg.independent_windows
         ):
             # lost from a chained start: once more from the kinematic state at this window's first frame
             again = restart(prob, prev, s)
-            ctx2, x2, rec2, history2, evals2, h2 = _attempt(
-                prob, executor, cfg, k, (s, e, keep), again, warm, progress, cancel, where
-            )
-            evals += evals2
-            if h2.reanchored is None:  # kept: the jump moves to this window's start, the window before hands over again
-                ctx, best_x, rec, history, h, prev, restarted = ctx2, x2, rec2, history2, h2, again, again
+            b = _attempt(search, k, (s, e, keep), again, progress, where)
+            evals += b.evaluations
+            if b.handover.reanchored is None:  # kept: the jump moves here; the window before hands over again
+                a, prev, restarted = b, again, again
                 if results:
                     results[-1].handover = prev
                     if on_window:
                         on_window(results[-1])
-        crossfade_after(rec, prev, cfg.reanchor_blend_frames)
+        crossfade_after(a.record, prev, cfg.reanchor_blend_frames)
         evals_total += evals
-        prev = h
+        prev = a.handover
         res = WindowResult(
-            k, s, e, keep, rec, history, evals, time.time() - t0, best_x, prev, ctx.start_velocity(best_x), restarted
+            k, s, e, keep, a.record, a.history, evals, time.time() - t0, a.x, prev, a.ctx.start_velocity(a.x), restarted
         )
         results.append(res)
         if on_window:
@@ -865,16 +863,41 @@ def optimize_windows(
     return results
 
 
-def _attempt(prob, executor, cfg, k, window, prev, warm, progress, cancel, where):
-    """One CMA-ES optimization of window k from the handover `prev`: (context, x, record, loss history,
-    evaluations, the handover it passes on)."""
+@dataclass(frozen=True)
+class _Search:
+    """What every window's search in one run shares: the problem, the executor, the settings (at the clip's
+    rate), stored controls to warm-start from and the cancel event."""
+
+    prob: PhysicsProblem
+    executor: Executor
+    cfg: OptimizeConfig
+    warm: dict | None
+    cancel: threading.Event | None
+
+
+@dataclass
+class Attempt:
+    """One optimization of a window from one start: its context, the best controls, their detailed rollout,
+    the loss history, the rollouts it took and the handover it passes on."""
+
+    ctx: WindowContext
+    x: np.ndarray
+    record: WindowRecord
+    history: list
+    evaluations: int
+    handover: Handover
+
+
+def _attempt(run: _Search, k: int, window: tuple[int, int, int], prev: Handover, progress, where: str) -> Attempt:
+    """Optimize window k = (start, end, keep_end) from the handover `prev` (CMA-ES or Levenberg-Marquardt)."""
+    prob, cfg = run.prob, run.cfg
     s, e, keep = window
     ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
     ctx.c0 = _seam_offset(ctx, prev)
     search = _lm_window if cfg.optimizer == "lm" else _cma_window
-    x, rec, history, evals = search(prob, executor, cfg, ctx, prev, warm, progress, cancel, where)
+    x, rec, history, evals = search(prob, run.executor, cfg, ctx, prev, run.warm, progress, run.cancel, where)
     _check_diverged(rec, k, s, e)
-    return ctx, x, rec, history, evals, _handover(prob, cfg, ctx, x, rec, keep, prev)
+    return Attempt(ctx, x, rec, history, evals, _handover(prob, cfg, ctx, x, rec, keep, prev))
 
 
 def _check_diverged(rec: WindowRecord, k: int, s: int, e: int) -> None:
