@@ -443,7 +443,7 @@ def reconstruct(
     workers: int | None = None,
     ground: dict | None = None,
     scene: dict | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     on_progress=None,
     on_window=None,
     cancel: threading.Event | None = None,
@@ -469,7 +469,10 @@ def reconstruct(
         kinematic=kinematic,
         trim=trim,
     )
-    cfg = optimize or config_for_budget(budget, seed=seed)
+    if optimize is None:
+        cfg = config_for_budget(budget, seed=seed or 0)
+    else:  # a seed given beside a config wins over the config's
+        cfg = optimize if seed is None else dataclasses.replace(optimize, seed=seed)
     seg = {"segments": segments} if segments > 1 else {}
     windows = (
         rec.optimize(

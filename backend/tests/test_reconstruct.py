@@ -114,3 +114,15 @@ def test_progress_into_a_file_is_one_line_per_window_without_carriage_returns(tm
         on_window(SimpleNamespace(start=0, end=16, loss_history=[1.0, 0.3], evaluations=36, wall_s=1.5))
     text = (tmp_path / "log.txt").read_text()
     assert "\r" not in text and text.count("\n") == 1 and "window frames 0-15" in text
+
+
+def test_a_seed_given_beside_a_config_wins_and_the_result_records_it():
+    from physmotion.bench.synth import make_clip
+    from physmotion.physics.optimize import config_for_budget
+    from physmotion.reconstruct import reconstruct
+
+    det, _ = make_clip("walk", seed=0, max_frames=8)
+    cfg = config_for_budget("fast", seed=3)
+    assert reconstruct(det, physics=False, optimize=cfg)["config"]["optimize"]["seed"] == 3
+    assert reconstruct(det, physics=False, optimize=cfg, seed=5)["config"]["optimize"]["seed"] == 5
+    assert reconstruct(det, physics=False, seed=7)["config"]["optimize"]["seed"] == 7
