@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .rotation import quat_to_matrix
 from .skeleton import Skeleton, load_skeleton
 
 BMI_DEFAULT = 22.0
@@ -101,6 +102,12 @@ class Body:
     @property
     def offsets(self) -> np.ndarray:
         return self.skeleton.offsets(self.shape)
+
+    def fk_quat(self, base_pos, base_quat, joint_quat) -> tuple[np.ndarray, np.ndarray]:
+        """(R, p) of every link, world, from a pose as the simulation gives it: the pelvis position, its quaternion
+        and the joints' quaternions (x y z w), with any leading frame axes."""
+        R_root, R_joints = quat_to_matrix(np.asarray(base_quat)), quat_to_matrix(np.asarray(joint_quat))
+        return self.skeleton.fk(self.shape, np.asarray(base_pos), R_root, R_joints)
 
     def com(self, R_world: np.ndarray, p_world: np.ndarray) -> np.ndarray:
         """(..., 3) whole-body centre of mass from link frames (..., L, 3, 3), (..., L, 3)."""

@@ -577,15 +577,12 @@ def _start_velocity_scale(cfg: OptimizeConfig) -> tuple | None:
 
 
 def _state_com(prob: PhysicsProblem, s: SimState) -> np.ndarray:
-    sk, b = prob.body.skeleton, prob.body
-    R, p = sk.fk(b.shape, s.base_pos, quat_to_matrix(s.base_quat), quat_to_matrix(s.joint_quat))
-    return b.com(R, p)
+    return prob.body.com(*prob.body.fk_quat(s.base_pos, s.base_quat, s.joint_quat))
 
 
 def _state_points(prob: PhysicsProblem, s: SimState) -> np.ndarray:
-    sk, b = prob.body.skeleton, prob.body
-    R, p = sk.fk(b.shape, s.base_pos, quat_to_matrix(s.base_quat), quat_to_matrix(s.joint_quat))
-    return sk.points(b.shape, R, p)
+    b = prob.body
+    return b.skeleton.points(b.shape, *b.fk_quat(s.base_pos, s.base_quat, s.joint_quat))
 
 
 def _state_joints(prob: PhysicsProblem, s: SimState) -> np.ndarray:
@@ -986,8 +983,7 @@ def _cma_window(prob, executor, cfg, ctx, prev, warm, progress, cancel, where):
 
 def _record_joints(prob: PhysicsProblem, rec: WindowRecord) -> np.ndarray:
     sk, b = prob.body.skeleton, prob.body
-    R, p = sk.fk(b.shape, rec.base_pos, quat_to_matrix(rec.base_quat), quat_to_matrix(rec.joint_quat))
-    return sk.points(b.shape, R, p)[:, sk.result_idx]
+    return sk.points(b.shape, *b.fk_quat(rec.base_pos, rec.base_quat, rec.joint_quat))[:, sk.result_idx]
 
 
 def replay_windows(

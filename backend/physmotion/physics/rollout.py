@@ -299,12 +299,12 @@ class Evaluator:
         return bp, bq, jq
 
     def _com(self, base_pos, base_quat, joint_quat) -> np.ndarray:
-        R, p = self.sk.fk(self.body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
+        R, p = self.body.fk_quat(base_pos, base_quat, joint_quat)
         return self.body.com(R, p)
 
     def _terms(self, base_pos, base_quat, joint_quat) -> dict:
         ctx, sk, body = self.ctx, self.sk, self.body
-        R, p = sk.fk(body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
+        R, p = body.fk_quat(base_pos, base_quat, joint_quat)
         pts = sk.points(body.shape, R, p)
         com = body.com(R, p)
         t = {}
@@ -339,7 +339,7 @@ class Evaluator:
             return None
         if np.max(np.abs(base_pos - ctx.com_ref)) > 5.0:
             return None
-        R, p = sk.fk(body.shape, base_pos, quat_to_matrix(base_quat), quat_to_matrix(joint_quat))
+        R, p = body.fk_quat(base_pos, base_quat, joint_quat)
         pts = sk.points(body.shape, R, p)
         com = body.com(R, p)
         F = len(base_pos)

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body.rotation import quat_to_matrix
 from ..io.schema import SchemaError, load_shared, to_plain
 from ..kinematic.fit import KinematicConfig
 from ..physics.optimize import (
@@ -220,12 +219,7 @@ def record_joints(rec: Reconstruction, record: WindowRecord) -> np.ndarray:
     """(F, R, 3) world positions of the result joints of a window's recorded frames."""
     body = rec.body
     sk = body.skeleton
-    R, p = sk.fk(
-        body.shape,
-        np.asarray(record.base_pos),
-        quat_to_matrix(np.asarray(record.base_quat)),
-        quat_to_matrix(np.asarray(record.joint_quat)),
-    )
+    R, p = body.fk_quat(record.base_pos, record.base_quat, record.joint_quat)
     return sk.points(body.shape, R, p)[:, sk.result_idx]
 
 
