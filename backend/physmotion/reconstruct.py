@@ -565,7 +565,7 @@ def add_args(p):
         default=None,
         metavar="BW",
         help="bound of the root assist, in body weights: a residual force on the pelvis towards the kinematic "
-        "track's, reported per window (0: off, the paper's pure physics)",
+        "track's, reported per window (default 0.3; 0: off, the paper's pure physics, as --budget paper)",
     )
     p.add_argument(
         "--independent-windows",

@@ -88,7 +88,9 @@ TINY = dict(window_frames=8, overlap_frames=3, popsize=6, iterations=4, sigma0=0
 def test_cma_lowers_the_loss_of_a_perturbed_window():
     prob = standing_problem(T=9)
     # start far from the kinematic targets: CMA-ES must find its way back (the spline alone)
-    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=())
+    cfg = config_for_budget(
+        "fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=(), root_assist=0.0
+    )
     n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
     res = _run(prob, cfg, warm={0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)})
     h = res[0].loss_history
@@ -98,12 +100,13 @@ def test_cma_lowers_the_loss_of_a_perturbed_window():
 
 @pytest.mark.slow
 def test_the_start_velocity_is_searched_where_only_it_can_fix_the_motion():
-    """In flight no joint target changes the COM's path: only the start velocity can. The body starts at
-    rest while the kinematic track flies at 1 m/s; with the start velocity searched CMA-ES finds it."""
+    """In flight no joint target changes the COM's path: only the start velocity can (without the root assist,
+    whose force would). The body starts at rest while the kinematic track flies at 1 m/s; with the start
+    velocity searched CMA-ES finds it."""
     prob = standing_problem(T=8, fly_vx=1.0)
     s0 = initial_state(prob, 0)
     s0.base_lin_vel[:] = 0.0
-    cfg = config_for_budget("fast", **{**TINY, "iterations": 25, "popsize": 8}, opt_dofs=("spine:x",))
+    cfg = config_for_budget("fast", **{**TINY, "iterations": 25, "popsize": 8}, opt_dofs=("spine:x",), root_assist=0.0)
     off = _run(prob, replace(cfg, start_velocity_sigma=()), start_state=s0)[0]
     on = _run(prob, cfg, start_state=s0)[0]
     assert len(on.x) == len(off.x) + 6
@@ -258,10 +261,12 @@ def test_a_window_lost_after_a_chained_start_is_optimized_again_from_the_kinemat
     from physmotion.physics.optimize import replay_windows, tracking_error
 
     prob = standing_problem(T=20)
-    free = _run(prob, config_for_budget("fast", **TINY, reanchor_com_m=10.0))
+    free = _run(prob, config_for_budget("fast", **TINY, reanchor_com_m=10.0, root_assist=0.0))
     err = [tracking_error(prob, w.handover.state, w.keep_end)[0] for w in free]
     assert err[1] > err[0], f"the test needs the second window to drift further than the first: {err}"
-    cfg = config_for_budget("fast", **TINY, reanchor_com_m=(err[0] + err[1]) / 2, reanchor_root_deg=90.0)
+    cfg = config_for_budget(
+        "fast", **TINY, reanchor_com_m=(err[0] + err[1]) / 2, reanchor_root_deg=90.0, root_assist=0.0
+    )
     seen = []
     res = _run(prob, cfg, on_window=lambda w: seen.append((w.start, w.handover)))
     first, second = res[0], res[1]
@@ -450,7 +455,13 @@ def test_ankle_balance_feedback_holds_a_pushed_standing_body_closer_to_its_track
     s0 = initial_state(prob, 0)
     s0.base_lin_vel = s0.base_lin_vel + np.array([0.0, 0.0, 0.3])
     base = config_for_budget(
-        "fast", window_frames=31, overlap_frames=3, iterations=0, start_velocity_sigma=(), reanchor_com_m=0.0
+        "fast",
+        window_frames=31,
+        overlap_frames=3,
+        iterations=0,
+        start_velocity_sigma=(),
+        reanchor_com_m=0.0,
+        root_assist=0.0,  # the ankle feedback on the paper's physics: no residual force
     )
     drift = {}
     for kp, kd in ((0.0, 0.0), (0.5, 0.3)):
@@ -526,7 +537,9 @@ def test_the_residual_vector_sums_to_the_loss():
 def test_levenberg_marquardt_lowers_a_perturbed_window_more_than_cma_es_at_the_same_budget():
     """The spline offsets start 0.15 rad off: with the same 161 rollouts one Gauss-Newton step beats CMA-ES."""
     prob = standing_problem(T=9)
-    cfg = config_for_budget("fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=())
+    cfg = config_for_budget(
+        "fast", **{**TINY, "iterations": 20, "popsize": 8}, start_velocity_sigma=(), root_assist=0.0
+    )
     n_dofs = sum(len(d.split(":")[1]) for d in cfg.opt_dofs)
     warm = {0: np.full((spline_basis(24, 8, 4.0).shape[1] - 1) * n_dofs, 0.15)}
     cma_run = _run(prob, cfg, warm=warm)[0]
@@ -579,3 +592,9 @@ def test_the_root_assist_keeps_a_pushed_body_on_its_track_and_the_result_reports
         else:
             assert summary["root_assist"] is None
     assert err[(0.3, 0.0)] < 0.5 * err[(0.0, 0.0)]
+
+
+def test_the_paper_preset_is_the_papers_physics_and_the_others_assist_the_root():
+    assert config_for_budget("paper").root_assist == 0.0
+    assert config_for_budget("fast").root_assist == config_for_budget("default").root_assist == 0.3
+    assert config_for_budget("paper", root_assist=0.2).root_assist == 0.2  # a setting still wins over the preset

@@ -44,7 +44,7 @@ def rec():
 def cfg():
     # one CMA-ES run per window (no retry of a lost window, OptimizeConfig.reanchor_retry): the evaluation
     # counts below are exact
-    return config_for_budget("fast", **TINY, reanchor_retry=False)
+    return config_for_budget("fast", **TINY, reanchor_retry=False, root_assist=0.0)  # the seams of pure physics
 
 
 @pytest.fixture(scope="module")

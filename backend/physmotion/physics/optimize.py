@@ -152,8 +152,9 @@ class OptimizeConfig:
     root_assist_hz: float = 3.0
     """How fast the root assist pulls the pelvis back to its track (1/(2 pi) of the rate of a first-order pull,
     on top of the track's own velocity): slow enough to leave the video's frame noise out."""
-    root_assist: float = 0.0
-    """Bound of the root assist, in body weights (0: off, the paper's: the pelvis moves by contact forces only).
+    root_assist: float = 0.3
+    """Bound of the root assist, in body weights (0: off, the paper's, and the `paper` preset's: the pelvis moves by
+    contact forces only).
     The assist is a residual force on the pelvis (residual force control, Yuan & Kitani 2020): each step it pulls
     the pelvis towards the kinematic track's, as hard as this bound allows on each axis (the same number in N m
     bounds its torque's). It keeps the body on its track where the motors alone lose it (a fall, then a
@@ -198,7 +199,7 @@ class OptimizeConfig:
 BUDGETS = {
     "fast": dict(popsize=12, iterations=30),
     "default": dict(popsize=24, iterations=120),
-    "paper": dict(popsize=100, iterations=2000),
+    "paper": dict(popsize=100, iterations=2000, root_assist=0.0),  # the paper's protocol: no residual force
 }
 
 

@@ -13,7 +13,7 @@ export interface OptimizationSettings {
    */
   controller?: 'aia' | 'track';
   /**
-   * bound of the root assist on each axis, in body weights: a residual force (and torque, the same number in N m) pulling the pelvis towards the kinematic track's; 0: off, the paper's (the pelvis moves by contact forces only)
+   * bound of the root assist on each axis, in body weights: a residual force (and torque, the same number in N m) pulling the pelvis towards the kinematic track's (presets fast and default: 0.3); 0: off, the paper's and the paper preset's (the pelvis moves by contact forces only)
    */
   root_assist?: number;
   /**
