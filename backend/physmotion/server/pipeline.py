@@ -245,6 +245,7 @@ def window_doc(rec: Reconstruction, w: WindowResult) -> dict:
             "contacts": _plain(r.contacts),
             "terms": {k: float(v) for k, v in r.terms.items()},
             "loss": float(r.loss),
+            "assist_bw": None if r.assist_bw is None else np.asarray(r.assist_bw, dtype=float).tolist(),
         },
         "joints_world": record_joints(rec, r)[:n].tolist(),
         "handover": w.handover.to_dict() if w.handover is not None else None,
@@ -265,6 +266,7 @@ def window_result(doc: dict) -> WindowResult:
         r["contacts"],
         dict(r["terms"]),
         float(r["loss"]),
+        None if r.get("assist_bw") is None else np.asarray(r["assist_bw"], dtype=float),
     )
     return WindowResult(
         doc["index"],
