@@ -157,23 +157,23 @@ def test_add_base_velocity_moves_the_whole_body_with_it(body):
     sim.close()
 
 
-def _assist(sim, steps, bound_bw, offset=(0.0, 0.0, 0.0)):
-    """A root-assist reference holding the rest pose's pelvis where it starts (+ offset), bound in body weights."""
+def _assist(sim, steps, bound_bw, offset=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
+    """A root-assist reference from the rest pose's pelvis where it starts (+ offset), moving at `vel` m/s, bound
+    in body weights (the lists Sim.assist_step reads)."""
     import pybullet as pb
 
     com, quat = pb.getBasePositionAndOrientation(sim.uid, physicsClientId=sim.cid)
     weight = sim.body.link_mass_kg.sum() * 9.81
-    ref = {
-        "com": np.tile(np.add(com, offset), (steps, 1)),
-        "vel": np.zeros((steps, 3)),
-        "quat": np.tile(quat, (steps, 1)),
-        "omega": np.zeros((steps, 3)),
+    t = (np.arange(steps) + 1) * sim.dt_s
+    return {
+        "com": (np.add(com, offset) + np.outer(t, vel)).tolist(),
+        "vel": np.tile(vel, (steps, 1)).tolist(),
+        "quat": np.tile(quat, (steps, 1)).tolist(),
+        "omega": np.zeros((steps, 3)).tolist(),
+        "rate": 2 * np.pi * 3.0,
+        "max_force": bound_bw * weight,
+        "weight_n": weight,
     }
-    return _with_lists({**ref, "rate": 2 * np.pi * 3.0, "max_force": bound_bw * weight, "weight_n": weight})
-
-
-def _with_lists(a):
-    return {**a, **{f"{k}_l": a[k].tolist() for k in ("com", "vel", "quat", "omega")}}
 
 
 def test_the_root_assist_holds_the_pelvis_within_its_bound_and_reports_its_force(body):
@@ -187,7 +187,7 @@ def test_the_root_assist_holds_the_pelvis_within_its_bound_and_reports_its_force
         sim.set_state(sim.rest_state())
         start = sim.read_pose()[0]
         a = _assist(sim, steps, bound, (0.1, 0.0, 0.0)) if bound else None
-        pos, _, _ = sim.rollout(tq, 1, 0.5, a)
+        pos, _, _ = sim.rollout(tq, 1, 0.5, a, measure=True)
         out[bound] = (pos[-1] - start, sim.assist_force_n / (body.link_mass_kg.sum() * 9.81))
         sim.close()
     (held, f_held), (sagged, f_sag), (free, _) = out[1.5], out[0.5], out[0.0]
@@ -214,10 +214,7 @@ def test_the_root_assist_follows_a_moving_reference_at_its_speed(body):
     sim = Sim(body, {"ground": {"height_m": -50.0}, "gravity_mps2": 0.0}, dt_s=0.01)
     sim.set_state(sim.rest_state())
     steps = 100
-    a = _assist(sim, steps, 1.0)
-    a["vel"][:] = [0.5, 0.0, 0.0]
-    a["com"] = a["com"] + np.outer((np.arange(steps) + 1) * 0.01, a["vel"][0])
-    a = _with_lists(a)
+    a = _assist(sim, steps, 1.0, vel=(0.5, 0.0, 0.0))
     pos, _, _ = sim.rollout(np.tile([0, 0, 0, 1.0], (steps, body.skeleton.n_joints, 1)), 1, 0.5, a)
     import pybullet as pb
 

@@ -346,9 +346,8 @@ def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
     """Kinematic pose at frame f, velocities by central differences over +-1/15 s (two frames at 30 fps: a
     span in time, so that a 60 fps track's frame noise does not double them), lifted or lowered onto the
     ground when it nearly touches it (the kinematic track is only accurate to cm)."""
-    T, fps = prob.T, prob.fps
-    h = max(1, int(round(fps / 15.0)))
-    a, b = max(0, f - h), min(T - 1, f + h)
+    fps = prob.fps
+    a, b = (int(i) for i in _rate_frames(prob, f))
     dt = (b - a) / fps if b > a else 1.0
     lin = (prob.root_pos[b] - prob.root_pos[a]) / dt
     ang = matrix_to_rotvec(prob.root_R[b] @ prob.root_R[a].T) / dt  # world frame
@@ -359,6 +358,13 @@ def initial_state(prob: PhysicsProblem, f: int = 0) -> SimState:
     if -0.15 < low < 0.10:
         pos[1] += 0.002 - low
     return SimState(pos, prob.root_quat[f].copy(), lin, ang, prob.joint_quat[f].copy(), jvel)
+
+
+def _rate_frames(prob: PhysicsProblem, f):
+    """The frames (before, after) either side of frame(s) f that a kinematic velocity is taken over: +-1/15 s
+    (two frames at 30 fps), cut at the clip's ends."""
+    h = max(1, int(round(prob.fps / 15.0)))
+    return np.maximum(f - h, 0), np.minimum(f + h, prob.T - 1)
 
 
 def check_windows(cfg: OptimizeConfig) -> None:
@@ -527,26 +533,23 @@ def _assist_context(prob: PhysicsProblem, cfg: OptimizeConfig, start: int, n: in
     pel = prob.root_pos + np.einsum("tij,j->ti", prob.root_R, prob.body.link_com[0])
     vel, omega = _root_rates(prob, pel)
     weight = float(prob.body.link_mass_kg.sum()) * 9.81  # a body weight at standard gravity
-    ref = {
-        "com": (1 - a) * pel[i0] + a * pel[i1],
-        "vel": (1 - a) * vel[i0] + a * vel[i1],
-        "quat": quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a),
-        "omega": (1 - a) * omega[i0] + a * omega[i1],
+    return {  # plain lists: the per-step code reads single entries (Sim.assist_step)
+        "com": ((1 - a) * pel[i0] + a * pel[i1]).tolist(),
+        "vel": ((1 - a) * vel[i0] + a * vel[i1]).tolist(),
+        "quat": quat_nlerp(prob.root_quat[i0], prob.root_quat[i1], a).tolist(),
+        "omega": ((1 - a) * omega[i0] + a * omega[i1]).tolist(),
+        "rate": 2 * np.pi * cfg.root_assist_hz,
+        "max_force": cfg.root_assist * weight,
+        "weight_n": weight,
     }
-    lists = {f"{k}_l": v.tolist() for k, v in ref.items()}  # what the per-step code reads (plain floats)
-    rate = 2 * np.pi * cfg.root_assist_hz
-    return {**ref, **lists, "rate": rate, "max_force": cfg.root_assist * weight, "weight_n": weight}
 
 
 def _root_rates(prob: PhysicsProblem, pel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, 3) velocity of the kinematic pelvis' centre of mass and (T, 3) its angular velocity (world), central
     differences over +-1/15 s (as the start state's, so that a 60 fps track's frame noise does not double them)."""
-    T = prob.T
-    if T < 2:
-        return np.zeros((T, 3)), np.zeros((T, 3))
-    h = max(1, int(round(prob.fps / 15)))
-    f = np.arange(T)
-    lo, hi = np.maximum(f - h, 0), np.minimum(f + h, T - 1)
+    if prob.T < 2:
+        return np.zeros((prob.T, 3)), np.zeros((prob.T, 3))
+    lo, hi = _rate_frames(prob, np.arange(prob.T))
     span = ((hi - lo) / prob.fps)[:, None]
     dq = quat_mul(prob.root_quat[hi], quat_conj(prob.root_quat[lo]))
     dq = np.where(dq[:, 3:] < 0, -dq, dq)

@@ -185,9 +185,13 @@ class Evaluator:
 
     def _simulate(self, params: np.ndarray, on_frame=None):
         self.diverged = False
-        out = (self._simulate_tracked if self.ctx.controller == "track" else self._simulate_aia)(params, on_frame)
+        # The assist's force is read back only where something uses it: the detailed rollout's report, or a
+        # loss that weighs it (a pybullet call a step otherwise, on every rollout CMA-ES asks for).
         a = self.ctx.assist
-        self.assist_bw = None if a is None else self.sim.assist_force_n / a["weight_n"]
+        measure = a is not None and (on_frame is not None or self.ctx.weights.assist > 0)
+        sim = self._simulate_tracked if self.ctx.controller == "track" else self._simulate_aia
+        out = sim(params, on_frame, measure)
+        self.assist_bw = self.sim.assist_force_n / a["weight_n"] if measure else None
         return out
 
     def _tracker(self, gains) -> Tracker:
@@ -195,7 +199,7 @@ class Evaluator:
             self.tracker = Tracker(self.sim, gains)
         return self.tracker
 
-    def _simulate_tracked(self, params: np.ndarray, on_frame=None):
+    def _simulate_tracked(self, params: np.ndarray, on_frame=None, measure: bool = False):
         """Run the window under the tracking controller, step by step. A rollout that blows up (a NaN state, a
         failed solve, the pelvis 3 m off its track) stops there: its later frames repeat the last sound pose and
         the loss scores it as diverged."""
@@ -211,19 +215,16 @@ class Evaluator:
             sim.add_base_velocity(*dv)
         tracker.start()
         assist = ctx.assist
-        sim.assist_force_n = np.zeros(F)
-        if assist is None:
-            sim.assist_off()
+        sim.assist_begin(assist, F)
         f = 0
         try:
             for f in range(F):
                 for k in range(f * sub, (f + 1) * sub):
                     tracker.control(Q[k], V[k], A[k])
-                    if assist is not None:
-                        sim.assist_step(assist, k)
-                    sim.step()
-                    if assist is not None:
-                        sim.assist_force_n[f] += sim.assist_applied() / sub
+                    if assist is None:
+                        sim.step()
+                    else:
+                        sim.assisted_step(assist, k, f, sub, measure)
                 bp[f], bq[f], jq[f] = sim.read_pose()
                 if not np.all(np.isfinite(bp[f])) or np.linalg.norm(bp[f] - ctx.com_ref[f]) > 3.0:
                     raise FloatingPointError
@@ -256,7 +257,7 @@ class Evaluator:
             Q[:, qi : qi + 4] = quat_mul(Q[:, qi : qi + 4], rotvec_to_quat(rv))
         return Q, V, A
 
-    def _simulate_aia(self, params: np.ndarray, on_frame=None):
+    def _simulate_aia(self, params: np.ndarray, on_frame=None, measure: bool = False):
         """Run the window; returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4).
         Open loop: one call into the simulator. With balance feedback (or `on_frame`, called after
         each frame), frame by frame: the ankle targets of the next frame lean the body towards the
@@ -268,23 +269,23 @@ class Evaluator:
             sim.add_base_velocity(*dv)
         kp, kd = ctx.balance
         if not (kp or kd) and on_frame is None:
-            return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain, ctx.assist)
+            return sim.rollout(ctx.targets(params), ctx.substeps, ctx.gain, ctx.assist, measure=measure)
         rv = ctx.target_rotvecs(params)
         sub = ctx.substeps
         F = rv.shape[0] // sub
         bp, bq, jq = np.empty((F, 3)), np.empty((F, 4)), np.empty((F, rv.shape[1], 4))
         lean = np.zeros(2)  # (forward, lateral) radians
         com_prev = ctx.com_prev
-        assist = np.zeros(F)
+        force = np.zeros(F)
         for f in range(F):
             seg = rv[f * sub : (f + 1) * sub]
             if lean.any():
                 seg = seg.copy()
                 seg[:, self.ankles, 0] -= lean[0]
                 seg[:, self.ankles, 2] += lean[1]
-            p_, q_, j_ = sim.rollout(rotvec_to_quat(seg), sub, ctx.gain, ctx.assist, f * sub)
+            p_, q_, j_ = sim.rollout(rotvec_to_quat(seg), sub, ctx.gain, ctx.assist, f * sub, measure)
             bp[f], bq[f], jq[f] = p_[0], q_[0], j_[0]
-            assist[f] = sim.assist_force_n[0]
+            force[f] = sim.assist_force_n[0]
             if on_frame is not None:
                 on_frame(f)
             if kp or kd:
@@ -295,7 +296,7 @@ class Evaluator:
                 R = quat_to_matrix(bq[f])
                 fwd, lat = _horizontal(R[:, 2]), _horizontal(R[:, 0])
                 lean = np.clip([kp * e @ fwd + kd * de @ fwd, kp * e @ lat + kd * de @ lat], -0.3, 0.3)
-        sim.assist_force_n = assist
+        sim.assist_force_n = force
         return bp, bq, jq
 
     def _com(self, base_pos, base_quat, joint_quat) -> np.ndarray:

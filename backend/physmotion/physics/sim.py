@@ -307,11 +307,19 @@ class Sim:
         jq[self.active] = [j[0] for j in js]
         return np.array(com) - quat_to_matrix(q) @ self.base_com, q, jq
 
-    def rollout(self, targets: np.ndarray, substeps: int, gain: float, assist: dict | None = None, first: int = 0):
+    def rollout(
+        self,
+        targets: np.ndarray,
+        substeps: int,
+        gain: float,
+        assist: dict | None = None,
+        first: int = 0,
+        measure: bool = False,
+    ):
         """Run len(targets) steps with per-step joint targets (N, J, 4); record the pose after every
         `substeps` steps. Returns base_pos (F, 3), base_quat (F, 4), joint_quat (F, J, 4), F = N // substeps.
-        assist: the root assist (`assist_step`) with its per-step reference, indexed from step `first`; the mean
-        force it applied over each recorded frame is left in `assist_force_n` (F,)."""
+        assist: the root assist (`assist_step`) with its per-step reference, indexed from step `first`; with
+        `measure`, the mean force it applied over each recorded frame is left in `assist_force_n` (F,)."""
         n = targets.shape[0]
         F = n // substeps
         base_pos = np.empty((F, 3))
@@ -321,17 +329,14 @@ class Sim:
         c, uid, joints, forces = self.cid, self.uid, self.joints, self.forces
         gains = [gain] * self.n_joints
         setm, stepf, mode = pb.setJointMotorControlMultiDofArray, pb.stepSimulation, pb.POSITION_CONTROL
-        self.assist_force_n = np.zeros(F)
-        if assist is None:
-            self.assist_off()
+        self.assist_begin(assist, F)
         f = 0
         for k in range(n):
             setm(uid, joints, mode, targetPositions=tl[k], positionGains=gains, forces=forces, physicsClientId=c)
-            if assist is not None:
-                self.assist_step(assist, first + k)
-            stepf(physicsClientId=c)
-            if assist is not None:
-                self.assist_force_n[f] += self.assist_applied() / substeps
+            if assist is None:
+                stepf(physicsClientId=c)
+            else:
+                self.assisted_step(assist, first + k, f, substeps, measure)
             if (k + 1) % substeps == 0:
                 base_pos[f], base_quat[f], joint_quat[f] = self.read_pose()
                 f += 1
@@ -340,12 +345,12 @@ class Sim:
     # --- the root assist: a bounded pull of the pelvis towards the kinematic track ------------
     def assist_step(self, assist: dict, k: int) -> None:
         """Before step k: the root assist asks for the reference pelvis' velocity plus a pull towards its pose
-        (pelvis centre of mass "com" (N, 3), velocity "vel" (N, 3), orientation "quat" (N, 4), angular velocity
-        "omega" (N, 3), pull rate "rate" 1/s) with its force bound "max_force" (N on each axis, N m about each).
-        It is a fixed constraint from the pelvis to a world frame: Bullet's solver gives the pelvis, within the
-        bound, the velocity that closes BULLET_ERP of the frame's offset in a step, so the frame is put where that
-        velocity is the one asked for. Implicit: an explicit PD on the light pelvis link is unstable at the
-        gains that move the whole body."""
+        (lists: pelvis centre of mass "com" (N, 3), velocity "vel" (N, 3), orientation "quat" (N, 4), angular
+        velocity "omega" (N, 3); pull rate "rate" 1/s) with its force bound "max_force" (N on each axis, N m
+        about each). It is a fixed constraint from the pelvis to a world frame: Bullet's solver gives the pelvis,
+        within the bound, the velocity that closes BULLET_ERP of the frame's offset in a step, so the frame is put
+        where that velocity is the one asked for. Implicit: an explicit PD on the light pelvis link is unstable
+        at the gains that move the whole body."""
         c = self.cid
         if self._assist is None:
             self._assist = pb.createConstraint(
@@ -356,6 +361,20 @@ class Sim:
         pb.changeConstraint(
             self._assist, pos, jointChildFrameOrientation=quat, maxForce=assist["max_force"], physicsClientId=c
         )
+
+    def assist_begin(self, assist: dict | None, frames: int) -> None:
+        """Before a rollout of `frames` recorded frames: zero `assist_force_n`; without an assist, no constraint."""
+        self.assist_force_n = np.zeros(frames)
+        if assist is None:
+            self.assist_off()
+
+    def assisted_step(self, assist: dict, k: int, f: int, substeps: int, measure: bool) -> None:
+        """Step k of a rollout with the root assist (frame f of `substeps` steps each); with `measure`, add this
+        step's share of the force it applied to assist_force_n[f]."""
+        self.assist_step(assist, k)
+        pb.stepSimulation(physicsClientId=self.cid)
+        if measure:
+            self.assist_force_n[f] += self.assist_applied() / substeps
 
     def assist_applied(self) -> float:
         """Magnitude of the force (N) the assist applied in the last step."""
@@ -464,7 +483,7 @@ def _assist_frame(a: dict, k: int, com, q, s: float) -> tuple[list, list]:
     """Where Sim.assist_step puts the assist's frame (position, quaternion x y z w) for step k, from the pelvis'
     centre of mass `com` and orientation `q` now; s = step / ERP. Plain floats: this runs every physics step,
     and numpy's per-call cost on 3-vectors was a third of a step (156 against 9 us)."""
-    rate, rc, rv, rq, rw = a["rate"], a["com_l"][k], a["vel_l"][k], a["quat_l"][k], a["omega_l"][k]
+    rate, rc, rv, rq, rw = a["rate"], a["com"][k], a["vel"][k], a["quat"][k], a["omega"][k]
     pos = [com[i] + (rv[i] + rate * (rc[i] - com[i])) * s for i in range(3)]
     x, y, z, w = _qmul(rq, (-q[0], -q[1], -q[2], q[3]))  # the rotation from now to the reference
     if w < 0:
