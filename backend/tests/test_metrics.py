@@ -108,6 +108,10 @@ def test_float_and_penetration():
     r = M.ground_contact(np.array([-0.1, 0.0, 0.0, -0.02]), gt_low)
     assert r["float_pct"] == 0.0 and r["penetration_pct"] == 25.0
     assert r["penetration_cm"] == pytest.approx((10 + 2) / 4)
+    # a truth under its own floor (triangulation error) counts as on it: a result on the floor does not float
+    under = np.array([-0.07, -0.07, 0.0, 0.0])
+    assert M.ground_contact(np.zeros(4), under)["float_pct"] == 0.0
+    assert M.ground_contact(np.full(4, 0.06), under)["float_pct"] == 100.0
 
 
 def _gt(T=6):

@@ -178,13 +178,17 @@ def foot_skate(gt_feet: dict, res_feet: dict, frames=None) -> tuple[float, int]:
 def ground_contact(res_low_y: np.ndarray, gt_low_y: np.ndarray) -> dict:
     """Float and penetration from per-frame lowest body point heights (T,), metres, each in its own world.
 
-    float_pct: % of frames with res_low_y > gt_low_y + FLOAT_MARGIN_M;
+    float_pct: % of frames with res_low_y > max(gt_low_y, 0) + FLOAT_MARGIN_M;
     penetration_pct: % of frames with res_low_y < gt_low_y - FLOAT_MARGIN_M;
     penetration_cm: mean over all frames of max(0, -res_low_y), centimetres (depth below its ground).
+    The truth's lowest point counts as on its ground where it is below it: a body cannot be under the floor,
+    and the triangulated pseudo ground truth is, by up to 7 cm (the woman seen from cam01, frames 45-60),
+    where a result standing on the floor would otherwise count as floating.
     """
     r, g = np.asarray(res_low_y, float), np.asarray(gt_low_y, float)
+    g_float = np.maximum(g, 0.0)
     return {
-        "float_pct": float(100.0 * np.mean(r > g + FLOAT_MARGIN_M)),
+        "float_pct": float(100.0 * np.mean(r > g_float + FLOAT_MARGIN_M)),
         "penetration_pct": float(100.0 * np.mean(r < g - FLOAT_MARGIN_M)),
         "penetration_cm": float(100.0 * np.mean(np.maximum(0.0, -r))),
     }
