@@ -5,16 +5,26 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
+import av
 import numpy as np
 import pytest
-from conftest_video import SAMPLE_VIDEO, write_video
+from conftest_video import SAMPLE_VIDEO, SAMPLES, write_video
 
 from physmotion import cli
 from physmotion.io.keypoints import IdentityRule, camera_prior, identity_switches, write_detections
 from physmotion.io.schema import SchemaError, read_json, validate
 from physmotion.video.decode import Video
-from physmotion.video.detect import DetectError, _rle, choose_subject, detect_video, rle_decode
+from physmotion.video.detect import (
+    DetectError,
+    _rle,
+    choose_subject,
+    colour_distance,
+    detect_video,
+    rle_decode,
+    torso_colours,
+)
 
 # On frame 0 of the sample: the subject (bare-chested man) in the middle, a woman standing at the left.
 MAN_HIP_X = (300, 560)
@@ -157,6 +167,61 @@ def test_fast_motion_and_short_gaps_are_not_switches():
     far = [(500, 400)] * 5 + [(np.nan, np.nan)] * 60 + [(1500, 400)] * 5  # back after 2 s, 10 torso away
     assert identity_switches(_track(far), np.arange(70) / 30.0, "mediapipe33") == [65]
     assert IdentityRule().allowed_jump(10.0) == IdentityRule().allowed_jump(0.5)
+
+
+# --- people crossing ----------------------------------------------------------------------------
+
+CROSSING = SAMPLES / "pose2sim_multiperson" / "cam01.mp4"
+CROSSING_FIRST = 66  # frames 66-99: the man walks behind the woman standing in front (from about frame 82)
+
+
+@pytest.fixture(scope="module")
+def crossing_clip(tmp_path_factory) -> Path:
+    """Frames 66-99 of the multi-person sample's cam01 at half size (544x960, 60 fps)."""
+    path = tmp_path_factory.mktemp("crossing") / "crossing.mp4"
+    frames = [f.image for f in Video(CROSSING).frames(CROSSING_FIRST, 100, size=(544, 960))]
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=60)
+        s.width, s.height, s.pix_fmt = 544, 960, "yuv420p"
+        for img in frames:
+            for pkt in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(pkt)
+        for pkt in s.encode():
+            c.mux(pkt)
+    return path
+
+
+@pytest.mark.slow
+def test_the_subject_is_kept_when_someone_crosses_in_front(crossing_clip):
+    """The man (picked on the clip's first frame) passes behind the woman: from frame 84 the
+    position rule alone let the lock go over to her (her hips 1.9 torso lengths from his, within
+    what it allows after three frames unseen); her torso's colours keep her out. Every frame has
+    the man or nobody, and the man again from frame 83 (the detector finds him with her greyed out)."""
+    doc = detect_video(crossing_clip, subject=(233, 380))
+    hips = _hips(doc)
+    seen = np.array([f["keypoints"][23][2] > 0 for f in doc["frames"]])
+    woman = np.linalg.norm(hips - [355, 660], axis=1) < 100  # she stands still at about (355, 660)
+    assert not (woman & seen).any(), [CROSSING_FIRST + i for i in np.flatnonzero(woman & seen)]
+    assert seen[: 82 - CROSSING_FIRST].all() and seen[84 - CROSSING_FIRST :].mean() > 0.8, seen
+    assert doc["source"]["rejected_frames"], "the woman was offered and refused"
+
+
+def test_torso_colours_tell_people_apart():
+    img = np.zeros((200, 200, 3), np.uint8)
+    img[:, :100] = (230, 180, 150)  # skin
+    img[:, 100:] = (240, 240, 240)  # a white shirt
+    kp = np.zeros((33, 3))
+    kp[:, 2] = 1.0
+
+    def torso(x0):
+        kp[[11, 12, 23, 24], :2] = [[x0 + 80, 40], [x0 + 20, 40], [x0 + 75, 140], [x0 + 25, 140]]
+        return torso_colours(img, kp)
+
+    a, b, c = torso(0), torso(100), torso(5)
+    assert a is not None and b is not None and c is not None and a.sum() == pytest.approx(1.0)
+    assert colour_distance(a, b) > 0.9 and colour_distance(a, c) < 0.05
+    kp[[11, 12, 23, 24], :2] = [[50, 40], [52, 40], [50, 140], [52, 140]]  # seen edge-on: no colours to compare
+    assert torso_colours(img, kp) is None
 
 
 # --- the command --------------------------------------------------------------------------------

@@ -13,9 +13,17 @@ One subject among several people (`SubjectTracker`): after the subject is found 
 person detected, or the one under `subject` / inside `subject_box` on `subject_frame`), the
 detector sees only a crop around the subject's last box, as large as their hips may have moved
 since they were last seen. A detection that moved or changed size more than
-`keypoints.IdentityRule` allows is someone else: it is dropped (score 0), its box is greyed out
-for a second and the detector restarts. `lock=False` runs the plain detector on the whole frame
-and only reports identity switches.
+`keypoints.IdentityRule` allows, or whose torso has other colours than the subject's
+(`torso_colours`), is someone else: it is dropped (score 0), its box is greyed out for a second
+and the detector restarts. The colours matter when people cross: on the multi-person sample
+(cam01) the woman in front is 1.9 torso lengths from the man passing behind her, which the
+position rule, whose allowance grows with the time since the man was last seen, accepts after
+three frames; her torso's colour distance to his is 0.83-0.97, his own from frame to frame at
+most 0.02. A torso seen edge-on has no colours to compare (`torso_colours`); after someone
+else's colours such a detection is refused too, until the subject's colours are seen again.
+While the subject is hidden the frames have no person (the engine bridges short gaps), rather
+than whoever is visible. `lock=False` runs the plain detector on the whole frame and only
+reports identity switches.
 Frames without a person get keypoints with score 0 and world_landmarks null.
 """
 
@@ -144,6 +152,35 @@ def _iou(a, b) -> float:
     return inter / union if union > 0 else 0.0
 
 
+def torso_colours(img: np.ndarray, kp: np.ndarray, n: int = 16, min_area: float = 0.12) -> np.ndarray | None:
+    """(64,) colour histogram (4x4x4 RGB bins, sums to 1) of the torso of (K, 3) kp on img (h, w, 3):
+    n x n points spread over the inner 70 % of the quadrilateral between the shoulders and hips
+    (bilinear, so a twisted quadrilateral still gives points). None when the quadrilateral's area
+    is under min_area torso lengths squared (a torso seen from the front or back is 0.3-0.55; seen
+    side-on or folded in a flip, under 0.12, the points fall on the background as often as not)."""
+    ls, rs, lh, rh = (kp[i, :2] for i in (11, 12, 23, 24))
+    a = anchor(kp, LAYOUT)
+    quad = np.array([ls, rs, rh, lh])
+    area = 0.5 * abs(float(np.dot(quad[:, 0], np.roll(quad[:, 1], 1)) - np.dot(quad[:, 1], np.roll(quad[:, 0], 1))))
+    if a is None or area < min_area * a.torso_px**2:
+        return None
+    u = np.linspace(0.15, 0.85, n)[:, None, None]
+    v = np.linspace(0.15, 0.85, n)[None, :, None]
+    top, bottom = ls + u * (rs - ls), lh + u * (rh - lh)
+    pts = (top + v * (bottom - top)).reshape(-1, 2)
+    h, w = img.shape[:2]
+    xs = np.clip(pts[:, 0].astype(int), 0, w - 1)
+    ys = np.clip(pts[:, 1].astype(int), 0, h - 1)
+    q = img[ys, xs].astype(np.int64) // 64
+    counts = np.bincount(q[:, 0] * 16 + q[:, 1] * 4 + q[:, 2], minlength=64).astype(float)
+    return counts / counts.sum()
+
+
+def colour_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """1 - Bhattacharyya coefficient of two histograms: 0 the same colours, 1 none in common."""
+    return float(1.0 - np.sum(np.sqrt(a * b)))
+
+
 @dataclass
 class FrameResult:
     """What the tracker makes of one frame, detection-image pixels; kp None: no subject."""
@@ -176,6 +213,12 @@ class SubjectTracker:
     rule: IdentityRule = field(default_factory=IdentityRule)
     headroom_s: float = 0.15  # the crop allows this much motion beyond the current need
     distractor_s: float = 1.0  # how long a rejected person's box stays greyed out
+    max_colour_distance: float = 0.45  # a torso farther than this from the subject's colours is someone else
+    colour_tau_s: float = 2.0  # the subject's colours follow accepted detections with this time constant (light,
+    # turning round), slowly enough that a detection sliding over to someone in front does not take them along
+    colours: np.ndarray | None = None  # the subject's torso colours (`torso_colours`), from the first accepted frame
+    colours_t_s: float = 0.0  # when they were last updated
+    doubt: bool = False  # the last detection had someone else's colours: one whose colours cannot be seen is refused
     box: np.ndarray | None = None  # the subject's last landmark box
     crop: np.ndarray | None = None  # the detector's current window (x0, y0, x1, y1), integers
     distractors: list = field(default_factory=list)  # [(box, time_s)]
@@ -187,9 +230,11 @@ class SubjectTracker:
         self.still = None  # a single-image detector for re-finding a lost subject, made when first needed
         self.track = TrackReference(rule=self.rule)
 
-    def start_from(self, out: PoseOut, t_s: float) -> None:
+    def start_from(self, out: PoseOut, t_s: float, colours: np.ndarray | None = None) -> None:
+        """The subject is `out` at time t_s (detection-image pixels); colours: their `torso_colours`."""
         self.track.update(anchor(out.kp, LAYOUT), t_s)
         self.box = bbox(out.kp, self.size)
+        self.colours, self.colours_t_s = colours, t_s
 
     def close(self) -> None:
         self.pose.close()
@@ -252,18 +297,31 @@ class SubjectTracker:
         cur = None if out is None else anchor(out.kp, LAYOUT)
         if cur is None:
             return FrameResult()
-        if self.lock and self.track.is_switch(cur, t_s):
-            self._reject(out, t_s)
+        colours = torso_colours(img, out.kp) if self.lock else None
+        other = colours is not None and self.colours is not None
+        other = other and colour_distance(colours, self.colours) > self.max_colour_distance
+        unsure = self.doubt and colours is None  # after someone else's colours, only the subject's colours clear it
+        if self.lock and (other or unsure or self.track.is_switch(cur, t_s)):
+            self.doubt = self.doubt or other
+            self._reject(out, t_s, certain=other)
             return FrameResult(rejected=True)
+        self.doubt = False
         self.track.update(cur, t_s)
         self.box = bbox(out.kp, self.size)
+        if colours is not None:
+            if self.colours is None:
+                self.colours, self.colours_t_s = colours, t_s
+            else:
+                rate = 1.0 - np.exp(-max(abs(t_s - self.colours_t_s), 1e-3) / self.colour_tau_s)
+                self.colours, self.colours_t_s = self.colours + rate * (colours - self.colours), t_s
         return FrameResult(kp=out.kp, world=out.world, mask=out.mask)
 
-    def _reject(self, out: PoseOut, t_s: float) -> None:
-        """Someone else: grey their box out for a while (unless it covers the subject's last box:
-        then it may be the subject in an odd pose) and restart the detector (it tracks them)."""
+    def _reject(self, out: PoseOut, t_s: float, certain: bool = False) -> None:
+        """Someone else: grey their box out for a while and restart the detector (it tracks them).
+        Not greyed out when the box covers the subject's last one (IoU 0.1; 0.5 when `certain`, the
+        torso's colours say so): then it may be the subject in an odd pose, or badly lit."""
         b = bbox(out.kp, self.size)
-        if self.box is None or _iou(b, self.box) < 0.1:
+        if self.box is None or _iou(b, self.box) < (0.5 if certain else 0.1):
             self.distractors.append((grow(b, 0.15 * max(b[2] - b[0], b[3] - b[1]), self.size), t_s))
         self.rejected_count += 1
         self._restart()
@@ -408,9 +466,11 @@ def detect_video(
     results: list[FrameResult | None] = [None] * n
     times = np.array(info.timestamps_s[:n], dtype=float)
     chosen = subject is not None or subject_box is not None
-    start_out = None
+    start_out = start_colours = None
     if chosen:  # found on the full-resolution frame, then scaled to the detection size
-        start_out = choose_subject(video.frame(subject_frame), point=subject, box=subject_box)
+        image = video.frame(subject_frame)
+        start_out = choose_subject(image, point=subject, box=subject_box)
+        start_colours = torso_colours(image, start_out.kp)
         start_out.kp[:, :2] /= scale
     done = 0
     rejected = []
@@ -437,11 +497,11 @@ def detect_video(
     first = subject_frame if chosen else 0
     fwd = SubjectTracker(size, lock=lock, segmentation=mask)
     if start_out is not None:
-        fwd.start_from(start_out, float(info.timestamps_s[first]))
+        fwd.start_from(start_out, float(info.timestamps_s[first]), start_colours)
     run(video.frames(first, n, size=size), fwd)
     if first > 0:
         back = SubjectTracker(size, lock=lock, segmentation=mask)
-        back.start_from(start_out, float(info.timestamps_s[first]))
+        back.start_from(start_out, float(info.timestamps_s[first]), start_colours)
         run(_backward_frames(video, first, size), back)
     if start_out is not None and results[first].kp is None:  # the tracker missed the frame the subject was chosen on
         results[first] = FrameResult(kp=start_out.kp, world=start_out.world)
