@@ -254,7 +254,14 @@ class JobRunner:
                 raise Cancelled("detection cancelled")
             on_progress({"frames_done": int(done), "frames_total": int(total), "iteration": done, "iterations": total})
 
-        det = detect_video(str(video), progress=progress, max_frames=self.config["DETECT_MAX_FRAMES"])
+        subject = job["params"].get("subject")  # {frame, x, y}, checked when the job was started; else the first person
+        det = detect_video(
+            str(video),
+            progress=progress,
+            max_frames=self.config["DETECT_MAX_FRAMES"],
+            subject=None if subject is None else (subject["x"], subject["y"]),
+            subject_frame=0 if subject is None else subject["frame"],
+        )
         storage.write_json(storage.project_dir(pid, self.root) / "detections.json", det)
         self.cache.drop(pid)
         return {"frames": len(det["frames"])}

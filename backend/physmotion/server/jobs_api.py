@@ -4,6 +4,7 @@ cancel, resume; the finished windows of a physics job (readable while later ones
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 from flask import Blueprint, Response, current_app, jsonify
@@ -38,6 +39,8 @@ def job_json(job: dict) -> dict:
     pid, jid = job["project_id"], job["id"]
     out = {k: v for k, v in job.items() if k != "params"}
     out["frames"] = job["params"].get("frames")
+    if job["kind"] == "detect":
+        out["subject"] = job["params"].get("subject")
     if job["kind"] == "physics":
         out["windows_finished"] = len(storage.list_windows(pid, jid))
         out["plan"] = _plan(pid, job)
@@ -103,15 +106,55 @@ def _frames(value, pid: str) -> list[int]:
     return value
 
 
+def _subject(value, project: dict) -> dict:
+    """A detect job's subject {"frame": i, "x": px, "y": px}: a frame of the video (within the server's
+    DETECT_MAX_FRAMES) and a pixel of its upright image; a 422 naming the field otherwise."""
+    if not isinstance(value, dict) or set(value) != {"frame", "x", "y"}:
+        raise APIError(
+            422,
+            "invalid",
+            f"subject {json.dumps(value)[:200]} must be an object {{frame, x, y}}: the frame index and the "
+            "pixel of the upright video where the person to follow is",
+            "subject",
+        )
+    info = json.loads(project["video_info"] or "{}")
+    frames = int(info.get("frame_count") or 0)
+    cap = current_app.config.get("DETECT_MAX_FRAMES")
+    n = min(frames, int(cap)) if cap else frames
+    frame = value["frame"]
+    if not isinstance(frame, int) or isinstance(frame, bool) or not 0 <= frame < n:
+        why = f"the video has {frames} frames" + (f", detection reads the first {n}" if n < frames else "")
+        raise APIError(
+            422,
+            "out_of_range",
+            f"subject.frame {json.dumps(frame)} must be a frame 0..{n - 1} ({why})",
+            "subject.frame",
+        )
+    size = {"x": int(info.get("width") or 0), "y": int(info.get("height") or 0)}
+    for axis in ("x", "y"):
+        v = value[axis]
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        if not ok or not 0 <= v < size[axis]:
+            raise APIError(
+                422,
+                "out_of_range",
+                f"subject.{axis} {json.dumps(v)} must be a pixel 0 <= {axis} < {size[axis]} of the "
+                f"{size['x']}x{size['y']} video",
+                f"subject.{axis}",
+            )
+    return {"frame": frame, "x": float(value["x"]), "y": float(value["y"])}
+
+
 @bp.post("")
 def start(pid: str):
-    """{"kind": "detect" | "kinematic" | "physics", "frames": [first, last] (physics only, optional)}"""
+    """{"kind": "detect" | "kinematic" | "physics", "frames": [first, last] (physics only, optional),
+    "subject": {"frame", "x", "y"} (detect only, optional: the person to follow, else the first found)}"""
     project = get_project(pid)
     body = json_body()
-    unknown = set(body) - {"kind", "frames"}
+    unknown = set(body) - {"kind", "frames", "subject"}
     if unknown:
         raise APIError(
-            422, "invalid", f"unknown fields {sorted(unknown)}; expected kind and frames", sorted(unknown)[0]
+            422, "invalid", f"unknown fields {sorted(unknown)}; expected kind, frames and subject", sorted(unknown)[0]
         )
     kind = body.get("kind")
     if kind not in KINDS:
@@ -134,6 +177,10 @@ def start(pid: str):
                 f"last <= {T - 1} (the project has {T} frames); change it with PUT .../settings",
                 "trim",
             )
+    if "subject" in body:
+        if kind != "detect":
+            raise APIError(422, "invalid", "subject applies to detect jobs only", "subject")
+        params["subject"] = _subject(body["subject"], project)
     if "frames" in body:
         if kind != "physics":
             raise APIError(422, "invalid", "frames applies to physics jobs only", "frames")

@@ -20,7 +20,9 @@ export interface Detections {
   /**
    * free-form provenance: detector, video file, subject choice
    */
-  source?: {};
+  source?: {
+    subject?: Subject;
+  };
   /**
    * @minItems 1
    */
@@ -74,4 +76,14 @@ export interface Camera {
    * true when guessed, not given
    */
   estimated?: boolean;
+}
+/**
+ * which person the detector followed (physmotion detect --subject / --subject-box, a detect job's subject {frame, x, y}): the person under `point` or inside `box` on frame `frame`, or with mode `first person` the first one found; locked: other people were refused (physmotion/video/detect.py)
+ */
+export interface Subject {
+  mode: 'point' | 'box' | 'first person';
+  point?: null | [number, number];
+  box?: null | [number, number, number, number];
+  frame: number;
+  locked?: boolean;
 }
