@@ -4,7 +4,7 @@
 import { h, errorBox } from './dom';
 import { getJson, postJson, request, errorText, ApiError } from './api';
 import { StreamClient, type StreamStatus } from './sse';
-import type { Job, Studio } from './state';
+import type { Job, Studio, SubjectPick } from './state';
 import { isActive, isResumable, isTerminal, type JobEventData } from './jobs';
 import type { FinishedWindow, JobEvent, JobKind } from './generated/events';
 import { TrackData, fillWindow, loadTrack } from './tracks';
@@ -33,7 +33,8 @@ export class RunController {
   private disposed = false;
   private settings: any = {};
   private settingsVersion = 0;
-  private kinematicStale = false; // the trim changed since the kinematic result was made
+  private kinematicStale = false;
+  private pickJob: string | null = null; // the detect job of a subject picked on the video // the trim changed since the kinematic result was made
 
   constructor(private s: Studio) {
     this.progress = h('span', { class: 'run-progress mono', testid: 'run-progress' }, '');
@@ -92,6 +93,7 @@ export class RunController {
     s.detLayout = det.layout;
     s.detK = K;
     s.detections = a;
+    s.detSubject = det.source?.subject ?? null;
     if (!s.camera && det.camera) s.camera = det.camera;
     s.emit('detections');
     if (!s.coverage.fromResult) {
@@ -180,7 +182,7 @@ export class RunController {
   }
 
   // --- jobs ----------------------------------------------------------------------------------------
-  private async start(body: { kind: JobKind; frames?: [number, number] }): Promise<Job> {
+  private async start(body: { kind: JobKind; frames?: [number, number]; subject?: SubjectPick }): Promise<Job> {
     let job = await postJson<Job>(`/api/projects/${this.s.projectId}/jobs`, body);
     const seen = this.jobs.get(job.id);
     if (seen) { // its events came before this answer: they are newer than the answer's state
@@ -209,6 +211,31 @@ export class RunController {
       await this.start(frames ? { kind: 'physics', frames } : { kind: 'physics' });
     } catch (e) {
       this.err.show(errorText(e));
+    }
+  }
+
+  /** Detect again following the person picked on the video (a detect job under way is replaced). */
+  async pickSubject(subject: SubjectPick) {
+    const s = this.s;
+    this.err.show(null);
+    const active = [...this.jobs.values()].filter((j) => isActive(j.state));
+    if (active.some((j) => j.kind !== 'detect')) {
+      this.err.show('Wait for the running job to finish (or cancel it) before picking another person.');
+      return;
+    }
+    s.pickedSubject = subject;
+    s.emit('detections');
+    try {
+      for (const j of active) {
+        try { await postJson(`/api/projects/${s.projectId}/jobs/${j.id}/cancel`); } catch (e) {
+          if (!(e instanceof ApiError && e.status === 409)) throw e;
+        }
+      }
+      this.pickJob = (await this.start({ kind: 'detect', subject })).id;
+    } catch (e) {
+      s.pickedSubject = null;
+      s.emit('detections');
+      this.err.show(`Picking the subject: ${errorText(e)}`);
     }
   }
 
@@ -299,8 +326,10 @@ export class RunController {
     } else if (ev.event === 'failed') {
       this.err.show(`The ${job.kind} job failed: ${ev.data.error ?? 'unknown error'}`);
       this.pendingPhysics = null;
+      if (job.kind === 'detect') this.endPick();
     } else if (ev.event === 'cancelled') {
       this.pendingPhysics = null;
+      if (jid === this.pickJob) this.endPick();
     }
     if ((type === 'cancelled' || type === 'failed' || type === 'interrupted') && job.kind === 'physics' && this.s.job?.id === jid) {
       // a stopped run that finished no window: show the earlier result again
@@ -355,8 +384,10 @@ export class RunController {
     const s = this.s, pid = s.projectId;
     try {
       if (job.kind === 'detect') {
+        if (s.project.has_kinematic) this.kinematicStale = true; // made from the detections before these
         s.project.has_detections = true;
         await this.loadDetections();
+        this.endPick();
         if (this.pendingPhysics) { const p = this.pendingPhysics; this.pendingPhysics = null; await this.runPhysics(p.frames); }
       } else if (job.kind === 'kinematic') {
         s.project.has_kinematic = true;
@@ -373,6 +404,14 @@ export class RunController {
     }
     this.updateWindows();
     this.updateProgress();
+  }
+
+  /** A picked subject's detect job has ended (done or failed): the legend shows the detections' subject again. */
+  private endPick() {
+    this.pickJob = null;
+    if (!this.s.pickedSubject) return;
+    this.s.pickedSubject = null;
+    this.s.emit('detections');
   }
 
   private updateProgress() {

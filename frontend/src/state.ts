@@ -6,6 +6,7 @@ import type { GapSpan, LoopRange, Span, WindowInfo } from './timeline-math';
 import type { Scene } from './generated/scene';
 import type { BodySize } from './generated/body';
 import type { JobKind, JobProgress, JobState } from './generated/events';
+import type { Subject } from './generated/detections';
 
 export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
   | 'job' | 'browser' | 'playing' | 'layout' | 'coverage';
@@ -18,8 +19,11 @@ export interface Coverage { gaps: GapSpan[]; pieces: Span[] | null; trim: [numbe
 export interface BodyLink { name: string; parent: string | null; offset: number[]; mass_kg?: number; com?: number[]; capsules: { from: number[]; to: number[]; radius: number }[] }
 export interface BodyDescription { height_m: number; mass_kg: number; links: BodyLink[] }
 
+/** A person picked on the video: frame index and pixel of the upright video (a detect job's subject). */
+export interface SubjectPick { frame: number; x: number; y: number }
+
 /** A job as GET /api/projects/{id}/jobs/{job} answers (kind '?': known from an event before its answer). */
-export interface Job { id: string; kind: JobKind | '?'; state: JobState; progress?: JobProgress | null; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; error?: string | null }
+export interface Job { id: string; kind: JobKind | '?'; state: JobState; progress?: JobProgress | null; plan?: { window: number; start: number; end: number; keep_end: number }[] | null; frames?: [number, number] | null; subject?: SubjectPick | null; error?: string | null }
 
 export class Studio {
   projectId = '';
@@ -42,6 +46,10 @@ export class Studio {
   detLayout: string | null = null;
   detections: Float32Array | null = null; // T*K*3 (x px, y px, score)
   detK = 0;
+  /** the person the detections follow (their source.subject; null before detections or when not told) */
+  detSubject: Subject | null = null;
+  /** a subject picked on the video whose detect job has not finished yet */
+  pickedSubject: SubjectPick | null = null;
   browserLandmarks: (Array<[number, number, number]> | null)[] = [];
 
   jointNames: string[] = [];

@@ -1,10 +1,12 @@
 // Video panel: the <video> and a canvas overlay redrawn for each displayed frame
 // (requestVideoFrameCallback): detected landmarks (opacity by score), kinematic and physics joints
 // reprojected, skeleton lines, toggles and a legend. The overlay of frame i is drawn from the
-// frame the video presents (metadata.mediaTime), never from a clock.
+// frame the video presents (metadata.mediaTime), never from a clock. "pick subject": a click on a
+// person in the video starts a detect job that follows them; a box marks the followed person.
 import { h } from './dom';
 import { apiUrl } from './api';
-import type { Studio } from './state';
+import type { Studio, SubjectPick } from './state';
+import { isActive } from './jobs';
 import { letterbox, projectCam, transformPoint, type Letterbox } from './projection';
 import { edgesFor, layoutPoints, resultEdges } from './skeleton';
 import { frameAtTime } from './timeline-math';
@@ -46,9 +48,20 @@ export class VideoPanel {
     this.compareBtn = h('button', { class: 'chip small', testid: 'compare-detectors', hidden: !s.hasVideo,
       title: 'Run the in-browser detector over every frame and measure how far it is from the server\'s detections (same model)',
       onclick: () => this.onCompare?.() }, 'compare') as HTMLButtonElement;
+    this.pickBtn = h('button', { class: 'chip small', testid: 'pick-subject', hidden: !s.hasVideo,
+      title: 'Click on the person to follow, on any frame: the server detects the landmarks again, following them through the video',
+      onclick: () => this.setPicking(!this.picking) }, 'pick subject') as HTMLButtonElement;
+    this.subjectStatus = h('span', { class: 'legend-status dim', testid: 'subject-status' }, '');
     legend.append(this.legendNote, h('span', { class: 'grow' }), this.detStatus, this.compareBtn);
-    const stage = h('div', { class: 'video-stage' }, this.video, this.canvas);
-    this.el = h('div', { class: 'panel video-panel' }, stage, legend);
+    const subjectBar = h('div', { class: 'legend subject-bar', hidden: !s.hasVideo }, this.pickBtn, this.subjectStatus);
+    this.marker = h('div', { class: 'subject-marker', testid: 'subject-marker', hidden: true }, h('span', {}, 'subject'));
+    const stage = h('div', { class: 'video-stage' }, this.video, this.canvas, this.marker);
+    this.stage = stage;
+    stage.addEventListener('click', (e) => this.pickAt(e));
+    const esc = (e: KeyboardEvent) => { if (e.key === 'Escape' && this.picking) this.setPicking(false); };
+    window.addEventListener('keydown', esc);
+    this.off.push(() => window.removeEventListener('keydown', esc));
+    this.el = h('div', { class: 'panel video-panel' }, stage, legend, subjectBar);
     if (!s.hasVideo) {
       this.video.hidden = true;
       stage.classList.add('no-video');
@@ -73,7 +86,8 @@ export class VideoPanel {
     this.off.push(s.on('toggles', () => this.draw(s.overlayFrame >= 0 ? s.overlayFrame : s.frame)),
       s.on('detections', () => { this.edges(); this.redraw(); }),
       s.on('tracks', () => this.redraw()), s.on('browser', () => { this.showStatus(); this.redraw(); }), s.on('result', () => this.redraw()),
-      s.on('frame', () => { if (!s.hasVideo) this.draw(s.frame); }));
+      s.on('frame', () => { if (!s.hasVideo) this.draw(s.frame); }),
+      s.on('detections', () => this.showSubject()), s.on('job', () => this.showSubject()));
     this.edges();
     if (s.hasVideo) {
       this.video.src = apiUrl(`/api/projects/${s.projectId}/video`);
@@ -83,6 +97,13 @@ export class VideoPanel {
 
   legendNote: HTMLElement;
   detStatus: HTMLElement;
+  subjectStatus: HTMLElement;
+  pickBtn: HTMLButtonElement;
+  private marker: HTMLElement;
+  private stage: HTMLElement;
+  private picking = false;
+  /** the user clicked on a person: detect again following them */
+  onPick: ((p: SubjectPick) => void) | null = null;
   compareBtn: HTMLButtonElement;
   onCompare: (() => void) | null = null;
   /** called after the video presented a frame (the 3d view's camera mode draws it behind) */
@@ -94,6 +115,66 @@ export class VideoPanel {
     const txt = d ? `vs server ${d.meanPx.toFixed(1)} px` : s.browserStatusShort;
     if (this.detStatus.textContent !== txt) this.detStatus.textContent = txt;
     if (this.detStatus.title !== full) this.detStatus.title = full;
+  }
+
+  private setPicking(on: boolean) {
+    this.picking = on && !this.pickBtn.disabled;
+    this.pickBtn.classList.toggle('on', this.picking);
+    this.pickBtn.setAttribute('aria-pressed', String(this.picking));
+    this.stage.classList.toggle('picking', this.picking);
+    this.showSubject();
+  }
+
+  /** A click on the video in pick mode: its pixel of the upright video on the frame shown. */
+  private pickAt(e: MouseEvent) {
+    if (!this.picking) return;
+    e.preventDefault();
+    const r = this.canvas.getBoundingClientRect(), lb = this.lb;
+    const cx = ((e.clientX - r.left) / Math.max(1, r.width)) * this.canvas.width;
+    const cy = ((e.clientY - r.top) / Math.max(1, r.height)) * this.canvas.height;
+    const x = (cx - lb.offsetX) / lb.scale, y = (cy - lb.offsetY) / lb.scale;
+    const [W, H] = this.s.imageSize;
+    if (!(x >= 0 && y >= 0 && x < W && y < H)) return; // on the letterbox's bars: still picking
+    this.setPicking(false);
+    this.onPick?.({ frame: this.s.frame, x: Math.round(x), y: Math.round(y) });
+  }
+
+  /** The legend's line on the followed person, and whether a pick can start now. */
+  private showSubject() {
+    const s = this.s, sub = s.detSubject, p = s.pickedSubject;
+    const busy = s.jobs.some((j) => isActive(j.state) && j.kind !== 'detect');
+    this.pickBtn.disabled = busy;
+    this.pickBtn.title = busy ? 'Wait for the running job (or cancel it) to pick another person'
+      : 'Click on the person to follow, on any frame: the server detects the landmarks again, following them through the video';
+    let txt: string;
+    if (this.picking) txt = 'click on the person to follow (Esc: cancel)';
+    else if (p) txt = `subject: picked at ${p.x}, ${p.y} on frame ${p.frame} · detecting…`;
+    else if (!s.detections) txt = '';
+    else if (!sub) txt = 'subject: as detected';
+    else if (sub.mode === 'point' && sub.point) txt = `subject: the person at ${Math.round(sub.point[0])}, ${Math.round(sub.point[1])} on frame ${sub.frame}`;
+    else if (sub.mode === 'box') txt = `subject: the person in the box on frame ${sub.frame}`;
+    else txt = 'subject: the first person found';
+    if (this.subjectStatus.textContent !== txt) this.subjectStatus.textContent = txt;
+    this.subjectStatus.title = sub ? `${txt}${sub.locked === false ? ' (not locked: others are only reported)' : ' · other people are refused'}` : txt;
+  }
+
+  /** The box around the followed person's landmarks on frame f (hidden where they are not seen). */
+  private placeMarker(f: number) {
+    const s = this.s, kp = s.detections, K = s.detK, m = this.marker;
+    let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+    if (kp && s.toggles.detected && f >= 0 && f < s.nFrames) {
+      for (let k = 0, o = f * K * 3; k < K; k++, o += 3) {
+        if (!(kp[o + 2] > 0)) continue;
+        x0 = Math.min(x0, kp[o]); y0 = Math.min(y0, kp[o + 1]); x1 = Math.max(x1, kp[o]); y1 = Math.max(y1, kp[o + 1]);
+      }
+    }
+    if (!(x1 > x0 && y1 > y0)) { m.hidden = true; return; }
+    const lb = this.lb, css = this.canvas.clientWidth / Math.max(1, this.canvas.width), pad = 0.06 * (y1 - y0);
+    const left = (lb.offsetX + (x0 - pad) * lb.scale) * css, top = (lb.offsetY + (y0 - pad) * lb.scale) * css;
+    Object.assign(m.style, { left: `${left}px`, top: `${top}px`, width: `${(x1 - x0 + 2 * pad) * lb.scale * css}px`,
+      height: `${(y1 - y0 + 2 * pad) * lb.scale * css}px` });
+    m.dataset.frame = String(f);
+    m.hidden = false;
   }
 
   private edges() {
@@ -207,6 +288,7 @@ export class VideoPanel {
       if (s.toggles.physics && phys?.have[f]) this.drawJoints(phys.jointsWorld, f * phys.J * 3, phys.J, COLORS.physics, r * 0.8, lw, false);
     }
     if (this.legendNote.textContent !== note) this.legendNote.textContent = note;
+    this.placeMarker(f);
   }
 
   private browserBuf = new Float32Array(33 * 3);

@@ -106,6 +106,7 @@ export async function workspace(root: HTMLElement, pid: string, back: () => void
   const metrics = new MetricsPanel(s);
   const detector = s.hasVideo ? new BrowserDetector(s) : null;
   video.onCompare = () => detector?.start(true);
+  video.onPick = (pick) => { if (s.playing) player.pause(); run.pickSubject(pick); };
 
   // --- layout -------------------------------------------------------------------------------------
   const exportLink = (fmt: string, label: string) => h('a', { class: 'button ghost', testid: `export-${fmt}`, download: `${s.name.replace(/\W+/g, '_')}.${fmt}`,
