@@ -153,6 +153,53 @@ def cases(noise: str):
         yield f"pose2sim/{path.name.split('.')[0]}", doc, float(cams[cam].K[0, 0])
 
 
+def tiled_walk(cycles: int, camera_h: float, azimuth_deg: float, noise: str, f: float = 1000.0):
+    """(keypoints (T, K, 3) halpe26, image size) of the DeepMimic walk repeated `cycles` times along its
+    own stride (a straight walk of cycles x 1.2 m), seen from `camera_h` m up and 7 m away at
+    `azimuth_deg` from the walking direction, looking at 0.9 m above the path's middle; focal f px."""
+    from physmotion.bench.mocap import load_motion
+    from physmotion.bench.synth import NOISE_PRESETS, _noisy_keypoints, look_at, project, to_camera
+    from physmotion.body.skeleton import load_skeleton
+
+    m = load_motion("walk")
+    P, names = np.asarray(m.points_world), m.point_names
+    pelvis = P[:, names.index("pelvis")]
+    step = pelvis[-1] - pelvis[0]
+    step[1] = 0.0
+    pts = np.concatenate([P[:-1] + k * step for k in range(cycles)], 0)
+    d = step / np.linalg.norm(step)
+    a = math.radians(azimuth_deg)
+    target = pts[:, names.index("pelvis")].mean(0)
+    eye = target + 7.0 * (math.cos(a) * d + math.sin(a) * np.array([-d[2], 0.0, d[0]]))
+    eye[1], target[1] = camera_h, 0.9
+    R = look_at(eye, target)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, -R @ eye
+    entries = load_skeleton().layouts["halpe26"]
+    idx = np.array([names.index(q) if q in names else -1 for _, q in entries])
+    kc = np.zeros((len(pts), len(entries), 3))
+    kc[:, idx >= 0] = to_camera(pts, T)[:, idx[idx >= 0]]
+    size = (1280, 720)
+    uv = project(kc, {"fx": f, "fy": f, "cx": size[0] / 2, "cy": size[1] / 2})
+    kps = _noisy_keypoints(uv, np.random.default_rng(0), NOISE_PRESETS[noise], size)
+    kps[:, idx < 0] = 0.0
+    return kps, size
+
+
+def walking_checks(noise: str) -> None:
+    """The estimate on a longer walk than the benchmark clips, with a tilted camera (not among the 14)."""
+    from physmotion.kinematic.focal import estimate_focal_arrays
+
+    print(f"\nDeepMimic walk x4 (4.8 m, 148 frames), f = 1000 px, noise {noise!r}:")
+    for h, az in ((3.0, 45.0), (4.0, 45.0), (4.0, 20.0), (3.0, 90.0)):
+        kps, size = tiled_walk(4, h, az, noise)
+        e = estimate_focal_arrays(kps, "halpe26", size, 30.0)
+        print(
+            f"  camera {h} m up, {az:.0f} deg from the walk, tilt {e.evidence.get('tilt_deg', '-')} deg: "
+            f"{e.fx:5.0f} px ({_err(e.fx, 1000.0):+5.1f} %) +- {e.sd:.0f}, {e.method} {e.reason}"
+        )
+
+
 def landmark_arrays(doc: dict) -> tuple[np.ndarray, np.ndarray]:
     """(T, K, 3) keypoints and (T, K, 3) 3d landmarks (zeros where a frame has none) of a document."""
     kps = np.array([fr["keypoints"] for fr in doc["frames"]], dtype=float)
@@ -207,6 +254,7 @@ def main(argv=None) -> int:
             f"median |error| {label:10s}: prior {m[0]:5.1f} %   estimate {m[1]:5.1f} %   "
             f"landmark perspective (not used) {m[2]:5.1f} %"
         )
+    walking_checks(args.noise)
     return 0
 
 

@@ -15,22 +15,34 @@ HEIGHTS = {"ankle": 0.08, "hip": 0.92, "shoulder": 1.42, "ear": 1.6}  # metres a
 
 
 def walking_doc(
-    f=1000.0, tilt_deg=20.0, cam_h=2.0, size=(1280, 720), frames=90, noise=1.0, start=(-1.5, 4.0), end=(1.5, 8.0)
+    f=1000.0,
+    tilt_deg=20.0,
+    cam_h=2.0,
+    size=(1280, 720),
+    frames=90,
+    noise=1.0,
+    start=(-1.5, 4.0),
+    end=(1.5, 8.0),
+    lean_deg=focal.WALK_LEAN_DEG,
 ) -> dict:
-    """A coco17 detections document of an upright person (left and right ankles, hips, shoulders, ears
-    at fixed heights) walking in a straight line from `start` to `end` (x, z on the floor, metres) in
-    front of a camera `cam_h` m up, pitched down by `tilt_deg`, focal f px, principal point at the centre."""
+    """A coco17 detections document of a person (left and right ankles, hips, shoulders, ears at fixed
+    heights, leaning `lean_deg` forwards) walking in a straight line from `start` to `end` (x, z on the
+    floor, metres) in front of a camera `cam_h` m up, pitched down by `tilt_deg`, focal f px, principal
+    point at the image centre."""
     rng = np.random.default_rng(0)
     th = math.radians(tilt_deg)
     R = np.array([[1.0, 0.0, 0.0], [0.0, -math.cos(th), -math.sin(th)], [0.0, -math.sin(th), math.cos(th)]])
     names = [n for n, _ in load_skeleton().layouts["coco17"]]
     W, H = size
     kps = np.zeros((frames, len(names), 3))
+    travel = np.array([end[0] - start[0], 0.0, end[1] - start[1]])
+    forward = travel / max(float(np.linalg.norm(travel)), 1e-9) * math.tan(math.radians(lean_deg))
     for t, s in enumerate(np.linspace(0.0, 1.0, frames)):
         x, z = start[0] + (end[0] - start[0]) * s, start[1] + (end[1] - start[1]) * s
         for side, dx in (("l", 0.1), ("r", -0.1)):
             for part, h in HEIGHTS.items():
-                Xc = R @ (np.array([x + dx, h, z]) - [0.0, cam_h, 0.0])
+                X = np.array([x + dx, h, z]) + (h - HEIGHTS["ankle"]) * forward
+                Xc = R @ (X - [0.0, cam_h, 0.0])
                 u, v = f * Xc[0] / Xc[2] + W / 2, f * Xc[1] / Xc[2] + H / 2
                 kps[t, names.index(f"{side}_{part}")] = [u + rng.normal(0, noise), v + rng.normal(0, noise), 0.9]
     return new_document(
@@ -45,6 +57,12 @@ def test_recovers_the_focal_of_a_tilted_camera(tilt):
     assert abs(e.fx - 1000.0) < 30.0  # 3 %
     assert e.interval[0] < 1000.0 < e.interval[1] and 0 < e.sd < 0.15 * e.fx
     assert e.evidence["upright_frames"] == 90 and abs(e.evidence["tilt_deg"] - tilt) < 1.5
+
+
+def test_an_unexpected_lean_stays_inside_the_uncertainty():
+    for lean in (focal.WALK_LEAN_DEG - 2.0, focal.WALK_LEAN_DEG + 2.0):
+        e = focal.estimate_focal(walking_doc(lean_deg=lean))
+        assert e.method == "vertical-vanishing-point" and abs(e.fx - 1000.0) < 1.5 * e.sd
 
 
 def test_level_camera_falls_back_to_the_prior():

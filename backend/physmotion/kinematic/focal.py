@@ -49,8 +49,12 @@ MAX_LEAN_DEG = 40.0
 MAX_BEND = 0.06
 """Upright: the four body points at most this fraction of the body's length off their line."""
 MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
+WALK_LEAN_DEG = 4.0
+"""Mean forward lean of a walker's ankle-to-ear line, degrees, taken out before the final estimate: the
+centre of mass rides over the mid-foot, ahead of the ankle joints, and the trunk leans a little (the
+DeepMimic walk: the ears 10.7 cm ahead of the mid-ankle at 1.38 m above it, 4.4 degrees)."""
 LEAN_DEG = 2.0
-"""Unknown mean forward lean of a walker's foot-to-head line (degrees): a systematic error the bootstrap
+"""Unknown part of the mean forward lean of a walker's foot-to-head line (degrees): a systematic error the bootstrap
 cannot see (a 4 degree lean makes f 14 % long under a 20 degree tilt, 29 % under 10); see lean_sensitivity."""
 BOOTSTRAP = 64
 
@@ -159,6 +163,10 @@ def estimate_focal_arrays(kps: np.ndarray, layout: str, image_size, fps: float =
             ev,
         )
     lo, hi = (float(x) for x in np.percentile(samples[ok], [16, 84]))
+    f_raw = f
+    f, geo, pts = correct_walking_lean(pts, p, f, geo)
+    lo, hi = lo * f / f_raw, hi * f / f_raw
+    ev.update(geo, uncorrected_fx=round(f_raw, 1))
     lean = lean_sensitivity(pts, p, f, geo)
     sd = math.hypot(0.5 * (hi - lo), lean)
     lo, hi = min(lo, f - sd), max(hi, f + sd)
@@ -280,9 +288,44 @@ def horizon_distance(foot: np.ndarray, head: np.ndarray, v: np.ndarray, p: np.nd
 
 
 def lean_sensitivity(pts: np.ndarray, p: np.ndarray, f: float, geo: dict) -> float:
-    """How far f moves (pixels, half the difference) if the person leaned LEAN_DEG forwards or backwards
-    along their walk: the frames are lifted to 3d with the estimated camera (camera height 1), the body
-    leaned, projected again and the estimate repeated. inf when a leaned estimate fails."""
+    """How far f moves (pixels, half the difference) if the person leaned LEAN_DEG more or less along
+    their walk (`lean_shift`); inf when a leaned estimate fails. The bootstrap cannot see this error."""
+    out = []
+    for sign in (1.0, -1.0):
+        shift = lean_shift(pts, p, f, geo, sign * LEAN_DEG)
+        if shift is None:
+            return math.inf
+        moved = pts.copy()
+        moved[..., :2] += shift
+        out.append(focal_from_chain(moved, p)[0])
+    diff = 0.5 * abs(out[0] - out[1])
+    return float(diff) if math.isfinite(diff) else math.inf
+
+
+def correct_walking_lean(pts: np.ndarray, p: np.ndarray, f: float, geo: dict) -> tuple[float, dict, np.ndarray]:
+    """Re-estimate with the walker's mean forward lean (WALK_LEAN_DEG) taken out of the chains, twice
+    (the lean's image depends on the camera being estimated). Returns (f, geo, corrected chains); the
+    input unchanged where a step fails."""
+    cur_f, cur_geo, cur = f, geo, pts
+    for _ in range(2):
+        shift = lean_shift(pts, p, cur_f, cur_geo, -WALK_LEAN_DEG)
+        if shift is None:
+            break
+        moved = pts.copy()
+        moved[..., :2] += shift
+        f2, geo2 = focal_from_chain(moved, p)
+        if not math.isfinite(f2):
+            break
+        cur_f, cur_geo, cur = f2, geo2, moved
+    return cur_f, cur_geo, cur
+
+
+def lean_shift(pts: np.ndarray, p: np.ndarray, f: float, geo: dict, lean_deg: float) -> np.ndarray | None:
+    """(N, 4, 2) image shift of each chain point if the body leaned `lean_deg` forwards along its walk.
+
+    The frames are lifted to 3d with the estimated camera: each foot onto the floor (camera height 1),
+    the other points onto the vertical above it; the travel direction is the first-to-last foot
+    displacement. None when a foot's ray misses the floor or the person does not travel."""
     K = np.array([[f, 0.0, p[0]], [0.0, f, p[1]], [0.0, 0.0, 1.0]])
     Kinv = np.linalg.inv(K)
     v = np.array(geo["vanishing_point_px"])
@@ -295,24 +338,20 @@ def lean_sensitivity(pts: np.ndarray, p: np.ndarray, f: float, geo: dict) -> flo
     ray = np.concatenate([xy[:, 0], np.ones((len(xy), 1))], axis=1) @ Kinv.T
     along = ray @ up
     if not (along < 0).all():
-        return math.inf
-    ground = ray * (-1.0 / along)[:, None]  # on the plane up . X = -1 (camera height 1)
+        return None
+    ground = ray * (-1.0 / along)[:, None]  # on the plane up . X = -1
     heights = _heights_on_verticals(xy, ground, up, K)
     travel = ground[-1] - ground[0]
     travel -= (travel @ up) * up
     if np.linalg.norm(travel) < 1e-6:
-        return math.inf
+        return None
     travel /= np.linalg.norm(travel)
-    out = []
-    for sign in (1.0, -1.0):
-        t = math.tan(math.radians(sign * LEAN_DEG))
-        X = ground[:, None] + heights[..., None] * (up + t * travel)[None, None]
-        uv = X @ K.T
-        moved = pts.copy()
-        moved[..., :2] = uv[..., :2] / uv[..., 2:3]
-        out.append(focal_from_chain(moved, p)[0])
-    diff = 0.5 * abs(out[0] - out[1])
-    return float(diff) if math.isfinite(diff) else math.inf
+
+    def image(t: float) -> np.ndarray:
+        uv = (ground[:, None] + heights[..., None] * (up + t * travel)[None, None]) @ K.T
+        return uv[..., :2] / uv[..., 2:3]
+
+    return image(math.tan(math.radians(lean_deg))) - image(0.0)
 
 
 def _heights_on_verticals(xy: np.ndarray, ground: np.ndarray, up: np.ndarray, K: np.ndarray) -> np.ndarray:
