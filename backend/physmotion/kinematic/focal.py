@@ -57,6 +57,8 @@ LEAN_DEG = 2.0
 """Unknown part of the mean forward lean of a walker's foot-to-head line (degrees): a systematic error the bootstrap
 cannot see (a 4 degree lean makes f 14 % long under a 20 degree tilt, 29 % under 10); see lean_sensitivity."""
 BOOTSTRAP = 64
+MAX_FRAMES = 2000
+"""Upright frames used at most (evenly spread): about a second of compute."""
 
 # (foot, hip, shoulder, head) pairs of keypoint names per layout: the mid-points are used.
 CHAIN = {
@@ -139,6 +141,23 @@ def estimate_focal(doc: dict) -> FocalEstimate:
     return estimate_focal_arrays(kps, layout, (W, H), float(doc.get("fps") or 30.0))
 
 
+def estimated_camera(kps, layout: str, image_size, fps: float = 30.0) -> dict:
+    """The `camera` of detections with no calibrated camera (the detector, the importers, a file
+    without one): this estimate, or the prior with the reason; never raises on odd keypoints."""
+    W, H = float(image_size[0]), float(image_size[1])
+    arr = np.asarray(kps, dtype=float)
+    if layout not in CHAIN:
+        e = prior_estimate(W, H, f"layout {layout!r} has no foot-to-head chain for the estimate")
+    elif arr.ndim != 3 or arr.shape[0] == 0 or arr.shape[2] < 3 or not np.isfinite(arr).all():
+        e = prior_estimate(W, H, "no usable keypoints")
+    else:
+        try:
+            e = estimate_focal_arrays(arr, layout, (W, H), fps)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            e = prior_estimate(W, H, f"the estimate failed ({err})")
+    return e.camera(W, H)
+
+
 def estimate_focal_arrays(kps: np.ndarray, layout: str, image_size, fps: float = 30.0) -> FocalEstimate:
     """(T, K, 3) keypoints [x, y, score] of `layout` -> FocalEstimate; the steps of the module docstring."""
     W, H = float(image_size[0]), float(image_size[1])
@@ -148,6 +167,8 @@ def estimate_focal_arrays(kps: np.ndarray, layout: str, image_size, fps: float =
     if up.sum() < MIN_UPRIGHT_FRAMES:
         return prior_estimate(W, H, f"{int(up.sum())} upright, well-detected frames; {MIN_UPRIGHT_FRAMES} needed", ev)
     pts = chain[up]
+    if len(pts) > MAX_FRAMES:  # evenly spread, in time order: the cost grows with the frames
+        pts = pts[np.linspace(0, len(pts) - 1, MAX_FRAMES).astype(int)]
     p = np.array([W / 2.0, H / 2.0])
     f, geo = focal_from_chain(pts, p)
     ev.update(geo)
@@ -241,13 +262,13 @@ def vanishing_point(xy: np.ndarray, iterations: int = 8, sigma_deg: float = 2.0)
     c = xy.mean(axis=1)
     scale = float(np.abs(xy).max()) or 1.0
     cn = c / scale
-    dirs = np.array([np.linalg.svd(q - q.mean(0))[2][0] for q in xy])
+    dirs = np.linalg.svd(xy - c[:, None], full_matrices=False)[2][:, 0]
     n = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
     lines = np.concatenate([n, -(n * cn).sum(1, keepdims=True)], axis=1)
     w = np.ones(len(lines))
     V = np.zeros(3)
     for _ in range(iterations):
-        V = np.linalg.svd(lines * w[:, None])[2][-1]
+        V = np.linalg.svd(lines * w[:, None], full_matrices=False)[2][-1]
         to_v = V[None, :2] - cn * V[2]
         dist = np.maximum(np.linalg.norm(to_v, axis=1), 1e-12)
         sin = (lines @ V) / dist
