@@ -115,3 +115,81 @@ def test_camera_record_is_valid_in_detections_and_result_schema():
         lo, hi = cam["focal"]["interval_px"]
         assert lo <= cam["fx"] <= hi and cam["focal"]["sd_px"] > 0
         validate("detections", {**doc, "camera": cam})
+
+
+def test_estimated_camera_is_safe_on_odd_input():
+    doc = walking_doc()
+    kps = np.array([fr["keypoints"] for fr in doc["frames"]])
+    cam = focal.estimated_camera(kps, "coco17", (1280, 720), 30.0)
+    assert cam["focal"]["method"] == "vertical-vanishing-point" and abs(cam["fx"] - 1000.0) < 30.0
+    for bad in (np.zeros((0, 17, 3)), np.full((20, 17, 3), np.nan), np.zeros((5, 17))):
+        cam = focal.estimated_camera(bad, "coco17", (1280, 720))
+        assert cam["focal"]["method"] == "prior" and cam["fx"] == pytest.approx(math.hypot(1280, 720))
+    assert focal.estimated_camera(kps, "openpose18", (1280, 720))["focal"]["reason"]
+
+
+# --- where the estimate is used --------------------------------------------------------------
+
+
+def test_estimate_camera_uses_the_keypoints_and_a_given_fx_wins():
+    from physmotion.io.observations import estimate_camera
+
+    kps = np.array([fr["keypoints"] for fr in walking_doc()["frames"]])
+    cam = estimate_camera((1280, 720), keypoints=kps, layout="coco17", fps=30.0)
+    assert cam["estimated"] is True and cam["focal"]["method"] == "vertical-vanishing-point"
+    assert abs(cam["fx"] - 1000.0) < 30.0 and cam["fy"] == cam["fx"] and (cam["cx"], cam["cy"]) == (640.0, 360.0)
+    cam = estimate_camera((1280, 720), fx=1400.0, keypoints=kps, layout="coco17")
+    assert cam["fx"] == 1400.0 and cam["estimated"] is False and "focal" not in cam
+
+
+def test_a_file_without_camera_is_fitted_with_the_estimate():
+    from physmotion.io.observations import load_detections
+    from physmotion.kinematic.fit import _camera
+
+    det = load_detections(walking_doc())
+    assert det.camera is None
+    cam = _camera(det, None)
+    assert cam["estimated"] is True and cam["focal"]["method"] == "vertical-vanishing-point"
+    assert abs(cam["fx"] - 1000.0) < 30.0
+    cam = _camera(det, 1400.0)
+    assert cam["fx"] == 1400.0 and cam["estimated"] is False and "focal" not in cam
+
+
+def test_the_focal_record_round_trips_and_is_checked():
+    from physmotion.io.observations import load_detections
+    from physmotion.io.schema import SchemaError
+    from physmotion.kinematic.fit import _camera
+
+    doc = walking_doc()
+    cam = focal.estimate_focal(doc).camera(1280, 720)
+    doc["camera"] = cam
+    validate("detections", doc)
+    det = load_detections(doc)
+    assert det.camera["focal"] == cam["focal"] and _camera(det, None)["focal"] == cam["focal"]
+    over = _camera(det, 1500.0)  # a user-given fx wins, and the record of the estimate goes
+    assert over["fx"] == 1500.0 and over["estimated"] is False and "focal" not in over
+    with pytest.raises(SchemaError):
+        validate("detections", {**doc, "camera": {**cam, "focal": {**cam["focal"], "method": "guess"}}})
+
+
+def test_import_writes_the_estimated_camera(tmp_path):
+    import json
+
+    from physmotion import cli
+    from physmotion.io.schema import read_json
+
+    doc = walking_doc()
+    coco = [
+        {"image_id": t, "category_id": 1, "keypoints": np.ravel(fr["keypoints"]).tolist(), "score": 0.9}
+        for t, fr in enumerate(doc["frames"])
+    ]
+    src, out = tmp_path / "results.json", tmp_path / "det.json"
+    src.write_text(json.dumps(coco))
+    args = ["import", str(src), "-o", str(out), "--width", "1280", "--height", "720", "--fps", "30"]
+    assert cli.main(args) == 0
+    cam = read_json(out, "detections")["camera"]
+    assert cam["estimated"] is True and cam["focal"]["method"] == "vertical-vanishing-point"
+    assert abs(cam["fx"] - 1000.0) < 30.0
+    assert cli.main([*args, "--fx", "1234"]) == 0
+    cam = read_json(out, "detections")["camera"]
+    assert cam["fx"] == 1234.0 and cam["estimated"] is False and "focal" not in cam

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from ..body.skeleton import load_skeleton
+from ..kinematic.focal import estimated_camera
 from .keypoints import (
     TrackReference,
     anchor,
     camera_given,
-    camera_prior,
     identity_switches,
     keypoints_list,
     new_document,
@@ -394,7 +394,7 @@ def to_document(
     kp = np.array([r["keypoints"] for r in recs], dtype=float)
     for i in identity_switches(kp, times, layout):
         recs[i]["identity_switch"] = True
-    camera = camera_given(width, height, fx) if fx is not None else camera_prior(width, height)
+    camera = camera_given(width, height, fx) if fx is not None else estimated_camera(kp, layout, (width, height), fps)
     source = {
         "importer": parsed.fmt,
         "input": source_name,
@@ -420,7 +420,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, help="image width in pixels (without --video)")
     p.add_argument("--height", type=int, help="image height in pixels (without --video)")
     p.add_argument(
-        "--fx", type=float, help="focal length in pixels (default: the field-of-view prior, marked estimated)"
+        "--fx",
+        type=float,
+        help="focal length in pixels (default: estimated from the person's vertical lines and horizon, "
+        "else the field-of-view prior; marked estimated)",
     )
     p.add_argument("--subject", help="X,Y: follow the person nearest this pixel on the first frame with people")
 

@@ -24,9 +24,12 @@ nothing, in the kinematic fit or in the physics' 2d term) and are flagged in
 `Detections.interpolated` (and `frame_valid` False); `Detections.gaps` lists every gap with whether
 it is bridged.
 
-Camera: when the file carries no intrinsics, `estimate_camera` supplies the field-of-view prior
-(focal length = image diagonal in pixels, i.e. a 53 degree diagonal field of view, principal point
-at the image centre; see detections.camera_prior); `fx` overrides the focal length.
+Camera: when the file carries no intrinsics, `estimate_camera` estimates the focal length from the
+person's keypoints (kinematic/focal.py: the vertical vanishing point of the upright body and the
+horizon of a walk), falling back to the field-of-view prior (focal length = image diagonal in pixels,
+a 53 degree diagonal field of view; keypoints.camera_prior) when the evidence is weak; the principal
+point is the image centre and `camera.focal` records the method, uncertainty and reason. `fx`
+overrides the focal length.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..body.skeleton import load_skeleton
+from ..kinematic.focal import estimated_camera
 from .keypoints import camera_prior
 from .schema import SchemaError, check_finite, validate
 
@@ -123,9 +127,13 @@ class Detections:
         )
 
 
-def estimate_camera(image_size, fx: float | None = None) -> dict:
-    """Intrinsics for a video whose camera is unknown: fx = fy = sqrt(W^2 + H^2) pixels (diagonal
-    field of view 2 atan(0.5) = 53.1 degrees), cx = W/2, cy = H/2, "estimated": True.
+def estimate_camera(
+    image_size, fx: float | None = None, keypoints=None, layout: str | None = None, fps: float = 30.0
+) -> dict:
+    """Intrinsics for a video whose camera is unknown, cx = W/2, cy = H/2, "estimated": True: with
+    `keypoints` ((T, K, 3) x, y, score of `layout`) the focal length estimated from them
+    (kinematic.focal.estimated_camera; "focal" says how), else the prior fx = fy = sqrt(W^2 + H^2)
+    pixels (diagonal field of view 2 atan(0.5) = 53.1 degrees).
 
     `fx` (pixels) overrides the focal length ("estimated" then False), e.g. from a lens's 35 mm
     equivalent focal length f: fx = f / 36 * W for a landscape video.
@@ -137,6 +145,8 @@ def estimate_camera(image_size, fx: float | None = None) -> dict:
             f"{math.hypot(W, H):.0f} (the default prior) or leave it out",
             field="camera.fx",
         )
+    if fx is None and keypoints is not None and layout is not None:
+        return estimated_camera(keypoints, layout, (W, H), fps)
     if fx is None:
         return camera_prior(W, H)  # the detector's prior: one definition (keypoints.py)
     return {"fx": float(fx), "fy": float(fx), "cx": W / 2.0, "cy": H / 2.0, "estimated": False}

@@ -385,14 +385,17 @@ class _Stopwatch:
 
 
 def _camera(det: Detections, fx: float | None) -> dict:
-    """Intrinsics: the file's, else the prior of `estimate_camera`; `fx` overrides the focal length."""
+    """Intrinsics: the file's, else estimated from the keypoints (`estimate_camera`: the person's
+    vertical lines and horizon, or the prior); `fx` overrides the focal length (and its "focal" record)."""
     if det.camera is not None:
         cam = dict(det.camera)
         if fx is not None:
             cam.update(estimate_camera(det.image_size, fx), cx=cam["cx"], cy=cam["cy"])
             cam["estimated"] = False
+            cam.pop("focal", None)
         return cam
-    cam = estimate_camera(det.image_size, fx)
+    kps = np.concatenate([det.keypoints, det.scores[..., None]], axis=-1)
+    cam = estimate_camera(det.image_size, fx, keypoints=kps, layout=det.layout, fps=det.fps)
     cam["estimated"] = fx is None
     return cam
 

@@ -45,12 +45,12 @@ from ..io.keypoints import (  # noqa: E402
     TrackReference,
     anchor,
     camera_given,
-    camera_prior,
     identity_switches,
     keypoints_list,
     new_document,
     write_detections,
 )
+from ..kinematic.focal import estimated_camera  # noqa: E402
 from .decode import Video, VideoError, scaled_size  # noqa: E402
 
 LAYOUT = "mediapipe33"
@@ -450,8 +450,9 @@ def detect_video(
     """Detect the subject's landmarks on every frame of a video -> detections dict (validated).
 
     subject: (x, y) pixel of the upright video on frame `subject_frame`; subject_box: (x0, y0, x1, y1).
-    Without either, the first person found is followed. fx: focal length in pixels (else the
-    field-of-view prior, marked estimated). progress: callable(frames_done, frames_total).
+    Without either, the first person found is followed. fx: focal length in pixels (else estimated
+    from the person, kinematic/focal.py, or the field-of-view prior; marked estimated).
+    progress: callable(frames_done, frames_total).
     max_side: frames are shrunk so their longer side is at most this before detection (None: as is).
     Raises VideoError for unusable video, DetectError when no person is found at all.
     """
@@ -515,7 +516,8 @@ def detect_video(
     switches = identity_switches(kp, times, LAYOUT)
     for i in switches:
         frames[i]["identity_switch"] = True
-    camera = camera_given(info.width, info.height, fx) if fx is not None else camera_prior(info.width, info.height)
+    size_px = (info.width, info.height)
+    camera = camera_given(*size_px, fx) if fx is not None else estimated_camera(kp, LAYOUT, size_px, info.fps)
     source = {
         "detector": DETECTOR,
         "video": os.path.basename(info.path),
@@ -584,7 +586,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
         "--subject-frame", type=int, default=0, help="frame index where --subject/--subject-box is given (default 0)"
     )
     p.add_argument(
-        "--fx", type=float, help="focal length in pixels (default: estimated from a 53 degree diagonal field of view)"
+        "--fx",
+        type=float,
+        help="focal length in pixels (default: estimated from the person's vertical lines and horizon, "
+        "else a 53 degree diagonal field of view)",
     )
     p.add_argument("--mask", action="store_true", help="also store a compact person mask per frame")
     p.add_argument(

@@ -246,6 +246,33 @@ export interface Camera {
    * true when guessed, not given
    */
   estimated?: boolean;
+  /**
+   * how an estimated fx was found (physmotion/kinematic/focal.py; absent for a given camera): 'vertical-vanishing-point' from the person's upright body lines and the horizon of their walk, or 'prior' (fx = image diagonal, a 53 degree diagonal field of view) when that evidence is weak, `reason` saying why
+   */
+  focal?: {
+    method: 'vertical-vanishing-point' | 'prior';
+    /**
+     * 1 standard deviation of fx, pixels
+     */
+    sd_px?: number;
+    /**
+     * 68 % interval of fx, pixels
+     *
+     * @minItems 2
+     * @maxItems 2
+     */
+    interval_px?: [number, number];
+    /**
+     * why the prior was used
+     */
+    reason?: string;
+    /**
+     * frames, upright frames, vanishing point and horizon distances (px), tilt (degrees), the estimate before a fallback
+     */
+    evidence?: {
+      [k: string]: number;
+    };
+  };
 }
 /**
  * A known ground plane in camera coordinates (OpenCV axes, metres); the normal points up, away from the floor.
