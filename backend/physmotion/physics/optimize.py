@@ -76,8 +76,8 @@ class OptimizeConfig:
     """Approximate physics rate; the step is 1 / (fps * round(sim_hz / fps)) so frames fall on steps."""
     solver_iterations: int = 30
     """Bullet constraint-solver iterations per step. The root assist's constraint, the motors and the contacts are
-    solved together; at 10 the solver left them unconverged, and the body chattered (real suite, `fast`: jitter
-    1.69x the truth's at 10, 1.50 at 30, 1.46 at 50, for 1.16x and 1.72x the wall time; docs/design/pybullet-facts.md)."""
+    solved together; at 10 the solve is left unconverged and the body chatters (figures and cost:
+    docs/design/pybullet-facts.md, "The solver needs 30 iterations once the root assist is on")."""
     target_smoothing_frames: int = 0
     """Savitzky-Golay window (frames, odd; 0 = off) applied to the kinematic joint rotations before
     they become control targets: detector noise would otherwise drive the stiff motors."""
