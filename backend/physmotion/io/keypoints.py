@@ -25,7 +25,7 @@ SCHEMA = "physmotion.detections/1"
 DIAGONAL_FOV_PRIOR_DEG = 2.0 * math.degrees(math.atan(0.5))
 
 
-def camera_prior(width: int, height: int) -> dict:
+def camera_prior(width: float, height: float) -> dict:
     """Intrinsics from the field-of-view prior, principal point at the image centre; estimated."""
     f = float(math.hypot(width, height))
     return {"fx": f, "fy": f, "cx": width / 2.0, "cy": height / 2.0, "estimated": True}

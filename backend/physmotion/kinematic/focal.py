@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..body.skeleton import load_skeleton
+from ..io.keypoints import camera_prior
 
 PRIOR_FOV_RANGE_DEG = (80.0, 40.0)
 """The prior's 68 % interval as diagonal fields of view: phone main cameras and webcams are 70-80 deg
@@ -103,12 +104,12 @@ class FocalEstimate:
         if self.reason:
             focal["reason"] = self.reason
         f = float(self.fx)
-        return {"fx": f, "fy": f, "cx": width / 2.0, "cy": height / 2.0, "estimated": True, "focal": focal}
+        return {**camera_prior(width, height), "fx": f, "fy": f, "focal": focal}
 
 
 def prior_focal(width: float, height: float) -> float:
     """The field-of-view prior's focal length, pixels (io.keypoints.camera_prior: the image diagonal)."""
-    return float(math.hypot(width, height))
+    return camera_prior(width, height)["fx"]
 
 
 def fov_deg(f: float, width: float, height: float) -> float:
