@@ -252,8 +252,10 @@ def test_the_held_out_view_losing_its_subject_ends_the_case(footage):
     doc = copy.deepcopy(footage.people["woman"]["cam02"])
     doc["frames"][40:] = footage.people["man"]["cam02"]["frames"][40:]
     fo.people["woman"]["cam02"] = doc
+    start = br.prepare_case(footage, "cam02", "woman").frames[0]
+    assert start < 5  # the truth starts where the other views all see her torso
     case = br.prepare_case(fo, "cam02", "woman")
-    assert case.frames == (0, 40) and len(case.detections["frames"]) == 40
+    assert case.frames == (start, 40) and len(case.detections["frames"]) == 40 - start
     assert case.detections["camera"]["fx"] == pytest.approx(footage.cams["cam02"].K[0, 0])
 
 
@@ -269,11 +271,17 @@ def test_the_pseudo_truths_quality_is_reported(footage):
 
 
 def test_shared_detections_are_set_aside(footage):
-    """Where the man's tracker in cam01 went over to the woman (the end of the clip), both people's
-    cam01 detections there are set aside; at the start they are not."""
-    sh = footage.shared
+    """Where a view's subject lock went over to the other person (here the man's cam01 detections
+    made the woman's from frame 90), both people's detections there are set aside; elsewhere not.
+    Today's lock holds the man through the crossing, so the cached footage shares only a frame."""
     c1 = br.VIEWS.index("cam01")
-    assert sh["man"][90:, c1].all() and sh["woman"][90:, c1].all() and not sh["man"][:60].any()
+    people = {p: dict(d) for p, d in footage.people.items()}
+    man = copy.deepcopy(people["man"]["cam01"])
+    man["frames"][90:] = copy.deepcopy(people["woman"]["cam01"]["frames"][90:])
+    people["man"]["cam01"] = man
+    sh = br.shared_detections(people, list(br.VIEWS))
+    assert sh["man"][90:, c1].all() and sh["woman"][90:, c1].all() and not sh["man"][:60, c1].any()
+    assert footage.shared["man"][:, c1].sum() <= 1 and not footage.shared["man"][:60].any()
 
 
 # --- cases and the command line -------------------------------------------------------------
@@ -319,7 +327,8 @@ def test_one_real_case_end_to_end(tmp_path, footage):
     )
     rec = report["clips"][0]
     assert rec["error"] is None, rec.get("traceback")
-    assert rec["case"]["frames"] == [0, 10] and rec["frames"] == 10
+    start = br.prepare_case(footage, "cam02", "woman").frames[0]
+    assert rec["case"]["frames"] == [start, start + 10] and rec["frames"] == 10
     for track in ("kinematic", "physics"):
         m = rec["tracks"][track]
         assert m["joints"] == len(br.SCORED_JOINTS)
