@@ -1,7 +1,7 @@
 // Pick the subject on the video: on the sample the detector follows the man in front; "pick
 // subject" and a click on the woman standing at the left (on frame 30) start a detect job with
 // that point, and the studio then marks her as the tracked person (the subject box over the video,
-// the legend's subject line).
+// the legend's subject line). Esc during a pick cancels it without touching the loop range.
 import { api, runJob } from '../server.mjs';
 import { test, expect, URL_, openWorkspace, studio } from './fixtures';
 
@@ -27,6 +27,22 @@ test('a click on a person in the video makes the detector follow them, and the s
   await expect(status).toHaveText('subject: the first person found');
   await expect(marker).toBeVisible();
   const man = (await marker.boundingBox())!;
+
+  // Esc while picking cancels the pick and only that: the loop range stays; a second Esc clears it
+  const loop = () => studio(page, (s) => s.studio.loop);
+  await studio(page, (s) => s.seek(20));
+  await page.keyboard.press('[');
+  await studio(page, (s) => s.seek(40));
+  await page.keyboard.press(']');
+  expect(await loop()).toEqual({ start: 20, end: 40 });
+  await page.getByTestId('pick-subject').click();
+  await expect(page.getByTestId('pick-subject')).toHaveAttribute('aria-pressed', 'true');
+  await page.keyboard.press('Escape');
+  await expect(page.getByTestId('pick-subject')).toHaveAttribute('aria-pressed', 'false');
+  await expect(status).toHaveText('subject: the first person found');
+  expect(await loop(), 'Esc cancelling the pick leaves the loop range alone').toEqual({ start: 20, end: 40 });
+  await page.keyboard.press('Escape');
+  expect(await loop(), 'Esc outside a pick still clears the loop range').toBeNull();
 
   await page.evaluate(() => (window as any).__studio.seek(30));
   await page.getByTestId('pick-subject').click();

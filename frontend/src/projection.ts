@@ -42,6 +42,18 @@ export function letterbox(videoW: number, videoH: number, boxW: number, boxH: nu
   return { scale, offsetX: (boxW - width) / 2, offsetY: (boxH - height) / 2, width, height };
 }
 
+/** A click at (px, py), in CSS pixels from the top-left corner of a boxW x boxH element showing a
+ *  videoW x videoH video scaled to fit (object-fit: contain), -> the pixel of the video under it:
+ *  integers with 0 <= x < videoW and 0 <= y < videoH, as a detect job's subject needs. null where
+ *  the click is not on the picture (on the letterbox's bars, outside the box, or no size known). */
+export function clickToVideo(px: number, py: number, boxW: number, boxH: number, videoW: number, videoH: number): { x: number; y: number } | null {
+  const lb = letterbox(videoW, videoH, boxW, boxH);
+  if (!(lb.width > 0 && lb.height > 0)) return null;
+  const x = (px - lb.offsetX) / lb.scale, y = (py - lb.offsetY) / lb.scale;
+  if (!(x >= 0 && y >= 0 && x < videoW && y < videoH)) return null;
+  return { x: Math.min(videoW - 1, Math.round(x)), y: Math.min(videoH - 1, Math.round(y)) };
+}
+
 /** Video pixel -> canvas pixel under a letterbox. */
 export function videoToCanvas(lb: Letterbox, x: number, y: number, out: Float64Array | number[], o = 0): void {
   out[o] = lb.offsetX + x * lb.scale;

@@ -160,7 +160,8 @@ export class Timeline {
   }
 
   private key(e: KeyboardEvent) {
-    if (isTyping(e) || e.ctrlKey || e.metaKey || e.altKey) return;
+    // a key another control consumed (Esc cancelling a subject pick) is not the timeline's
+    if (e.defaultPrevented || isTyping(e) || e.ctrlKey || e.metaKey || e.altKey) return;
     const s = this.s;
     switch (e.key) {
       case ' ': this.togglePlay(); break;

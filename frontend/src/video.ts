@@ -7,7 +7,7 @@ import { h } from './dom';
 import { apiUrl } from './api';
 import type { Studio, SubjectPick } from './state';
 import { isActive } from './jobs';
-import { letterbox, projectCam, transformPoint, type Letterbox } from './projection';
+import { clickToVideo, letterbox, projectCam, transformPoint, type Letterbox } from './projection';
 import { edgesFor, layoutPoints, resultEdges } from './skeleton';
 import { frameAtTime } from './timeline-math';
 
@@ -58,9 +58,15 @@ export class VideoPanel {
     const stage = h('div', { class: 'video-stage' }, this.video, this.canvas, this.marker);
     this.stage = stage;
     stage.addEventListener('click', (e) => this.pickAt(e));
-    const esc = (e: KeyboardEvent) => { if (e.key === 'Escape' && this.picking) this.setPicking(false); };
-    window.addEventListener('keydown', esc);
-    this.off.push(() => window.removeEventListener('keydown', esc));
+    // Esc while picking cancels the pick and nothing else: this listener (window, capture) runs
+    // before the timeline's (document), which leaves a consumed key alone (Esc there clears the loop)
+    const esc = (e: KeyboardEvent) => {
+      if (e.key !== 'Escape' || !this.picking || e.defaultPrevented) return;
+      e.preventDefault();
+      this.setPicking(false);
+    };
+    window.addEventListener('keydown', esc, true);
+    this.off.push(() => window.removeEventListener('keydown', esc, true));
     this.el = h('div', { class: 'panel video-panel' }, stage, legend, subjectBar);
     if (!s.hasVideo) {
       this.video.hidden = true;
@@ -129,14 +135,11 @@ export class VideoPanel {
   private pickAt(e: MouseEvent) {
     if (!this.picking) return;
     e.preventDefault();
-    const r = this.canvas.getBoundingClientRect(), lb = this.lb;
-    const cx = ((e.clientX - r.left) / Math.max(1, r.width)) * this.canvas.width;
-    const cy = ((e.clientY - r.top) / Math.max(1, r.height)) * this.canvas.height;
-    const x = (cx - lb.offsetX) / lb.scale, y = (cy - lb.offsetY) / lb.scale;
-    const [W, H] = this.s.imageSize;
-    if (!(x >= 0 && y >= 0 && x < W && y < H)) return; // on the letterbox's bars: still picking
+    const r = this.canvas.getBoundingClientRect(), [W, H] = this.s.imageSize;
+    const at = clickToVideo(e.clientX - r.left, e.clientY - r.top, r.width, r.height, W, H);
+    if (!at) return; // on the letterbox's bars: still picking
     this.setPicking(false);
-    this.onPick?.({ frame: this.s.frame, x: Math.round(x), y: Math.round(y) });
+    this.onPick?.({ frame: this.s.frame, x: at.x, y: at.y });
   }
 
   /** The legend's line on the followed person, and whether a pick can start now. */
