@@ -598,3 +598,36 @@ def test_the_paper_preset_is_the_papers_physics_and_the_others_assist_the_root()
     assert config_for_budget("paper").root_assist == 0.0
     assert config_for_budget("fast").root_assist == config_for_budget("default").root_assist == 0.3
     assert config_for_budget("paper", root_assist=0.2).root_assist == 0.2  # a setting still wins over the preset
+
+
+def test_a_window_continues_the_offsets_of_the_one_before_in_value_and_rate():
+    """seam_rate: the window's first two control points come from the previous window's offsets, so the
+    target offsets leave the seam at the value and the rate they arrived with, whatever the search picks."""
+    from scipy.interpolate import BSpline
+
+    from physmotion.physics.optimize import Handover, _seam_points, _spline_knots, window_context
+
+    prob = standing_problem(T=12)
+    rng = np.random.default_rng(0)
+    for seam_rate in (True, False):
+        cfg = config_for_budget("fast", **TINY, seam_rate=seam_rate).at_fps(prob.fps)
+        s0 = initial_state(prob, 0)
+        first = window_context(prob, cfg, 0, 0, 8, s0, np.repeat(prob.joints[:1], 2, 0))
+        off_prev = first.offsets(rng.normal(0, 0.1, first.n_params))
+        prev = Handover(0, s0, np.repeat(prob.joints[:1], 2, 0), off_prev)
+        ctx = window_context(prob, cfg, 1, 5, 12, s0, np.repeat(prob.joints[:1], 2, 0))
+        _seam_points(ctx, prev, cfg)
+        k = 5 * ctx.substeps - 1  # the previous window's last step before the seam
+        rate_prev = off_prev[k] - off_prev[k - 1]  # per step
+        assert ctx.n_params == (ctx.basis.shape[1] - (2 if seam_rate else 1)) * len(ctx.dof_joint)
+        knots = _spline_knots(ctx.basis.shape[0], ctx.end - ctx.start, cfg.knot_every_frames)
+        gaps = []
+        for _ in range(3):
+            cp = ctx.control_points(rng.normal(0, 0.1, ctx.n_params))
+            start = BSpline(knots, cp, 3)
+            assert np.allclose(start(0.0), off_prev[k])  # continuous in value either way
+            gaps.append(np.abs(start.derivative(1)(0.0) - rate_prev).max())
+        if seam_rate:
+            assert max(gaps) < 1e-9
+        else:
+            assert min(gaps) > 0.2 * np.abs(rate_prev).max()  # a kink: the search sets the rate

@@ -113,10 +113,13 @@ def test_the_crossfade_goes_from_the_earlier_to_the_later_segment(rec, cfg, inli
     windows, segs = plan_segments(prob.T, cfg, 2)
     params = join_params(prob, cfg, windows, segs, run.runs)
     a, b = run.runs[0][-1].x, run.runs[1][0].x  # window 2 (frames 8-13), by each segment
-    n = len(a)  # the later segment started there from the kinematic state: 6 start-velocity values more
-    assert len(b) == n + 6 and not np.allclose(a, b[:n])
-    b = b[:n]  # the joined controls keep the spline part (the replay runs on from the simulated state)
-    pos = control_positions(cfg, prob.fps, windows[2])  # frames of its optimized control points
+    D = len(a) // (len(control_positions(cfg, prob.fps, windows[2])) - 1)  # chained: two control points fixed
+    # the later segment started there from the kinematic state: its second control point free, and 6 start-velocity
+    # values more; the joined controls keep the control points the chained replay searches
+    assert cfg.seam_rate and len(b) == len(a) + D + 6
+    b = b[D : D + len(a)]
+    assert not np.allclose(a, b)
+    pos = control_positions(cfg, prob.fps, windows[2])[1:]  # frames of the control points a chained window searches
     assert pos[0] > 8 and pos[-1] >= 12
     w = np.clip((pos - 8) / (12 - 8), 0, 1)  # 0 at the later segment's first frame, 1 at the seam
     xa, xb = a.reshape(len(pos), -1), b.reshape(len(pos), -1)

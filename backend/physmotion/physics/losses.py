@@ -176,9 +176,9 @@ def joint_vel_term(joints: np.ndarray, joints_prev: np.ndarray, vel_ref: np.ndar
     return float(np.mean(np.sum((vel - vel_ref) ** 2, -1)))
 
 
-def offset_term(control_points: np.ndarray) -> float:
-    """control_points (C, D), the first one fixed (the seam) -> mean square of the others, rad^2."""
-    return float(np.mean(control_points[1:] ** 2))
+def offset_term(control_points: np.ndarray, n_fixed: int = 1) -> float:
+    """control_points (C, D), the first n_fixed fixed (the seam) -> mean square of the others, rad^2."""
+    return float(np.mean(control_points[n_fixed:] ** 2))
 
 
 def total(terms: dict, w: LossWeights) -> float:

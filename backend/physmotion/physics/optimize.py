@@ -139,6 +139,12 @@ class OptimizeConfig:
     """Where the start frame has a planted foot, realize the searched start velocity as a rotation of the
     whole body about the planted sole points (a free root velocity would slide the foot; measured no
     different on the mini bench, kept for that reason)."""
+    seam_rate: bool = True
+    """Where a window continues the one before, fix its second B-spline control point too, so that the target
+    offsets' rate, not only their value, is continuous at the seam (one control point less to search per degree
+    of freedom). Off, each window's offsets left the seam at a rate of their own, the motors followed the kink
+    and the swinging foot's acceleration spiked at every window start (figures: docs/design/engine.md, "Seams
+    continuous in rate")."""
     independent_windows: bool = False
     """The paper's protocol for its Human3.6M table (§4): every window starts from the kinematic
     track at its first frame (not from the previous window's end), and the windows are joined by
@@ -639,6 +645,25 @@ def _seam_offset(ctx: WindowContext, prev: Handover | None) -> np.ndarray | None
     return prev.offsets[k].copy()
 
 
+def _seam_rate_point(ctx: WindowContext, prev: Handover | None, cfg: OptimizeConfig) -> np.ndarray | None:
+    """With `seam_rate`, the second control point that continues the previous window's offset rate at the seam
+    (a clamped cubic B-spline leaves its first point at rate 3 (P1 - P0) / h, h the first knot span); None where
+    the window starts afresh."""
+    if not cfg.seam_rate or ctx.c0 is None or prev is None or prev.offsets is None:
+        return None
+    k = (ctx.start - prev.start) * ctx.substeps - 1
+    if k < 1:
+        return None
+    h = _spline_knots(ctx.basis.shape[0], ctx.end - ctx.start, cfg.at_fps(ctx.fps).knot_every_frames)[4]
+    return ctx.c0 + (prev.offsets[k] - prev.offsets[k - 1]) * h / 3.0
+
+
+def _seam_points(ctx: WindowContext, prev: Handover | None, cfg: OptimizeConfig) -> None:
+    """Fix the window's first control point (and, with `seam_rate`, its second) from the previous window."""
+    ctx.c0 = _seam_offset(ctx, prev)
+    ctx.c1 = _seam_rate_point(ctx, prev, cfg)
+
+
 def _warm_start(ctx: WindowContext, prev: Handover | None) -> np.ndarray:
     """Least-squares fit of the new spline (first control point fixed) to the previous window's
     offsets over the overlap, decaying to zero beyond it."""
@@ -655,8 +680,9 @@ def _warm_spline(ctx: WindowContext, prev: Handover) -> np.ndarray:
     B = ctx.basis
     target = np.zeros((B.shape[0], off_prev.shape[1]))
     target[:n_ov] = overlap[:n_ov]
-    target -= B[:, :1] @ ctx.control_points(np.zeros(ctx.n_spline))[:1]
-    B1 = B[:, 1:]
+    nf = ctx.n_fixed
+    target -= B[:, :nf] @ ctx.control_points(np.zeros(ctx.n_spline))[:nf]
+    B1 = B[:, nf:]
     lam = 1e-3
     C = np.linalg.solve(B1.T @ B1 + lam * np.eye(B1.shape[1]), B1.T @ target)
     return C.ravel()
@@ -896,7 +922,7 @@ def _attempt(run: _Search, k: int, window: tuple[int, int, int], prev: Handover,
     prob, cfg = run.prob, run.cfg
     s, e, keep = window
     ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
-    ctx.c0 = _seam_offset(ctx, prev)
+    _seam_points(ctx, prev, cfg)
     search = _lm_window if cfg.optimizer == "lm" else _cma_window
     x, rec, history, evals = search(prob, run.executor, cfg, ctx, prev, run.warm, progress, run.cancel, where)
     _check_diverged(rec, k, s, e)
@@ -1005,6 +1031,7 @@ def replay_windows(
     for k, (s, e, keep) in enumerate(windows):
         t0 = time.time()
         ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, _kinematic_start(prev))
+        _seam_points(ctx, prev, cfg)
         stored = params.get(s)
         if (
             stored is not None
@@ -1016,7 +1043,7 @@ def replay_windows(
             # controls optimized from the kinematic state here (a retry): replayed from it, as they ran
             prev = results[-1].handover = restart(prob, prev, s)
             ctx = window_context(prob, cfg, k, s, e, prev.state, prev.joints_prev, True)
-        ctx.c0 = _seam_offset(ctx, prev)
+            _seam_points(ctx, prev, cfg)
         x = ctx.fit_params(stored if stored is not None else np.zeros(ctx.n_params))
         executor.set_context(ctx)
         rec = executor.detail(x)

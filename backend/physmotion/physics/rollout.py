@@ -68,6 +68,7 @@ class WindowContext:
     joints_vel_ref: np.ndarray  # (F, R, 3) their velocities, m/s (frame f minus frame f-1)
     balance: tuple = (0.0, 0.0)  # (kp rad/m, kd rad/(m/s)) ankle feedback on the COM error; (0, 0): open loop
     c0: np.ndarray | None = None  # (D,) first control point, fixed: the previous window's offset at the seam
+    c1: np.ndarray | None = None  # (D,) second control point, fixed where given: the offsets' rate continuous there
     start_velocity_scale: tuple | None = None
     """(m/s, rad/s) per unit of the 6 start-velocity parameters, when the window starts from a kinematic
     state (whose finite-difference velocity is a guess); None: it starts from a simulated one."""
@@ -87,9 +88,14 @@ class WindowContext:
     quaternion of its joint ("dof_q" (D,)) and the gains ("gains", a TrackingGains)."""
 
     @property
+    def n_fixed(self) -> int:
+        """Control points not searched: the first (targets continuous at seams), and the second where c1 is set."""
+        return 1 if self.c1 is None else 2
+
+    @property
     def n_spline(self) -> int:
-        """Spline parameters: every control point but the first (which keeps targets continuous at seams)."""
-        return (self.basis.shape[1] - 1) * len(self.dof_joint)
+        """Spline parameters: every control point but the fixed ones."""
+        return (self.basis.shape[1] - self.n_fixed) * len(self.dof_joint)
 
     @property
     def n_params(self) -> int:
@@ -125,9 +131,11 @@ class WindowContext:
         return np.cross(w, self.start_base_com - self.start_pivot), w
 
     def control_points(self, params: np.ndarray) -> np.ndarray:
-        """(C, D) all control points: the fixed first one, then the parameters."""
+        """(C, D) all control points: the fixed first one (and second), then the parameters."""
         c0 = np.zeros(len(self.dof_joint)) if self.c0 is None else self.c0
-        return np.concatenate([c0[None], np.asarray(params)[: self.n_spline].reshape(self.basis.shape[1] - 1, -1)], 0)
+        fixed = [c0[None]] if self.c1 is None else [c0[None], self.c1[None]]
+        free = np.asarray(params)[: self.n_spline].reshape(self.basis.shape[1] - self.n_fixed, -1)
+        return np.concatenate([*fixed, free], 0)
 
     def offsets(self, params: np.ndarray) -> np.ndarray:
         """(N, D) target offsets at every step."""
@@ -382,7 +390,8 @@ class Evaluator:
         if w.offset:
             out.append(
                 losses.squared_residual(
-                    ctx.control_points(params)[1:] / np.sqrt(ctx.control_points(params)[1:].size), w.offset
+                    ctx.control_points(params)[ctx.n_fixed :] / np.sqrt(ctx.control_points(params)[ctx.n_fixed :].size),
+                    w.offset,
                 )
             )
         return np.concatenate(out)
@@ -398,7 +407,7 @@ class Evaluator:
             return DIVERGED_LOSS, {"diverged": 1.0}
         t = self._terms(base_pos, base_quat, joint_quat)
         if self.ctx.weights.offset:
-            t["offset"] = losses.offset_term(self.ctx.control_points(params))
+            t["offset"] = losses.offset_term(self.ctx.control_points(params), self.ctx.n_fixed)
         return losses.total(t, self.ctx.weights), t
 
     def evaluate(self, params_batch: np.ndarray) -> np.ndarray:

@@ -362,11 +362,14 @@ def join_params(prob: PhysicsProblem, cfg: OptimizeConfig, windows: list, segs: 
             continue
         (ka, a), (kb, b) = sorted(own, key=lambda t: t[0])
         f0, f1 = segs[kb].start, windows[segs[ka].shared[-1]][2]
-        w = np.clip((control_positions(cfg, prob.fps, win) - f0) / max(f1 - f0, 1e-9), 0.0, 1.0)
+        # the continuous replay chains this window to the one before, which fixes its first control point
+        # (and its second, with seam_rate): only the others are blended
+        pos = control_positions(cfg, prob.fps, win)[(2 if cfg.seam_rate else 1) - 1 :]
+        w = np.clip((pos - f0) / max(f1 - f0, 1e-9), 0.0, 1.0)
         C = len(w)
-        # the spline parts; a later segment's first window also searched its start velocity, which the
-        # continuous replay (starting there from the simulated state) does not use
-        xa, xb = a.x[: C * D].reshape(C, D), b.x[: C * D].reshape(C, D)
+        # each version's spline part, its last C control points; a later segment's first window started from
+        # the kinematic state (one control point more free, and its start velocity, which the replay does not use)
+        xa, xb = (x[: (len(x) // D) * D].reshape(-1, D)[-C:] for x in (a.x, b.x))
         params[win[0]] = ((1 - w)[:, None] * xa + w[:, None] * xb).ravel()
     return params
 

@@ -81,6 +81,10 @@ export interface OptimizationSettings {
    */
   reanchor_blend_frames?: number;
   /**
+   * each window continues the target offsets of the one before in rate as well as value (its second B-spline control point is fixed too); off: in value only
+   */
+  seam_rate?: boolean;
+  /**
    * the paper's protocol (its Human3.6M table): every window starts from the kinematic track, joined by the crossfade; off: windows chain through their simulated end states
    */
   independent_windows?: boolean;
