@@ -18,6 +18,7 @@ Stages (names as in the paper's table 2; `KinematicConfig.variant` picks how far
         is level across, in one more fit (`foot_lock_sigma_m`, `foot_level_sigma`). A planted
         foot that creeps or rolls is a pose the physics stage cannot follow: its simulated foot
         stays put, flat, and the body falls behind.
+Before all: the detector's left/right exchanges are undone (labels.py; `left_right_repair`).
 Order: init -> +S -> +O -> (+T) -> ground -> (+G, with +T when asked) -> (+C). The plane is estimated
 from the +T track when there is one (smoother feet, better planes), else from the +O track, and
 in every variant (the track always carries a ground).
@@ -51,6 +52,7 @@ from ..body.rotation import matrix_to_rotvec, rotvec_to_matrix
 from ..body.skeleton import Skeleton, load_skeleton
 from ..io.observations import MAX_GAP_S, Detections, estimate_camera, load_detections
 from ..io.schema import SchemaError
+from .labels import LabelRepair, repair_left_right
 
 VARIANTS = ("S", "SO", "SO+G", "SO+T", "SO+GT", "SO+GTC")
 
@@ -131,6 +133,11 @@ class KinematicConfig:
     """... and such a foot's sole is level across: the sine of its roll costs 1 per this much."""
     max_iter_contact: int = 10
     """Iterations of that fit (it starts from the +GT result)."""
+    left_right_repair: bool = True
+    """Undo the detector's left/right exchanges before fitting (labels.repair_left_right: per frame,
+    the labelling of arms, legs and face that the motion continues best and whose shoulders face
+    the way its hips do); the frames changed are in the track's info["left_right_repaired"]. Real
+    suite: docs/design/kinematic.md "Left and right"."""
     max_gap_s: float = MAX_GAP_S
     """Gaps (frames with no person) of at most this many seconds are bridged: the track runs through
     them with no image weight and the physics simulates them; longer gaps cut the video into pieces
@@ -244,6 +251,9 @@ def fit_kinematic(
         det = load_detections(det, max_gap_s=cfg.max_gap_s)
     if cfg.variant not in VARIANTS:
         raise ValueError(f"KinematicConfig.variant={cfg.variant!r}; expected one of {list(VARIANTS)}")
+    repaired = LabelRepair({})
+    if cfg.left_right_repair:
+        det, repaired = repair_left_right(det)
     full, fitted = det, _fitted_frames(det)
     if len(fitted) < det.n_frames:
         det = _fit_subset(det, fitted)
@@ -305,6 +315,7 @@ def fit_kinematic(
         "pieces": [[int(a), int(b)] for a, b in full.pieces],
         "fitted_frames": int(len(fitted)),
         "locked_foot_points": 0 if locked is None else int(locked.sum()),
+        "left_right_repaired": repaired.as_dict(),
     }
     if len(fitted) < full.n_frames:  # back on the video's frames: outside the pieces, the nearest fitted pose
         state = state.take(_nearest_rows(fitted, full.n_frames))
