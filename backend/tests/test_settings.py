@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import re
 
 import jsonschema
@@ -13,6 +14,7 @@ import pytest
 
 from physmotion.io.schema import SchemaError, load_shared
 from physmotion.kinematic.fit import KinematicConfig
+from physmotion.kinematic.focal import fov_deg
 from physmotion.physics import losses, optimize
 from physmotion.physics.optimize import BUDGETS, CONTROLLERS, OptimizeConfig, config_for_budget, plan_windows
 from physmotion.reconstruct import Reconstruction
@@ -48,9 +50,12 @@ def test_every_settings_property_is_read_by_the_engine():
             assert name in pipeline.FRAME_KEYS and name in {f.name for f in dataclasses.fields(KinematicConfig)}
         elif name == "trim":  # the frames to reconstruct
             assert name in pipeline.FRAME_KEYS and name in inspect.signature(Reconstruction).parameters
+        elif name == "focal_px":  # the camera: Reconstruction's (and fit_kinematic's) fx
+            assert name in pipeline.CAMERA_KEYS and "fx" in inspect.signature(Reconstruction).parameters
         else:
             assert name in FIELDS, f"settings.schema.json has {name!r}, which is no OptimizeConfig field"
-    assert set(pipeline.SETTINGS_KEYS) == set(PROPS) - {"budget", "weights", *pipeline.FRAME_KEYS}
+    routed = {"budget", "weights", *pipeline.FRAME_KEYS, *pipeline.CAMERA_KEYS}
+    assert set(pipeline.SETTINGS_KEYS) == set(PROPS) - routed
 
 
 def test_every_optimize_config_field_is_in_the_schema_or_engine_only():
@@ -115,3 +120,29 @@ def test_the_window_rule_is_written_once():
     source = inspect.getsource(pipeline)
     assert "check_windows" in source and not re.search(r"window_frames\", \d", source)
     assert "check_windows(cfg)" in inspect.getsource(optimize.plan_windows)
+
+
+def test_a_focal_length_must_mean_a_sane_field_of_view():
+    """check_focal: null estimates; a positive finite number of pixels whose diagonal field of view on the video
+    is 5-170 degrees passes; anything else is refused naming focal_px, with the field of view and the range."""
+    size = (1280, 720)
+    lo, hi = pipeline.focal_range(size)
+    assert fov_deg(lo, *size) == pytest.approx(170.0) and fov_deg(hi, *size) == pytest.approx(5.0)
+    assert round(lo) == 64 and round(hi) == 16818
+    for ok in (None, math.hypot(*size), lo, hi, 1500):
+        pipeline.check_focal(ok, size)
+        pipeline.check_settings({"focal_px": ok}, 30.0, size)
+    for bad in (0, -5, -0.0, float("nan"), float("inf"), "1500", True, [1500]):
+        with pytest.raises(SchemaError) as err:
+            pipeline.check_focal(bad, size)
+        assert err.value.field == "focal_px" and str(err.value).startswith("focal_px ") and "positive" in str(err.value)
+    for bad, fov in ((10, "178.4"), (lo * 0.99, "170.1"), (1e5, "0.8"), (hi * 1.01, "4.95")):
+        with pytest.raises(SchemaError) as err:
+            pipeline.check_settings({"focal_px": bad}, 30.0, size)
+        msg = str(err.value)
+        assert err.value.field == "focal_px" and f"{fov}° diagonal field of view" in msg, msg
+        assert "1280x720" in msg and "65 to 16818 px" in msg, msg
+    pipeline.check_focal(10, None)  # the video's size unknown: only the number is checked
+    kinematic = pipeline.kinematic_settings({"focal_px": 900, "trim": [1, 5], "seed": 3})
+    assert kinematic == {"focal_px": 900, "trim": [1, 5]}
+    assert pipeline.kinematic_settings({"focal_px": None}) == {}

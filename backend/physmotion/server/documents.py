@@ -5,6 +5,7 @@ controls simulated under the current scene and body, no optimization."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 
 import jsonschema
@@ -24,9 +25,14 @@ DEFAULTS = {"scene": {}, "body": {"height_m": None, "mass_kg": None}, "ground": 
 REPLAY_ARRAYS = ("joints_world", "joints_cam", "root_pos_world", "root_quat_world", "com_world")
 
 
-def validate(kind: str, doc: dict, fps: float | None = None) -> None:
+def validate(kind: str, doc: dict, fps: float | None = None, image_size=None) -> None:
     """Against shared/schemas/<kind>.schema.json, plus what a schema cannot say (settings: at the project's
-    frame rate `fps`, when known)."""
+    frame rate `fps` and for its video's `image_size` [W, H], when known)."""
+    if kind == "settings" and "focal_px" in doc:  # first: its own message says the field of view and the range
+        try:
+            pipeline.check_focal(doc["focal_px"], image_size)
+        except schema.SchemaError as bad:
+            raise APIError(422, "invalid", f"settings: {bad}", bad.field) from None
     if kind == "scene":
         schema.validate("scene", doc)
         return
@@ -50,7 +56,7 @@ def validate(kind: str, doc: dict, fps: float | None = None) -> None:
                     f"weights.{k}",
                 )
         try:
-            pipeline.check_settings(doc, fps)
+            pipeline.check_settings(doc, fps, image_size)
         except schema.SchemaError as e:
             raise APIError(422, "invalid", f"settings: {e}", e.field) from None
 
@@ -128,16 +134,30 @@ def _project_fps(pid: str) -> float | None:
     return float(data.cache().get(path)["doc"]["fps"]) if path.exists() else None
 
 
+def project_image_size(project: dict) -> list[int] | None:
+    """[W, H] of the project's images: its detections' image_size, else its video's upright size; None while
+    neither is known."""
+    path = storage.project_dir(project["id"]) / "detections.json"
+    if path.exists():
+        return [int(v) for v in data.cache().get(path)["doc"]["image_size"]]
+    info = json.loads(project["video_info"] or "{}")
+    w, h = int(info.get("width") or 0), int(info.get("height") or 0)
+    return [w, h] if w > 0 and h > 0 else None
+
+
 def _get(pid: str, kind: str):
     get_project(pid)
     return _answer(kind, *current(pid, kind))
 
 
 def _put(pid: str, kind: str):
-    get_project(pid)
+    project = get_project(pid)
     expect = _expected_version()
     doc = json_body()
-    validate(kind, doc, _project_fps(pid) if kind == "settings" else None)
+    if kind == "settings":
+        validate(kind, doc, _project_fps(pid), project_image_size(project))
+    else:
+        validate(kind, doc)
     version = db.store_document(db.get_db(), pid, kind, expect, doc)
     if version is None:
         have = current(pid, kind)[0]

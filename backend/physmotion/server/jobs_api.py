@@ -9,6 +9,7 @@ import math
 import numpy as np
 from flask import Blueprint, Response, current_app, jsonify
 
+from ..io.schema import SchemaError
 from . import data, db, pipeline, storage
 from .errors import APIError, json_body, not_found
 from .jobs import ACTIVE, KINDS, RESUMABLE, window_event
@@ -86,6 +87,11 @@ def n_frames(pid: str) -> int:
             '({"kind": "detect"}) and wait for it to finish',
         )
     return len(storage.read_json(path)["frames"])
+
+
+def _image_size(pid: str) -> list[int]:
+    """[W, H] of the project's detections (which exist: n_frames checked)."""
+    return list(data.cache().get(storage.project_dir(pid) / "detections.json")["doc"]["image_size"])
 
 
 def _frames(value, pid: str) -> list[int]:
@@ -177,6 +183,10 @@ def start(pid: str):
                 f"last <= {T - 1} (the project has {T} frames); change it with PUT .../settings",
                 "trim",
             )
+        try:  # saved before the video's size was known, perhaps: checked against the detections' images
+            pipeline.check_focal((params["settings"] or {}).get("focal_px"), _image_size(pid))
+        except SchemaError as e:
+            raise APIError(422, "out_of_range", f"settings.{e}; change it with PUT .../settings", e.field) from None
     if "subject" in body:
         if kind != "detect":
             raise APIError(422, "invalid", "subject applies to detect jobs only", "subject")

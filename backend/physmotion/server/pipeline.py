@@ -12,6 +12,7 @@ import copy
 import hashlib
 import inspect
 import json
+import math
 import pickle
 import threading
 from pathlib import Path
@@ -20,6 +21,7 @@ import numpy as np
 
 from ..io.schema import SchemaError, load_shared, to_plain
 from ..kinematic.fit import KinematicConfig
+from ..kinematic.focal import focal_of_fov, fov_deg
 from ..physics.optimize import (
     FPS_RANGE,
     Handover,
@@ -36,12 +38,17 @@ from . import storage
 
 # The settings document's fields are the properties of shared/schemas/settings.schema.json, routed so:
 # `budget` picks the preset (config_for_budget), `weights` are LossWeights fields over the default weights,
-# FRAME_KEYS choose the frames to reconstruct (Reconstruction's trim, KinematicConfig.max_gap_s), and every
-# other property is the OptimizeConfig field of its name (SETTINGS_KEYS; a test keeps them in step).
+# FRAME_KEYS choose the frames to reconstruct (Reconstruction's trim, KinematicConfig.max_gap_s), CAMERA_KEYS
+# the camera (focal_px: Reconstruction's fx; null or absent: estimated), and every other property is the
+# OptimizeConfig field of its name (SETTINGS_KEYS; a test keeps them in step). Frame and camera keys decide
+# the kinematic stage: changing one re-runs it (and the physics after it), not the detection.
 SETTINGS_PROPERTIES = load_shared("schemas/settings.schema.json")["properties"]
 DEFAULT_BUDGET = SETTINGS_PROPERTIES["budget"]["default"]
 FRAME_KEYS = ("trim", "max_gap_s")
-SETTINGS_KEYS = tuple(k for k in SETTINGS_PROPERTIES if k not in ("budget", "weights", *FRAME_KEYS))
+CAMERA_KEYS = ("focal_px",)
+SETTINGS_KEYS = tuple(k for k in SETTINGS_PROPERTIES if k not in ("budget", "weights", *FRAME_KEYS, *CAMERA_KEYS))
+# a given focal length must mean a diagonal field of view in this range (fov = 2 atan(diagonal / 2 / f))
+FOV_RANGE_DEG = (5.0, 170.0)
 REFERENCE_FPS = 30.0  # the rate the windows are checked at while a project has no detections yet
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 
@@ -54,10 +61,51 @@ def optimize_config(settings: dict) -> OptimizeConfig:
     return config_for_budget(settings.get("budget", DEFAULT_BUDGET), **overrides)
 
 
-def check_settings(settings: dict, fps: float | None = None) -> None:
+def focal_range(image_size) -> tuple[float, float]:
+    """(shortest, longest) focal length in pixels a W x H video may be given: a diagonal field of view of
+    FOV_RANGE_DEG[1] down to FOV_RANGE_DEG[0] degrees."""
+    w, h = float(image_size[0]), float(image_size[1])
+    return focal_of_fov(FOV_RANGE_DEG[1], w, h), focal_of_fov(FOV_RANGE_DEG[0], w, h)
+
+
+def check_focal(value, image_size=None) -> None:
+    """settings.focal_px: null (estimate it) or a positive, finite number of pixels whose diagonal field of
+    view on this W x H video (`image_size`, when known) is within FOV_RANGE_DEG. Raises SchemaError naming
+    focal_px, with the field of view the value implies and the valid range in pixels."""
+    if value is None:
+        return
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not number or not math.isfinite(value) or value <= 0:
+        shown = json.dumps(value)[:60] if not isinstance(value, float) or math.isfinite(value) else str(value)
+        raise SchemaError(
+            f"focal_px {shown} is not a focal length: give a positive number of pixels "
+            "(e.g. the image diagonal for a 53° diagonal field of view), or null to estimate it",
+            field="focal_px",
+        )
+    if image_size is None:
+        return
+    w, h = int(image_size[0]), int(image_size[1])
+    lo, hi = focal_range((w, h))
+    if not lo <= value <= hi:
+        fov = fov_deg(float(value), w, h)
+        for digits in (1, 2, 3, 4):  # 4.9998, not 5.0: a refused value never reads as a bound
+            shown = f"{fov:.{digits}f}"
+            if float(shown) not in FOV_RANGE_DEG:
+                break
+        raise SchemaError(
+            f"focal_px {value:g} px gives a {shown}° diagonal field of view on this {w}x{h} video, outside "
+            f"{FOV_RANGE_DEG[0]:g}°-{FOV_RANGE_DEG[1]:g}°; give {math.ceil(lo)} to {math.floor(hi)} px, "
+            "or null to estimate it",
+            field="focal_px",
+        )
+
+
+def check_settings(settings: dict, fps: float | None = None, image_size=None) -> None:
     """Relations the schema cannot say, by the engine's own rules: OptimizeConfig's checks (config_for_budget)
     and the window rule (at_fps, check_windows) at `fps`, the project's frame rate (REFERENCE_FPS while it is
-    unknown or outside the engine's range; a physics job plans at its own). Raises SchemaError naming the field."""
+    unknown or outside the engine's range; a physics job plans at its own); focal_px against the video's
+    `image_size` [W, H] when known (check_focal). Raises SchemaError naming the field."""
+    check_focal(settings.get("focal_px"), image_size)
     trim = settings.get("trim")
     if trim is not None and trim[0] > trim[1]:
         raise SchemaError(f"trim {trim}: the first frame comes after the last; give [first, last]", field="trim")
@@ -71,9 +119,15 @@ def check_settings(settings: dict, fps: float | None = None) -> None:
 
 
 def frame_settings(settings: dict | None) -> dict:
-    """The settings that decide which frames are reconstructed (and so the kinematic stage)."""
+    """The settings that decide which frames are reconstructed."""
     settings = settings or {}
     return {k: settings[k] for k in FRAME_KEYS if settings.get(k) is not None}
+
+
+def kinematic_settings(settings: dict | None) -> dict:
+    """The settings the kinematic stage depends on: the frames (frame_settings) and the camera (focal_px)."""
+    settings = settings or {}
+    return frame_settings(settings) | {k: settings[k] for k in CAMERA_KEYS if settings.get(k) is not None}
 
 
 class ReconstructionCache:
@@ -93,10 +147,10 @@ class ReconstructionCache:
         self, pid: str, detections_path: Path, ground: dict | None = None, settings: dict | None = None
     ) -> Reconstruction:
         """The project's reconstruction of these detections (and this known ground, if any; the frames
-        the settings' trim and max_gap_s choose)."""
+        the settings' trim and max_gap_s choose, and their focal_px when given)."""
         with self._lock:
             lock = self._locks.setdefault(pid, threading.Lock())
-        frames = frame_settings(settings)
+        frames = kinematic_settings(settings)
         with lock:
             key = cache_key(detections_path, ground) + (f"|{json.dumps(frames, sort_keys=True)}" if frames else "")
             hit = self._items.get(pid)
@@ -120,7 +174,11 @@ class ReconstructionCache:
         frames = frames or {}
         kcfg = KinematicConfig(max_gap_s=frames["max_gap_s"]) if "max_gap_s" in frames else None
         rec = Reconstruction(
-            storage.read_json(detections_path), ground=ground or None, kinematic=kcfg, trim=frames.get("trim")
+            storage.read_json(detections_path),
+            ground=ground or None,
+            kinematic=kcfg,
+            trim=frames.get("trim"),
+            fx=frames.get("focal_px"),
         )
         blob = pickle.dumps((key, rec), protocol=pickle.HIGHEST_PROTOCOL)
         storage.write_bytes_atomic(detections_path.with_name(self.FILE), [blob])
