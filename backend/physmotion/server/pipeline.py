@@ -47,8 +47,9 @@ DEFAULT_BUDGET = SETTINGS_PROPERTIES["budget"]["default"]
 FRAME_KEYS = ("trim", "max_gap_s")
 CAMERA_KEYS = ("focal_px",)
 SETTINGS_KEYS = tuple(k for k in SETTINGS_PROPERTIES if k not in ("budget", "weights", *FRAME_KEYS, *CAMERA_KEYS))
-# a given focal length must mean a diagonal field of view in this range (fov = 2 atan(diagonal / 2 / f))
-FOV_RANGE_DEG = (5.0, 170.0)
+# a given focal length must mean a diagonal field of view in this range (fov = 2 atan(diagonal / 2 / f));
+# the schema says it once, for the studio's check too
+FOV_RANGE_DEG = tuple(float(v) for v in SETTINGS_PROPERTIES["focal_px"]["x-diagonal-fov-deg"])
 REFERENCE_FPS = 30.0  # the rate the windows are checked at while a project has no detections yet
 SAVED_ARRAYS = ("base_pos", "base_quat", "joint_quat", "joints_world")
 

@@ -104,7 +104,7 @@ export interface OptimizationSettings {
    */
   max_gap_s?: number;
   /**
-   * the camera's focal length in pixels (fx = fy), given instead of estimated (null or absent: the kinematic stage estimates it, physmotion/kinematic/focal.py); it must mean a diagonal field of view 2 atan(diagonal / 2 / focal_px) of 5 to 170 degrees on the project's video; the kinematic and physics jobs use it
+   * the camera's focal length in pixels (fx = fy), given instead of estimated (null or absent: the kinematic stage estimates it, physmotion/kinematic/focal.py); it must mean a diagonal field of view 2 atan(diagonal / 2 / focal_px) within x-diagonal-fov-deg (5 to 170 degrees) on the project's video; the kinematic and physics jobs use it
    */
   focal_px?: number | null;
   /**
