@@ -1,7 +1,9 @@
 // Scene editor: ground height and tilt (numbers and a TransformControls gizmo), contact
 // parameters with presets, box obstacles (add, move, resize, delete, a chair made of boxes), body
 // height and mass. Every edit is saved to the server (PUT with If-Match) and undoable
-// (Ctrl+Z / Ctrl+Shift+Z); Replay and Optimize use what is saved.
+// (Ctrl+Z / Ctrl+Shift+Z); Replay and Optimize use what is saved. The camera's focal length: the one
+// the result was made with (given, or estimated and how) and a field to give the real one (pixels, or a
+// diagonal field of view in degrees), stored as settings.focal_px; applying it reconstructs again.
 import { h, errorBox, isTyping } from './dom';
 import { request, errorText, ApiError, postJson } from './api';
 import type { Studio } from './state';
@@ -13,6 +15,7 @@ import type { BodySize } from './generated/body';
 import sceneSchema from '@shared/schemas/scene.schema.json';
 import { loadTrack } from './tracks';
 import { LINK_NAMES } from './skeleton';
+import { focalRangeText, focalText, parseFocal } from './focal';
 
 type Obstacle = NonNullable<Scene['obstacles']>[number];
 type GroundKey = 'lateral_friction' | 'rolling_friction' | 'spinning_friction' | 'restitution' | 'contact_stiffness' | 'contact_damping';
@@ -64,6 +67,13 @@ export class SceneEditor {
   private replayNote = false; // the action note is a replay's
   private replaying = false;
   private off: (() => void)[] = [];
+  private focalInfo: HTMLElement;
+  private focalInput: HTMLInputElement;
+  private focalApply: HTMLButtonElement;
+  private focalEstimate: HTMLButtonElement;
+  private focalNote: HTMLElement;
+  private focalErr = errorBox();
+  private focalSaving = false;
 
   constructor(private s: Studio, private view: View3D, private run: RunController) {
     const num = (testid: string, label: string, opts: { min?: number; max?: number | null; step?: number; placeholder?: string }, onChange: (v: number | null) => void) => {
@@ -110,6 +120,14 @@ export class SceneEditor {
     this.optimizeBtn = h('button', { testid: 'optimize', class: 'primary', title: 'Optimize the physics (all frames, or the loop range)',
       onclick: () => this.optimize() }, 'Optimize') as HTMLButtonElement;
     this.actionNote = h('div', { class: 'note dim' }, '');
+    this.focalInfo = h('div', { class: 'camera-focal mono', testid: 'camera-focal' }, '');
+    this.focalInput = h('input', { type: 'text', inputmode: 'decimal', testid: 'focal-px', 'aria-label': 'Focal length px',
+      placeholder: 'px, or 60°', autocomplete: 'off' }) as HTMLInputElement;
+    this.focalInput.addEventListener('keydown', (e) => { if (e.key === 'Enter') { e.preventDefault(); this.applyFocal(); } });
+    this.focalInput.addEventListener('input', () => { this.focalErr.show(null); this.focalInput.classList.remove('invalid'); });
+    this.focalApply = h('button', { testid: 'focal-apply', class: 'chip', onclick: () => this.applyFocal() }, 'Apply') as HTMLButtonElement;
+    this.focalEstimate = h('button', { testid: 'focal-estimate', class: 'chip', onclick: () => this.useEstimate() }, 'Use estimate') as HTMLButtonElement;
+    this.focalNote = h('div', { class: 'note dim', testid: 'focal-note' }, '');
 
     this.el = h('section', { class: 'editor' },
       h('div', { class: 'sec-head' }, h('h3', {}, 'Scene'), h('span', { class: 'grow' }), this.undoBtn, this.redoBtn, this.saveState),
@@ -128,6 +146,9 @@ export class SceneEditor {
       h('div', { class: 'group' }, h('div', { class: 'group-title' }, 'Obstacles', h('span', { class: 'grow' }),
         h('button', { testid: 'add-box', class: 'chip', onclick: () => this.addBox() }, '+ Box'),
         h('button', { testid: 'add-chair', class: 'chip', onclick: () => this.addChair() }, '+ Chair')), this.obsList),
+      h('div', { class: 'group', testid: 'camera' }, h('div', { class: 'group-title' }, 'Camera'), this.focalInfo,
+        h('div', { class: 'row focal-row' }, h('label', { class: 'field grow' }, h('span', {}, 'Focal length px'), this.focalInput),
+          this.focalApply, this.focalEstimate), this.focalErr.el, this.focalNote),
       h('div', { class: 'group' }, h('div', { class: 'group-title' }, 'Body'),
         h('div', { class: 'row2' },
           num('body-height', 'Height m', { min: 0.5, max: 2.6, step: 0.01, placeholder: 'estimated' }, (v) => this.editBody((b) => { b.height_m = v; })),
@@ -145,8 +166,9 @@ export class SceneEditor {
       else if ((k === 'z' && e.shiftKey) || k === 'y') { e.preventDefault(); this.redo(); }
     };
     document.addEventListener('keydown', onKey);
-    this.off.push(() => document.removeEventListener('keydown', onKey), s.on('job', () => this.updateButtons()),
-      s.on('loop', () => this.updateButtons()), s.on('result', () => this.render()));
+    this.off.push(() => document.removeEventListener('keydown', onKey), s.on('job', () => { this.updateButtons(); this.renderFocal(); }),
+      s.on('loop', () => this.updateButtons()), s.on('result', () => this.render()), s.on('settings', () => this.renderFocal()),
+      s.on('detections', () => this.renderFocal()));
   }
 
   async load() {
@@ -291,8 +313,70 @@ export class SceneEditor {
     const match = Object.entries(PRESETS).find(([, p]) => FIELDS.every(([k]) => (p[k] ?? null) === (g[k] ?? null)));
     this.preset.value = match ? match[0] : '';
     this.renderObstacles();
+    this.renderFocal();
     this.undoBtn.disabled = !this.undoStack.length;
     this.redoBtn.disabled = !this.redoStack.length;
+  }
+
+  /** The focal length the result shown was made with, the one the settings give, and the controls. */
+  private renderFocal() {
+    const s = this.s, [w, hgt] = s.imageSize, cam = s.camera, given = s.focalPx;
+    this.focalInfo.textContent = cam ? focalText(cam, w, hgt) : 'fx: estimated by the kinematic stage (Reconstruct)';
+    this.focalInfo.title = cam?.focal?.interval_px ? `68 % interval ${cam.focal.interval_px.map(Math.round).join('–')} px` : '';
+    if (document.activeElement !== this.focalInput && !this.focalErr.el.textContent) {
+      const txt = given == null ? '' : String(given);
+      if (this.focalInput.value !== txt) this.focalInput.value = txt;
+    }
+    this.focalInput.placeholder = cam ? `${Math.round(cam.fx)} px, or 60°` : 'px, or 60°';
+    this.focalInput.title = `the real focal length in pixels (${focalRangeText(w, hgt)} on this ${w}×${hgt} video), or a diagonal field of view such as 60°`;
+    const busy = this.focalSaving || s.jobs.some((j) => isActive(j.state));
+    const running = s.jobs.some((j) => (j.kind === 'kinematic' || j.kind === 'physics') && isActive(j.state));
+    this.focalApply.disabled = busy;
+    this.focalEstimate.disabled = busy || given == null;
+    this.focalApply.title = busy ? 'waits for the running job' : 'Give this focal length and reconstruct again';
+    this.focalEstimate.title = given == null ? 'the focal length is estimated' : busy ? 'waits for the running job' : 'Estimate the focal length again and reconstruct';
+    // the settings ask for another focal length than the result shown was made with (a camera the
+    // detections file gives is what "estimated" keeps)
+    const shownGiven = cam && cam.estimated === false ? cam.fx : null;
+    const fileGiven = !!s.detCamera && s.detCamera.estimated !== true;
+    const pending = !!cam && (given == null ? shownGiven != null && !fileGiven : shownGiven == null || Math.abs(shownGiven - given) > 0.05);
+    let note = '';
+    if (pending) {
+      const what = given == null ? 'the estimated focal length' : `fx ${given} px (given)`;
+      note = running ? `reconstructing with ${what}; the result shown stays until the new one arrives` : `the next Reconstruct uses ${what}`;
+    }
+    if (this.focalNote.textContent !== note) this.focalNote.textContent = note;
+  }
+
+  private async applyFocal() {
+    const [w, hgt] = this.s.imageSize;
+    const r = parseFocal(this.focalInput.value, w, hgt);
+    if ('error' in r) {
+      this.focalErr.show(r.error);
+      this.focalInput.classList.add('invalid');
+      return;
+    }
+    await this.saveFocal(r.px);
+  }
+
+  private async useEstimate() { await this.saveFocal(null); }
+
+  private async saveFocal(px: number | null) {
+    this.focalErr.show(null);
+    this.focalInput.classList.remove('invalid');
+    this.focalSaving = true;
+    this.renderFocal();
+    try {
+      await this.flush(); // scene and body edits first: the run uses what is saved
+      await this.run.setFocal(px);
+      this.focalInput.value = px == null ? '' : String(px);
+    } catch (e) {
+      this.focalErr.show(`Not saved: ${errorText(e)}`);
+      this.focalInput.classList.add('invalid');
+    } finally {
+      this.focalSaving = false;
+      this.renderFocal();
+    }
   }
 
   private renderObstacles() {

@@ -94,6 +94,7 @@ export class RunController {
     s.detK = K;
     s.detections = a;
     s.detSubject = det.source?.subject ?? null;
+    s.detCamera = det.camera ?? null;
     if (!s.camera && det.camera) s.camera = det.camera;
     s.emit('detections');
     if (!s.coverage.fromResult) {
@@ -103,42 +104,61 @@ export class RunController {
     }
   }
 
-  /** The project's trim range (settings.trim) and the version of its settings. */
+  /** The project's trim range (settings.trim), given focal length (settings.focal_px) and the version of its settings. */
   async loadSettings() {
     const r = await request<{ version: number; settings: any }>('GET', `/api/projects/${this.s.projectId}/settings`);
     this.settingsVersion = r.data.version;
     this.settings = r.data.settings ?? {};
     const trim = Array.isArray(this.settings.trim) ? this.settings.trim as [number, number] : null;
     this.s.coverage = { ...this.s.coverage, trim };
+    this.s.focalPx = typeof this.settings.focal_px === 'number' ? this.settings.focal_px : null;
     this.s.emit('coverage');
+    this.s.emit('settings');
+  }
+
+  /** Store a change of the settings (PUT with If-Match; when another tab saved in between, the change goes
+   *  on top of its settings). The kinematic stage depends on what changes here: the next run redoes it. */
+  private async saveSettings(change: (doc: any) => void) {
+    const put = (version: number, doc: any) => request<{ version: number; settings: any }>('PUT',
+      `/api/projects/${this.s.projectId}/settings`, doc, { 'If-Match': `"${version}"` });
+    const doc = { ...this.settings };
+    change(doc);
+    let r: Awaited<ReturnType<typeof put>>;
+    try { r = await put(this.settingsVersion, doc); } catch (e) {
+      if (!(e instanceof ApiError && e.status === 409)) throw e;
+      await this.loadSettings();
+      const again = { ...this.settings };
+      change(again);
+      r = await put(this.settingsVersion, again);
+    }
+    this.settingsVersion = r.data.version;
+    this.settings = r.data.settings ?? doc;
+    this.kinematicStale = true;
   }
 
   /** Reconstruct only frames [first, last] (null: the whole video): stored in the project's settings
    *  (kept across reloads); the next Reconstruct runs the kinematic stage again for it. */
   async setTrim(range: [number, number] | null) {
     this.err.show(null);
-    const put = (version: number, doc: any) => request<{ version: number; settings: any }>('PUT',
-      `/api/projects/${this.s.projectId}/settings`, doc, { 'If-Match': `"${version}"` });
-    const doc = { ...this.settings };
-    if (range) doc.trim = range; else delete doc.trim;
     try {
-      let r: Awaited<ReturnType<typeof put>>;
-      try { r = await put(this.settingsVersion, doc); } catch (e) {
-        if (!(e instanceof ApiError && e.status === 409)) throw e;
-        await this.loadSettings(); // another tab saved in between: the trim goes on top of its settings
-        const again = { ...this.settings };
-        if (range) again.trim = range; else delete again.trim;
-        r = await put(this.settingsVersion, again);
-      }
-      this.settingsVersion = r.data.version;
-      this.settings = r.data.settings ?? doc;
-      this.kinematicStale = true;
+      await this.saveSettings((doc) => { if (range) doc.trim = range; else delete doc.trim; });
       this.s.coverage = { ...this.s.coverage, trim: range };
       this.s.emit('coverage');
       this.updateProgress();
     } catch (e) {
       this.err.show(`Trim: ${errorText(e)}`);
     }
+  }
+
+  /** Give the camera's focal length in pixels (null: estimate it), stored as settings.focal_px, and
+   *  reconstruct again: the kinematic stage, then the physics (the detections stay). What is shown stays
+   *  until the new result replaces it. Throws what the server refused (an ApiError naming focal_px). */
+  async setFocal(px: number | null) {
+    await this.saveSettings((doc) => { if (px != null) doc.focal_px = px; else delete doc.focal_px; });
+    this.s.focalPx = px;
+    this.s.emit('settings');
+    this.updateProgress();
+    await this.runPhysics();
   }
 
   /** The result's summary (camera, extrinsics, windows, contacts), the body and the tracks' arrays. */

@@ -7,9 +7,10 @@ import type { Scene } from './generated/scene';
 import type { BodySize } from './generated/body';
 import type { JobKind, JobProgress, JobState } from './generated/events';
 import type { Subject } from './generated/detections';
+import type { Camera } from './generated/result';
 
 export type Topic = 'frame' | 'tracks' | 'detections' | 'windows' | 'scene' | 'body' | 'result' | 'toggles' | 'loop'
-  | 'job' | 'browser' | 'playing' | 'layout' | 'coverage';
+  | 'job' | 'browser' | 'playing' | 'layout' | 'coverage' | 'settings';
 
 /** What of the video is (to be) reconstructed: gaps with no person (bridged or cutting, from the
  *  result's `coverage`; before a result, from the detections with `bridged` unknown), the pieces of
@@ -33,7 +34,12 @@ export class Studio {
   fps = 30;
   imageSize: [number, number] = [0, 0];
   hasVideo = false;
-  camera: Intrinsics | null = null;
+  /** the camera of the result shown (its `estimated` and `focal` say how fx was found), else of the detections */
+  camera: (Intrinsics & Pick<Camera, 'estimated' | 'focal'>) | null = null;
+  /** the camera of the detections file (null: none; "estimated" absent or false: given by the file) */
+  detCamera: (Intrinsics & Pick<Camera, 'estimated'>) | null = null;
+  /** the focal length the project's settings give (settings.focal_px; null: estimated) */
+  focalPx: number | null = null;
   T_world_cam: number[][] | null = null;
   T_cam_world: number[][] | null = null;
   groundCam: { normal: number[]; point: number[] } | null = null;
