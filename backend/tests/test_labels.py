@@ -2,7 +2,9 @@
 
 import numpy as np
 import pytest
+from conftest import make_synthetic_clip
 
+from physmotion.bench import synth
 from physmotion.io.observations import load_detections
 from physmotion.kinematic.labels import mirror_groups, repair_left_right
 
@@ -57,16 +59,27 @@ def test_a_flicker_and_a_mirrored_stretch_are_undone(synthetic_detections):
     np.testing.assert_allclose(det.world, det0.world)
 
 
-def test_shoulders_facing_against_the_hips_are_relabelled(synthetic_detections):
-    """The upper body exchanged over a stretch whose ends are missing (no jump to see): the torso tells."""
-    det0 = load_detections(synthetic_detections)
-    doc = synthetic_detections
+@pytest.mark.parametrize("with_world", [True, False])
+def test_shoulders_facing_against_the_hips_are_relabelled(with_world):
+    """The upper body exchanged over a stretch whose ends are missing (no jump to see): the torso
+    tells, from the detector's 3d landmarks or, without them, in the image."""
+    doc, _ = make_synthetic_clip(with_world=with_world)
+    det0 = load_detections(doc)
     _exchange(doc, mirror_groups(det0.layout)["upper"].tolist(), range(12, 30))
     for t in (11, 30):
         doc["frames"][t]["keypoints"] = [[0.0, 0.0, 0.0]] * len(doc["frames"][t]["keypoints"])
     det, rep = repair_left_right(load_detections(doc))
     assert rep.swapped["upper"] == list(range(12, 30))
     assert rep.swapped["lower"] == []
+
+
+@pytest.mark.parametrize("clip", ["walk", "getup_facedown", "backflip"])
+def test_a_side_view_where_left_and_right_cross_is_left_as_detected(clip):
+    """Seen from the side, arms and legs pass each other in the image every step: a crossing looks
+    like an exchange from one frame to the next, and the shoulder and hip vectors are short."""
+    doc, _ = synth.make_clip(clip, noise="default", camera=synth.CameraSetup(azimuth_deg=90.0))
+    _, rep = repair_left_right(load_detections(doc))
+    assert rep.n_frames == 0, rep.swapped
 
 
 def test_the_kinematic_fit_undoes_a_mirrored_stretch_and_says_where(synthetic_clip):

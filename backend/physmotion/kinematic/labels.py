@@ -12,8 +12,9 @@ in one of two states (1 = its pairs exchanged). Three costs:
 - moving from one frame to the next costs each group's keypoint displacement under the two
   frames' labellings (a true turn moves the points smoothly, an exchange makes them jump by the
   distance between left and right);
-- shoulders that face against the hips in the image cost (one of the two groups is mislabelled:
-  a torso does not twist half round);
+- shoulders that face against the hips cost (one of the two groups is mislabelled: a torso does
+  not twist half round), judged on the detector's 3d landmarks where it has them, else in the
+  image;
 - every frame kept exchanged costs a little, so a labelling is changed only where the other two
   ask for it, and a clip that starts mirrored stays as the detector had it.
 """
@@ -36,6 +37,13 @@ GROUPS = {  # keypoint name fragments (of every layout in shared/skeleton.json) 
 }
 MIN_SCORE = 0.3
 """Keypoints scored lower take no part in the continuity cost."""
+MIN_SEPARATION = 0.03
+"""A pair whose left and right points are closer than this (in units of the person's image size)
+in either of two frames takes no part in their continuity cost: points that cross each other
+(arms swinging past in a side view) look the same as a label exchange from one frame to the next."""
+TWIST_3D = 0.1
+"""Weight of the 3d landmarks' shoulder-hip cosine, in units of the person's image size: about a
+frontal view's hip width in the image (0.1 of the person's size), whose 2d cosine is weighted so."""
 MAX_STEP_S = 0.1
 """Frames further apart than this (a gap in the detections) are not compared: the labelling after
 the gap starts afresh, as the detector has it unless continuity after the gap says otherwise."""
@@ -102,13 +110,15 @@ def _scale(det: Detections) -> np.ndarray:
 def _step_costs(det: Detections, pairs: np.ndarray, frames: np.ndarray, scale: float, max_step: int):
     """For consecutive `frames` a -> b: (keep, swap) mean displacement of the group's scored points,
     in units of `scale`, when b has the same labelling as a (keep) or the other one (swap); NaN where
-    no pair is scored in both or b is more than `max_step` frames after a."""
+    no pair is scored in both (and apart, MIN_SEPARATION) or b is more than `max_step` frames after a."""
     L, R = pairs[:, 0], pairs[:, 1]
     a, b = frames[:-1], frames[1:]
     xa_l, xa_r = det.keypoints[a][:, L], det.keypoints[a][:, R]
     xb_l, xb_r = det.keypoints[b][:, L], det.keypoints[b][:, R]
     sc = det.scores
     ok = (np.minimum(sc[a][:, L], sc[a][:, R]) >= MIN_SCORE) & (np.minimum(sc[b][:, L], sc[b][:, R]) >= MIN_SCORE)
+    sep = np.minimum(np.linalg.norm(xa_l - xa_r, axis=-1), np.linalg.norm(xb_l - xb_r, axis=-1))
+    ok &= sep >= MIN_SEPARATION * scale
     keep = np.linalg.norm(xb_l - xa_l, axis=-1) + np.linalg.norm(xb_r - xa_r, axis=-1)
     swap = np.linalg.norm(xb_l - xa_r, axis=-1) + np.linalg.norm(xb_r - xa_l, axis=-1)
     n = ok.sum(1) * (b - a <= max_step)  # across a longer gap the motion tells nothing
@@ -119,22 +129,31 @@ def _step_costs(det: Detections, pairs: np.ndarray, frames: np.ndarray, scale: f
 
 
 def _twist(det: Detections, frames: np.ndarray, scale: float) -> np.ndarray:
-    """(n,) whether each frame's shoulders face the way its hips do in the image, as labelled: the
-    cosine between the left-to-right shoulder and hip vectors (negative: they face against each
-    other) times the hip vector's length in units of `scale` (a side view's short vectors say
+    """(n,) whether each frame's shoulders face the way its hips do, as labelled: the cosine
+    between the left-to-right shoulder and hip vectors (negative: they face against each other).
+    From the detector's 3d landmarks where it has them (any view: 0.1 x the cosine), else in the
+    image, times the hip vector's length in units of `scale` (a side view's short vectors say
     little); 0 where a point is missing."""
     names = [n for n, _ in load_skeleton().layouts[det.layout]]
     sides = {(s[1], s[0]): i for i, n in enumerate(names) if (s := _side(n))}
     if not all(k in sides for k in (("shoulder", "l"), ("shoulder", "r"), ("hip", "l"), ("hip", "r"))):
         return np.zeros(len(frames))
-    kp, sc = det.keypoints[frames], det.scores[frames]
     ids = [sides[("shoulder", "l")], sides[("shoulder", "r")], sides[("hip", "l")], sides[("hip", "r")]]
-    ok = (sc[:, ids] >= MIN_SCORE).all(1)
-    vs, vh = kp[:, ids[1]] - kp[:, ids[0]], kp[:, ids[3]] - kp[:, ids[2]]
-    ns, nh = np.linalg.norm(vs, axis=-1), np.linalg.norm(vh, axis=-1)
+    ok = (det.scores[frames][:, ids] >= MIN_SCORE).all(1)
+    c2 = _cosine(det.keypoints[frames], ids)
     with np.errstate(all="ignore"):
-        cos = (vs * vh).sum(-1) / (ns * nh)
-    return np.where(ok & (ns > 0) & (nh > 0), cos * nh / scale, 0.0)
+        out = c2 * np.linalg.norm(det.keypoints[frames][:, ids[3]] - det.keypoints[frames][:, ids[2]], axis=-1) / scale
+    if det.world is not None and det.world_valid is not None:
+        lifted = det.world_valid[frames]
+        out = np.where(lifted, TWIST_3D * _cosine(det.world[frames], ids), out)
+    return np.where(ok & np.isfinite(out), out, 0.0)
+
+
+def _cosine(X: np.ndarray, ids: list) -> np.ndarray:
+    """(n,) cosine between the ids[0] -> ids[1] and ids[2] -> ids[3] vectors of (n, K, d) points (NaN if one is 0)."""
+    a, b = X[:, ids[1]] - X[:, ids[0]], X[:, ids[3]] - X[:, ids[2]]
+    with np.errstate(all="ignore"):
+        return (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
 
 
 def _viterbi(steps: list, unary: np.ndarray) -> np.ndarray:
