@@ -53,7 +53,8 @@ test('the focal length is shown, an absurd one is refused, a given one is used a
   await page.getByTestId('focal-apply').click();
   await expect.poll(() => puts.length).toBe(1);
   expect(JSON.parse(puts[0]).focal_px).toBe(1500);
-  expect((await api(url, 'GET', `/api/projects/${pid}/settings`)).json.settings.focal_px).toBe(1500);
+  // the request was seen leaving the page; the server stores it a moment later
+  await expect.poll(async () => (await api(url, 'GET', `/api/projects/${pid}/settings`)).json.settings.focal_px).toBe(1500);
   let jobs = await until(url, pid, (js) => js.filter((j) => j.kind === 'physics').length === 1);
   expect(jobs.map((j) => j.kind)).toEqual(['kinematic', 'kinematic', 'physics']);
   for (const j of jobs) expect((await waitJob(url, pid, j.id)).state).toBe('done');
