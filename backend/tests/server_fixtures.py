@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from flask.testing import FlaskClient
 
 from physmotion.bench.synth import make_clip
@@ -47,6 +48,23 @@ def make_app(data_dir, **over):
     app = create_app(app_config(data_dir, **over))
     app.test_client_class = ApiClient
     return app
+
+
+def module_app(name: str, **over):
+    """(app, client) module-scoped fixtures of one test module's own server under tmp/<name>, its job runner
+    stopped after the module: `app, client = module_app("jobs")`."""
+
+    @pytest.fixture(scope="module")
+    def app(tmp_path_factory):
+        app = make_app(tmp_path_factory.mktemp(name), **over)
+        yield app
+        app.extensions["physmotion.jobs"].stop()
+
+    @pytest.fixture(scope="module")
+    def client(app):
+        return app.test_client()
+
+    return app, client
 
 
 def clip(max_frames: int = 14) -> dict:

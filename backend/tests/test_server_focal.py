@@ -9,23 +9,14 @@ from __future__ import annotations
 import math
 
 import pytest
-from server_fixtures import TINY, clip, make_app, wait_job
+from server_fixtures import TINY, clip, module_app, wait_job
 
 import physmotion.reconstruct as reconstruct
 
 SIZE = (1280, 720)  # the synthetic clip's images
 
 
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    app = make_app(tmp_path_factory.mktemp("focal"))
-    yield app
-    app.extensions["physmotion.jobs"].stop()
-
-
-@pytest.fixture(scope="module")
-def client(app):
-    return app.test_client()
+app, client = module_app("focal")
 
 
 @pytest.fixture(scope="module")

@@ -7,21 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from server_fixtures import TINY, clip, make_app, wait_job
+from server_fixtures import TINY, clip, module_app, wait_job
 
 GAP = range(14, 24)
 
 
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    app = make_app(tmp_path_factory.mktemp("gaps"))
-    yield app
-    app.extensions["physmotion.jobs"].stop()
-
-
-@pytest.fixture(scope="module")
-def client(app):
-    return app.test_client()
+app, client = module_app("gaps")
 
 
 def _put_settings(client, pid, doc):

@@ -8,21 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from server_fixtures import SAMPLE_VIDEO, clip, make_app, parse_sse, wait_job
+from server_fixtures import SAMPLE_VIDEO, clip, module_app, parse_sse, wait_job
 
 from physmotion.server.pipeline import ReconstructionCache, cache_key
 
-
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    app = make_app(tmp_path_factory.mktemp("jobs"))
-    yield app
-    app.extensions["physmotion.jobs"].stop()
-
-
-@pytest.fixture(scope="module")
-def client(app):
-    return app.test_client()
+app, client = module_app("jobs")
 
 
 @pytest.fixture(scope="module")

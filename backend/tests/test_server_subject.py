@@ -6,19 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from server_fixtures import clip, make_app, wait_job
+from server_fixtures import clip, module_app, wait_job
 
-
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    app = make_app(tmp_path_factory.mktemp("subject"))  # DETECT_MAX_FRAMES 4
-    yield app
-    app.extensions["physmotion.jobs"].stop()
-
-
-@pytest.fixture(scope="module")
-def client(app):
-    return app.test_client()
+app, client = module_app("subject")  # DETECT_MAX_FRAMES 4
 
 
 @pytest.fixture(scope="module")

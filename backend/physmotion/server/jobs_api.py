@@ -10,7 +10,7 @@ import numpy as np
 from flask import Blueprint, Response, current_app, jsonify
 
 from ..io.schema import SchemaError
-from . import data, db, pipeline, storage
+from . import data, db, documents, pipeline, storage
 from .errors import APIError, json_body, not_found
 from .jobs import ACTIVE, KINDS, RESUMABLE, window_event
 from .projects import get_project
@@ -87,11 +87,6 @@ def n_frames(pid: str) -> int:
             '({"kind": "detect"}) and wait for it to finish',
         )
     return len(storage.read_json(path)["frames"])
-
-
-def _image_size(pid: str) -> list[int]:
-    """[W, H] of the project's detections (which exist: n_frames checked)."""
-    return list(data.cache().get(storage.project_dir(pid) / "detections.json")["doc"]["image_size"])
 
 
 def _frames(value, pid: str) -> list[int]:
@@ -184,7 +179,7 @@ def start(pid: str):
                 "trim",
             )
         try:  # saved before the video's size was known, perhaps: checked against the detections' images
-            pipeline.check_focal((params["settings"] or {}).get("focal_px"), _image_size(pid))
+            pipeline.check_focal((params["settings"] or {}).get("focal_px"), documents.project_image_size(project))
         except SchemaError as e:
             raise APIError(422, "out_of_range", f"settings.{e}; change it with PUT .../settings", e.field) from None
     if "subject" in body:
